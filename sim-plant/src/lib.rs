@@ -1,0 +1,1 @@
+//! sim-plant: a simulator of the IFAPA/UAL 80 m² open raceway photobioreactor.

@@ -1,0 +1,3 @@
+//! The `sim-plant` command line.
+
+fn main() {}

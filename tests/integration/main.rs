@@ -1,0 +1,3 @@
+//! Integration tests of package phagent, in one binary (one link against libtorch).
+
+mod libtorch;
