@@ -1,1 +1,25 @@
-//! sim-plant: a simulator of the IFAPA/UAL 80 m² open raceway photobioreactor.
+//! sim-plant: a physically grounded simulator of the IFAPA/UAL 80 m² open raceway
+//! photobioreactor, as specified in `docs/raceway-model.md` (§ numbers below refer to it).
+//!
+//! The plant model knows nothing of the daemon: it takes actuator commands and weather, and gives
+//! sensor readings. Every random process draws from its own seeded stream ([`rng`]), so two runs
+//! with the same seed see the same weather, noise and events whatever the controller does.
+
+pub mod actuators;
+pub mod bio;
+pub mod chem;
+pub mod clock;
+pub mod config_file;
+pub mod gas;
+pub mod model;
+pub mod params;
+pub mod plc;
+pub mod rng;
+pub mod scenario;
+pub mod sensors;
+pub mod sim;
+pub mod summary;
+pub mod targets;
+pub mod thermal;
+pub mod validation;
+pub mod weather;

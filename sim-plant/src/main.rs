@@ -1,3 +1,206 @@
-//! The `sim-plant` command line.
+//! `sim-plant`: command line of the raceway simulator. Thin: parses the command line (clap),
+//! calls the library and maps errors to a one-line message and a non-zero exit code.
 
-fn main() {}
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use anyhow::Context;
+use clap::{Parser, Subcommand, ValueEnum};
+
+use sim_plant::config_file::Settings;
+use sim_plant::scenario::Scenario;
+use sim_plant::summary::{self, ControllerKind, SimulateOptions};
+use sim_plant::{targets, validation};
+
+#[derive(Parser)]
+#[command(
+    name = "sim-plant",
+    version,
+    about = "Simulator of the IFAPA/UAL 80 m2 open raceway (pH, DO, CO2, weather, PLC)"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
+
+#[derive(Clone, Copy, ValueEnum)]
+enum Controller {
+    /// Open loop: CO2 off after the warm-up.
+    None,
+    /// The PLC's local PI (nominal controller), forced on.
+    Pi,
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// List the scenarios with a one-line description each.
+    Scenarios,
+    /// Run a scenario closed loop (the PLC's PI) or open loop; print a summary.
+    Simulate {
+        /// Scenario name (see `scenarios`).
+        #[arg(long)]
+        scenario: String,
+        /// Evaluated days (default: the scenario's).
+        #[arg(long)]
+        days: Option<u32>,
+        /// Who drives the CO2 valve.
+        #[arg(long, value_enum)]
+        controller: Controller,
+        /// Seed of every random stream.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Settings TOML: plant parameters, optional [plc], [sensors], [actuators] tables.
+        #[arg(long)]
+        params: Option<PathBuf>,
+        /// Write trajectories to this CSV file.
+        #[arg(long)]
+        csv: Option<PathBuf>,
+        /// Trajectory period, s (1 or 10).
+        #[arg(long, default_value_t = 10)]
+        csv_period: u32,
+        /// Print the summary as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Replay measured data open loop and compare pH and DO at S2 with the measurements.
+    Replay {
+        /// Measured 1-min data (format of ifapa-raceway-4days-1min.csv).
+        #[arg(long)]
+        csv: PathBuf,
+        /// Settings TOML (plant parameters, [actuators]).
+        #[arg(long)]
+        params: Option<PathBuf>,
+        /// Print the result as JSON.
+        #[arg(long)]
+        json: bool,
+        /// Write model and measured pH/DO per logged minute to this CSV file.
+        #[arg(long)]
+        trajectory: Option<PathBuf>,
+    },
+    /// Compute the sanity targets of spec §13a from the model, with PASS/FAIL.
+    Targets {
+        /// Settings TOML (plant parameters, [plc], [sensors], [actuators]).
+        #[arg(long)]
+        params: Option<PathBuf>,
+        /// Print the result as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn settings(path: Option<&PathBuf>) -> anyhow::Result<Settings> {
+    Ok(match path {
+        Some(path) => Settings::from_path(path)?,
+        None => Settings::default(),
+    })
+}
+
+fn print_json<T: serde::Serialize>(value: &T) -> anyhow::Result<()> {
+    println!(
+        "{}",
+        serde_json::to_string_pretty(value).context("serialising the result")?
+    );
+    Ok(())
+}
+
+fn run(cli: Cli) -> anyhow::Result<()> {
+    match cli.command {
+        Command::Scenarios => {
+            for scenario in Scenario::all()? {
+                println!(
+                    "{:<16} {} d  {}",
+                    scenario.name, scenario.days, scenario.description
+                );
+            }
+        }
+        Command::Simulate {
+            scenario,
+            days,
+            controller,
+            seed,
+            params,
+            csv,
+            csv_period,
+            json,
+        } => {
+            let settings = settings(params.as_ref())?;
+            let kind = match controller {
+                Controller::None => ControllerKind::None,
+                Controller::Pi => ControllerKind::Pi,
+            };
+            let options = SimulateOptions {
+                days,
+                seed,
+                params: settings.params,
+                plc: settings.plc,
+                sensors: settings.sensors,
+                actuators: settings.actuators,
+                csv,
+                csv_period_s: csv_period,
+                ..SimulateOptions::new(&scenario, kind)
+            };
+            let result = summary::run_simulate(&options)?;
+            if json {
+                print_json(&result)?;
+            } else {
+                summary::write_text(&result, &mut std::io::stdout())
+                    .context("writing the summary")?;
+            }
+        }
+        Command::Replay {
+            csv,
+            params,
+            json,
+            trajectory,
+        } => {
+            let settings = settings(params.as_ref())?;
+            let mut file = match &trajectory {
+                Some(path) => Some(std::io::BufWriter::new(
+                    std::fs::File::create(path)
+                        .with_context(|| format!("file {}", path.display()))?,
+                )),
+                None => None,
+            };
+            let out = file.as_mut().map(|f| f as &mut dyn std::io::Write);
+            let result = validation::run_replay(&csv, &settings.params, &settings.actuators, out)?;
+            if json {
+                print_json(&result)?;
+            } else {
+                validation::write_text(&result, &mut std::io::stdout())
+                    .context("writing the result")?;
+            }
+        }
+        Command::Targets { params, json } => {
+            let settings = settings(params.as_ref())?;
+            let result = targets::run_targets(&settings)?;
+            if json {
+                print_json(&result)?;
+            } else {
+                targets::write_text(&result, &mut std::io::stdout())
+                    .context("writing the result")?;
+            }
+        }
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse()) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(error) => {
+            // One line: the error and those of its causes that it does not already quote.
+            let mut message = String::new();
+            for cause in error.chain() {
+                let text = cause.to_string();
+                if !message.contains(&text) {
+                    if !message.is_empty() {
+                        message.push_str(": ");
+                    }
+                    message.push_str(&text);
+                }
+            }
+            eprintln!("sim-plant: {message}");
+            ExitCode::FAILURE
+        }
+    }
+}

@@ -1,0 +1,164 @@
+//! Unit tests of the simulation orchestrator (included from `sim.rs`).
+
+use super::*;
+
+fn config(co2_mode: Co2Mode, seed: u64) -> SimConfig {
+    let scenario = Scenario::by_name("june-21").expect("built-in scenario");
+    let mut config = SimConfig::new(scenario, PlantParams::default());
+    config.seed = seed;
+    config.warm_up_days = 0;
+    config.plc.co2_mode = co2_mode;
+    config
+}
+
+/// Starts at 10:00 local on the scenario day (warm-up of 0 days, then 10 h run).
+fn sim_at_ten(co2_mode: Co2Mode, seed: u64) -> Simulation {
+    let mut sim = Simulation::new(config(co2_mode, seed)).expect("valid config");
+    sim.advance(10 * 3600);
+    sim
+}
+
+#[test]
+fn new_starts_at_the_scenario_start_with_zero_totals() {
+    let mut c = config(Co2Mode::Local, 1);
+    c.warm_up_days = 1;
+    let sim = Simulation::new(c).expect("valid config");
+    assert_eq!(sim.time(), sim.start_time());
+    assert_eq!(*sim.totals(), Totals::default());
+    assert_eq!(sim.end_time().seconds_since(&sim.start_time()), 86_400.0);
+    assert!(!sim.is_finished());
+}
+
+#[test]
+fn zero_days_is_rejected() {
+    let mut c = config(Co2Mode::Local, 1);
+    c.days = 0;
+    let err = Simulation::new(c).err().map(|e| e.to_string());
+    assert_eq!(
+        err.as_deref(),
+        Some("parameter days: value 0 must be at least 1")
+    );
+}
+
+#[test]
+fn same_seed_same_readings() {
+    let mut a = sim_at_ten(Co2Mode::Local, 7);
+    let mut b = sim_at_ten(Co2Mode::Local, 7);
+    for _ in 0..600 {
+        a.step();
+        b.step();
+        assert_eq!(a.readings(), b.readings());
+        assert_eq!(a.plc_outputs(), b.plc_outputs());
+    }
+    assert_eq!(a.totals(), b.totals());
+    let mut c = sim_at_ten(Co2Mode::Local, 8);
+    let mut d = sim_at_ten(Co2Mode::Local, 7);
+    let differing = (0..100)
+        .filter(|_| {
+            c.step();
+            d.step();
+            c.readings().do_s2_percent != d.readings().do_s2_percent
+        })
+        .count();
+    assert!(
+        differing > 50,
+        "another seed, other noise: {differing} of 100 differ"
+    );
+}
+
+#[test]
+fn controllers_see_the_same_weather_and_noise() {
+    // Open loop against the PLC's PI: the plants diverge, the disturbances must not.
+    let mut open = sim_at_ten(Co2Mode::Off, 3);
+    let mut closed = sim_at_ten(Co2Mode::Local, 3);
+    assert!(closed.totals().co2_m3 > 0.0 && open.totals().co2_m3 == 0.0);
+    let mut ph_differs = false;
+    for _ in 0..1800 {
+        open.step();
+        closed.step();
+        assert_eq!(open.weather(), closed.weather());
+        let (o, c) = (open.readings(), closed.readings());
+        assert_eq!(o.irradiance_w_m2, c.irradiance_w_m2);
+        assert_eq!(o.air_temperature_c, c.air_temperature_c);
+        assert_eq!(o.relative_humidity_percent, c.relative_humidity_percent);
+        assert_eq!(o.wind_speed_m_s, c.wind_speed_m_s);
+        // Sensor noise: reading − truth is quantisation + the same noise draw; with the same
+        // true temperature (option A forcing) the readings are equal.
+        assert_eq!(o.culture_temperature_c, c.culture_temperature_c);
+        ph_differs |= o.ph_s2 != c.ph_s2;
+    }
+    assert!(ph_differs, "the controllers did act differently");
+}
+
+#[test]
+fn external_controller_with_heartbeat_and_watchdog_fallback() {
+    let mut sim = sim_at_ten(Co2Mode::Remote, 2);
+    // No heartbeat was ever written: after the 10 h the local PI drives the valve.
+    assert!(sim.plc_local_control_active());
+    let mut heartbeat = 0;
+    for tick in 0..60 {
+        heartbeat += 1;
+        sim.set_co2_setpoint_l_min(3.0);
+        sim.set_heartbeat(heartbeat);
+        sim.advance(10);
+        assert!(
+            !sim.plc_local_control_active(),
+            "tick {tick}: remote while the heartbeat moves"
+        );
+        assert_eq!(sim.plc_outputs().co2_setpoint_l_min, 3.0);
+    }
+    assert!((sim.co2_flows().metered_l_min - 3.0).abs() < 1e-6);
+    // The controller stops (its last heartbeat change was seen 9 s ago): the PLC takes over
+    // 30 s after that change, bumplessly from 3 L/min.
+    sim.advance(20);
+    assert!(!sim.plc_local_control_active());
+    sim.advance(1);
+    assert!(sim.plc_local_control_active());
+    let after = sim.plc_outputs().co2_setpoint_l_min;
+    let error = 8.0 - sim.readings().ph_s2.value;
+    assert!(
+        (after - 3.0).abs() < 1.0,
+        "bumpless takeover: {after}, e {error}, {:?}",
+        sim.plc().pi()
+    );
+    sim.set_heartbeat(heartbeat + 1);
+    sim.step();
+    assert!(
+        !sim.plc_local_control_active(),
+        "hand-back at the first heartbeat change"
+    );
+}
+
+#[test]
+fn totals_integrate_delivered_flows() {
+    let mut sim = sim_at_ten(Co2Mode::Local, 4);
+    let before = *sim.totals();
+    let mut co2_l = 0.0;
+    let mut air_l = 0.0;
+    let mut evaporation = 0.0;
+    for _ in 0..1200 {
+        sim.step();
+        co2_l += sim.model_inputs().co2_flow_l_min / 60.0;
+        air_l += sim.model_inputs().air_flow_l_min / 60.0;
+        evaporation += sim.truth().evaporation_m3_s();
+    }
+    let t = sim.totals();
+    assert!(co2_l > 10.0, "the PI injected CO2 at 10:00: {co2_l} L");
+    assert!((t.co2_m3 - before.co2_m3 - co2_l / 1000.0).abs() < 1e-9);
+    assert!((t.air_m3 - before.air_m3 - air_l / 1000.0).abs() < 1e-9);
+    assert!((t.evaporation_m3 - before.evaporation_m3 - evaporation).abs() < 1e-12);
+    assert_eq!(t.elapsed_s - before.elapsed_s, 1200.0);
+}
+
+#[test]
+fn ph_mean_window_and_sensor_faults() {
+    let mut sim = sim_at_ten(Co2Mode::Local, 5);
+    let mean = sim.ph_s2_mean_10s().expect("good readings");
+    assert!((mean - sim.truth().ph(Site::S2)).abs() < 0.05);
+    sim.sensors_mut()
+        .sensor_mut(crate::sensors::Channel::PhS2)
+        .set_bad_quality(true);
+    sim.advance(10);
+    assert!(!sim.readings().ph_s2.good);
+    assert_eq!(sim.ph_s2_mean_10s(), None);
+}
