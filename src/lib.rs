@@ -1,4 +1,14 @@
-//! phagent: pH control of an open raceway photobioreactor by CO2 injection.
+//! phagent: pH control of an open raceway photobioreactor by CO2 injection, with a learned
+//! controller that starts as a copy of the plant's PI and a PI fallback.
 //!
-//! The library holds everything the `phagent` binary does; `main.rs` only parses the command
-//! line and maps errors to exit codes. See `ARCHITECTURE.md` for the codemap.
+//! Module map: [`control`] is the pure decision core (PI, activation, validity, limits, the
+//! tick step); [`agent`] holds the agent's pure parts (observation, reward, the policy trait);
+//! [`dataset`] is the one transition file format training reads; [`closed_loop`] drives the
+//! `sim-plant` simulation with any controller and computes the performance indices;
+//! [`study`] runs the comparisons and the baseline tuning.
+
+pub mod agent;
+pub mod closed_loop;
+pub mod control;
+pub mod dataset;
+pub mod study;

@@ -1,12 +1,222 @@
-//! The `phagent` command line: parses arguments and calls the library.
+//! The `phagent` command line: parse, call the library, map errors to exit codes.
 
-use clap::Parser;
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
 
-/// pH control daemon for an open raceway photobioreactor.
+use anyhow::Context;
+use chrono::NaiveDate;
+use clap::{Parser, Subcommand};
+use phagent::control::ControlConfig;
+use phagent::dataset::plant_import::{import_plant_csv, PlantImportOptions};
+use phagent::study::{self, Baseline, GridPoint, StudyOptions};
+
 #[derive(Parser)]
-#[command(version, about)]
-struct Cli {}
+#[command(
+    name = "phagent",
+    version,
+    about = "pH control of an open raceway photobioreactor"
+)]
+struct Cli {
+    #[command(subcommand)]
+    command: Command,
+}
 
-fn main() {
-    let Cli {} = Cli::parse();
+#[derive(clap::Args)]
+struct StudyArgs {
+    /// Coarse tuning grids and one weather seed (about a minute).
+    #[arg(long)]
+    quick: bool,
+    /// Weather seeds of the test runs (comma-separated); default 1 (quick) or 1,2,3.
+    #[arg(long, value_delimiter = ',')]
+    seeds: Option<Vec<u64>>,
+    /// Use the daemon's default activation rule (hysteresis, delays) instead of the paper's.
+    #[arg(long)]
+    hysteresis: bool,
+    /// Weight w of CCE in the tuning objective IAE + w·CCE.
+    #[arg(long, default_value_t = 1.0)]
+    cce_weight: f64,
+    /// Write the full results as JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+}
+
+impl StudyArgs {
+    fn options(&self) -> StudyOptions {
+        let mut options = StudyOptions::new(self.quick);
+        if let Some(s) = &self.seeds {
+            options.weather_seeds.clone_from(s);
+        }
+        options.paper_activation = !self.hysteresis;
+        options.cce_weight = self.cce_weight;
+        options
+    }
+}
+
+#[derive(Subcommand)]
+enum DatasetCommand {
+    /// Run the nominal PI on simulated days and write its transitions (Step 1 of the paper).
+    Generate {
+        /// Scenario of sim-plant.
+        #[arg(long, default_value = "april-training")]
+        scenario: String,
+        /// Weather and noise seed.
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Output file (phagent-transitions v1 CSV).
+        #[arg(long)]
+        out: PathBuf,
+    },
+    /// Convert a one-minute plant CSV (the IFAPA raceway export) into transitions.
+    ImportPlant {
+        /// Input CSV.
+        #[arg(long)]
+        csv: PathBuf,
+        /// Local date of day 0 (YYYY-MM-DD).
+        #[arg(long, default_value = "2025-06-01")]
+        start_date: NaiveDate,
+        /// Local time minus UTC, hours.
+        #[arg(long, default_value_t = 2)]
+        utc_offset_h: i32,
+        /// Dilution pump flow when on, L/min.
+        #[arg(long, default_value_t = 35.0)]
+        dilution_pump_l_min: f64,
+        /// Output file (phagent-transitions v1 CSV).
+        #[arg(long)]
+        out: PathBuf,
+    },
+}
+
+#[derive(Subcommand)]
+enum Command {
+    /// Tune pi-filt and pi-ff on the April training days, then compare the baselines on the
+    /// November test days; prints a Markdown table.
+    Study {
+        /// Comma-separated controllers: pid, pi-filt, pi-ff.
+        #[arg(long, value_delimiter = ',', default_value = "pid,pi-filt,pi-ff")]
+        controllers: Vec<String>,
+        #[command(flatten)]
+        args: StudyArgs,
+    },
+    /// Only the tuning of pi-filt and pi-ff on the training days (grid and choice).
+    Tune {
+        #[command(flatten)]
+        args: StudyArgs,
+    },
+    /// Training datasets.
+    Dataset {
+        #[command(subcommand)]
+        command: DatasetCommand,
+    },
+}
+
+fn print_point(p: &GridPoint) {
+    eprintln!(
+        "tuning: tau {:>5.1} s, k_ff {:.4}: IAE {:.1}, CCE {:.1}, J {:.1}",
+        p.ph_filter_time_constant_s,
+        p.feedforward_l_min_per_w_m2,
+        p.indices.iae_ph_s,
+        p.indices.cce_l_min,
+        p.objective
+    );
+}
+
+fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> anyhow::Result<()> {
+    let text = serde_json::to_string_pretty(value).context("serialise the report")?;
+    std::fs::write(path, text).with_context(|| format!("write {}", path.display()))
+}
+
+fn create(path: &Path) -> anyhow::Result<BufWriter<File>> {
+    Ok(BufWriter::new(
+        File::create(path).with_context(|| format!("create {}", path.display()))?,
+    ))
+}
+
+fn run(command: Command) -> anyhow::Result<()> {
+    match command {
+        Command::Study { controllers, args } => {
+            let baselines = controllers
+                .iter()
+                .map(|c| Baseline::parse(c))
+                .collect::<Result<Vec<_>, _>>()?;
+            let report = study::run_study(&args.options(), &baselines, print_point)?;
+            if report.tuning.as_ref().is_some_and(|t| t.at_grid_edge) {
+                eprintln!("warning: a tuned constant is at the edge of its grid");
+            }
+            print!("{}", study::markdown_table(&report.results));
+            if let Some(path) = &args.json {
+                write_json(path, &report)?;
+            }
+        }
+        Command::Tune { args } => {
+            let report = study::tune_baselines(&args.options(), print_point)?;
+            println!(
+                "chosen: ph_filter_time_constant_s = {}, feedforward_l_min_per_w_m2 = {}{}",
+                report.tuning.ph_filter_time_constant_s,
+                report.tuning.feedforward_l_min_per_w_m2,
+                if report.at_grid_edge {
+                    " (at the edge of the grid)"
+                } else {
+                    ""
+                }
+            );
+            if let Some(path) = &args.json {
+                write_json(path, &report)?;
+            }
+        }
+        Command::Dataset {
+            command:
+                DatasetCommand::Generate {
+                    scenario,
+                    seed,
+                    out,
+                },
+        } => {
+            let (rows, indices) = study::generate_dataset(
+                &scenario,
+                "default",
+                seed,
+                ControlConfig::default(),
+                create(&out)?,
+            )?;
+            println!(
+                "{rows} transitions written to {} (IAE {:.1} pH·s, CCE {:.1} L/min)",
+                out.display(),
+                indices.iae_ph_s,
+                indices.cce_l_min
+            );
+        }
+        Command::Dataset {
+            command:
+                DatasetCommand::ImportPlant {
+                    csv,
+                    start_date,
+                    utc_offset_h,
+                    dilution_pump_l_min,
+                    out,
+                },
+        } => {
+            let input = File::open(&csv).with_context(|| format!("open {}", csv.display()))?;
+            let options = PlantImportOptions {
+                start_date,
+                utc_offset_s: utc_offset_h * 3600,
+                dilution_pump_l_min,
+                control: ControlConfig::default(),
+            };
+            let rows = import_plant_csv(input, &options, create(&out)?)?;
+            println!("{rows} transitions written to {}", out.display());
+        }
+    }
+    Ok(())
+}
+
+fn main() -> ExitCode {
+    match run(Cli::parse().command) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("error: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
 }

@@ -1,0 +1,413 @@
+//! The closed-loop runner: drives the `sim-plant` [`Simulation`] in process with a
+//! [`Controller`] and computes the performance indices.
+//!
+//! Timing: the simulation steps 1 s; every `tick_period_s` (10 s) the runner builds a
+//! [`Snapshot`] from [`Simulation::readings`] (what OPC UA would serve: quality from the
+//! instrument's flag, source time = plant time), calls [`Controller::step`], writes the CO2
+//! setpoint and a heartbeat that changes every tick (so the PLC stays in remote mode), and
+//! records the tick. The simulation draws its random numbers at rates fixed by time alone, so
+//! with one seed every controller meets identical weather, sensor noise and harvests.
+//!
+//! Indices ([`compute_indices`]), over the active ticks (the activation rule's on periods):
+//! - `IAE = Σ |pH_SP − pH_true,S2| · Ts`, pH·s. The **true** pH at S2 of the model, as in the
+//!   paper's simulation study: the measured pH adds sensor noise and 0.01 quantisation, which
+//!   no controller can remove and which would inflate every IAE alike. The IAE of the measured
+//!   pH is reported beside it (`iae_measured_ph_s`).
+//! - `CCE = Σ |u_k − u_{k−1}|`, L/min, over pairs of consecutive ticks that are both active,
+//!   `u` the setpoint written. The first active tick of each period is **not** counted (its
+//!   step from the idle flow is the activation rule's, the same for every controller, not the
+//!   controller's effort), nor is the step back to idle at switch-off. Not multiplied by Ts:
+//!   the paper's "∫|Δu| dt" on a sampled signal is the sum of the changes, and the paper's
+//!   magnitudes (CCE ≈ 300 against IAE ≈ 2300) fit a sum in L/min.
+//! - `iae_transient_ph_s`: the part of the IAE in the first 30 minutes of each active period
+//!   (the activation transient, where CO2 is at its limit and the dead time rules);
+//! - `max_abs_error_ph` (true pH), `within_0_1_fraction` (share of active ticks with
+//!   |e| ≤ 0.1 pH, true pH), `co2_used_m3` (CO2 delivered over the whole evaluated days,
+//!   normal m³, from the simulation's totals), the number of activations and of active ticks.
+
+use chrono::{DateTime, Utc};
+use serde::Serialize;
+use sim_plant::model::Site;
+use sim_plant::sim::{Measurement, Readings, SimConfig, SimError, Simulation};
+
+use crate::control::{Controller, Decision, Mode, Quality, Sample, Snapshot, TickTime, Transition};
+
+/// Errors of a closed-loop run.
+#[derive(Debug, thiserror::Error)]
+pub enum ClosedLoopError {
+    /// The simulation could not be built.
+    #[error("simulation: {0}")]
+    Simulation(#[from] SimError),
+    /// The controller's tick period is not a whole number of simulation steps.
+    #[error("tick_period_s: value {0} must be a whole number of seconds of at least 1")]
+    TickPeriod(f64),
+}
+
+/// Which pH reading the controller gets (§9 of the model spec).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PhInput {
+    /// The last 1-s sample of the S2 pH instrument.
+    LastSample,
+    /// The mean of the good S2 samples of the last 10 s.
+    Mean10s,
+}
+
+/// One recorded tick.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TickRecord {
+    /// The tick's time.
+    pub time: TickTime,
+    /// The controller's decision.
+    pub decision: Decision,
+    /// The model's true pH at S2 at the tick.
+    pub true_ph_s2: f64,
+    /// The measured pH the controller got (NaN when bad).
+    pub measured_ph: f64,
+    /// Whether the PLC's local PI drove the CO2 valve at the tick.
+    pub plc_local_control: bool,
+}
+
+/// Performance indices of one run (definitions in the module docs).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct Indices {
+    /// Σ|e|·Ts over active ticks, true pH, pH·s.
+    pub iae_ph_s: f64,
+    /// The same with the measured pH, pH·s.
+    pub iae_measured_ph_s: f64,
+    /// The part of `iae_ph_s` in the first 30 min of each active period, pH·s.
+    pub iae_transient_ph_s: f64,
+    /// Σ|Δu| over consecutive active ticks, L/min.
+    pub cce_l_min: f64,
+    /// Largest |e| over active ticks, true pH.
+    pub max_abs_error_ph: f64,
+    /// Share of active ticks with |e| ≤ 0.1 pH (true pH).
+    pub within_0_1_fraction: f64,
+    /// CO2 delivered over the evaluated days, normal m³.
+    pub co2_used_m3: f64,
+    /// Number of switch-ons.
+    pub activations: u32,
+    /// Active time, s.
+    pub active_time_s: f64,
+    /// Ticks in `Fallback` (a healthy simulated plant should have none).
+    pub fallback_ticks: u32,
+}
+
+/// Length of the activation transient counted in `iae_transient_ph_s`, s.
+pub const TRANSIENT_S: f64 = 1800.0;
+
+/// The index-relevant content of one tick.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct IndexTick {
+    /// Controller active.
+    pub active: bool,
+    /// Switched on at this tick.
+    pub activated: bool,
+    /// pH_SP − true pH.
+    pub true_error_ph: f64,
+    /// pH_SP − measured pH (NaN when invalid).
+    pub measured_error_ph: f64,
+    /// Setpoint written, L/min.
+    pub co2_setpoint_l_min: f64,
+    /// The tick was in `Fallback`.
+    pub fallback: bool,
+}
+
+/// Indices over `ticks` (in time order, `tick_period_s` apart); `co2_used_m3` is passed
+/// through (it comes from the plant's totals).
+pub fn compute_indices(ticks: &[IndexTick], tick_period_s: f64, co2_used_m3: f64) -> Indices {
+    let mut out = Indices {
+        co2_used_m3,
+        ..Indices::default()
+    };
+    let mut active_ticks = 0u32;
+    let mut within = 0u32;
+    let mut previous: Option<&IndexTick> = None;
+    let mut period_s = 0.0;
+    for t in ticks {
+        if t.activated {
+            out.activations += 1;
+        }
+        if t.fallback {
+            out.fallback_ticks += 1;
+        }
+        if t.active {
+            active_ticks += 1;
+            let e = t.true_error_ph.abs();
+            out.iae_ph_s += e * tick_period_s;
+            if !previous.is_some_and(|p| p.active) {
+                period_s = 0.0;
+            }
+            if period_s < TRANSIENT_S {
+                out.iae_transient_ph_s += e * tick_period_s;
+            }
+            period_s += tick_period_s;
+            if t.measured_error_ph.is_finite() {
+                out.iae_measured_ph_s += t.measured_error_ph.abs() * tick_period_s;
+            }
+            out.max_abs_error_ph = out.max_abs_error_ph.max(e);
+            if e <= 0.1 {
+                within += 1;
+            }
+            if let Some(p) = previous.filter(|p| p.active) {
+                out.cce_l_min += (t.co2_setpoint_l_min - p.co2_setpoint_l_min).abs();
+            }
+        }
+        previous = Some(t);
+    }
+    out.active_time_s = f64::from(active_ticks) * tick_period_s;
+    out.within_0_1_fraction = if active_ticks > 0 {
+        f64::from(within) / f64::from(active_ticks)
+    } else {
+        0.0
+    };
+    out
+}
+
+/// The result of a run.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RunOutput {
+    /// Every tick.
+    pub ticks: Vec<TickRecord>,
+    /// The indices.
+    pub indices: Indices,
+}
+
+fn sample(m: &Measurement, at: DateTime<Utc>) -> Sample {
+    Sample {
+        value: m.value,
+        quality: if m.good { Quality::Good } else { Quality::Bad },
+        source_time: at,
+    }
+}
+
+/// The snapshot the daemon would read from the plant's OPC UA server now.
+pub fn snapshot_from_readings(readings: &Readings, ph: Measurement, at: DateTime<Utc>) -> Snapshot {
+    Snapshot {
+        ph: sample(&ph, at),
+        irradiance_w_m2: sample(&readings.irradiance_w_m2, at),
+        culture_temperature_c: sample(&readings.culture_temperature_c, at),
+        dissolved_oxygen_percent: sample(&readings.do_s2_percent, at),
+        air_flow_l_min: sample(&readings.air_flow_l_min, at),
+        dilution_flow_l_min: sample(&readings.dilution_flow_l_min, at),
+        co2_flow_l_min: sample(&readings.co2_flow_l_min, at),
+    }
+}
+
+/// Runs `controller` on the simulation of `sim_config` over its evaluated days (after its
+/// warm-up) and returns every tick and the indices.
+pub fn run(
+    sim_config: SimConfig,
+    controller: &mut Controller,
+    ph_input: PhInput,
+) -> Result<RunOutput, ClosedLoopError> {
+    let tick_period_s = controller.config().tick_period_s;
+    if !(tick_period_s >= 1.0 && tick_period_s.fract() == 0.0 && tick_period_s <= 3600.0) {
+        return Err(ClosedLoopError::TickPeriod(tick_period_s));
+    }
+    let steps_per_tick = tick_period_s as u32;
+    let setpoint_ph = controller.config().setpoint_ph;
+    let mut sim = Simulation::new(sim_config)?;
+    let mut heartbeat: u64 = 0;
+    let mut ticks = Vec::new();
+    while !sim.is_finished() {
+        let plant_time = sim.time();
+        let now = TickTime::new(plant_time.utc, plant_time.utc_offset_hours() * 3600);
+        let ph = match ph_input {
+            PhInput::LastSample => sim.readings().ph_s2,
+            PhInput::Mean10s => sim.ph_s2_mean_10s().map_or(
+                Measurement {
+                    value: f64::NAN,
+                    good: false,
+                },
+                Measurement::good,
+            ),
+        };
+        let snapshot = snapshot_from_readings(sim.readings(), ph, plant_time.utc);
+        let decision = controller.step(&snapshot, now);
+        heartbeat = heartbeat.wrapping_add(1);
+        sim.set_co2_setpoint_l_min(decision.co2_setpoint_l_min);
+        sim.set_heartbeat(heartbeat);
+        ticks.push(TickRecord {
+            time: now,
+            measured_ph: ph.usable().unwrap_or(f64::NAN),
+            true_ph_s2: sim.truth().ph(Site::S2),
+            plc_local_control: sim.plc_local_control_active(),
+            decision,
+        });
+        sim.advance(steps_per_tick);
+    }
+    let index_ticks: Vec<IndexTick> = ticks
+        .iter()
+        .map(|t| IndexTick {
+            active: t.decision.active,
+            activated: t.decision.transition == Transition::Activated,
+            true_error_ph: setpoint_ph - t.true_ph_s2,
+            measured_error_ph: setpoint_ph - t.measured_ph,
+            co2_setpoint_l_min: t.decision.co2_setpoint_l_min,
+            fallback: t.decision.mode == Mode::Fallback,
+        })
+        .collect();
+    let indices = compute_indices(&index_ticks, tick_period_s, sim.totals().co2_m3);
+    Ok(RunOutput { ticks, indices })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn tick(active: bool, activated: bool, e: f64, u: f64) -> IndexTick {
+        IndexTick {
+            active,
+            activated,
+            true_error_ph: e,
+            measured_error_ph: e + 0.01,
+            co2_setpoint_l_min: u,
+            fallback: active && u > 9.0,
+        }
+    }
+
+    #[test]
+    fn indices_count_only_active_ticks_and_changes_inside_periods() {
+        let ticks = [
+            tick(false, false, -0.5, 0.0), // idle: nothing counted
+            tick(true, true, -0.3, 10.0),  // first active tick: its step from 0 not counted
+            tick(true, false, -0.05, 6.0), // |Δu| 4
+            tick(true, false, 0.02, 5.0),  // |Δu| 1
+            tick(false, false, 0.2, 0.0),  // switch-off step not counted
+            tick(true, true, -0.15, 3.0),  // new period: not counted
+            tick(true, false, -0.1, 3.5),  // |Δu| 0.5
+        ];
+        let i = compute_indices(&ticks, 10.0, 1.25);
+        assert!(
+            (i.iae_ph_s - 10.0 * (0.3 + 0.05 + 0.02 + 0.15 + 0.1)).abs() < 1e-9,
+            "{}",
+            i.iae_ph_s
+        );
+        // Every active tick here is within 30 min of its period's start.
+        assert!((i.iae_transient_ph_s - i.iae_ph_s).abs() < 1e-12);
+        assert!((i.cce_l_min - 5.5).abs() < 1e-12, "{}", i.cce_l_min);
+        assert!((i.max_abs_error_ph - 0.3).abs() < 1e-12);
+        assert!((i.within_0_1_fraction - 3.0 / 5.0).abs() < 1e-12);
+        assert_eq!(
+            (
+                i.activations,
+                i.active_time_s,
+                i.co2_used_m3,
+                i.fallback_ticks
+            ),
+            (2, 50.0, 1.25, 1)
+        );
+        let measured = 10.0 * (0.29 + 0.04 + 0.03 + 0.14 + 0.09);
+        assert!(
+            (i.iae_measured_ph_s - measured).abs() < 1e-9,
+            "{}",
+            i.iae_measured_ph_s
+        );
+    }
+
+    fn sim_run(config: crate::control::ControlConfig, seed: u64) -> RunOutput {
+        let scenario =
+            sim_plant::scenario::Scenario::by_name("november-15").unwrap_or_else(|e| panic!("{e}"));
+        let params =
+            sim_plant::params::PlantParams::preset("default").unwrap_or_else(|e| panic!("{e}"));
+        let mut sim_config = SimConfig::new(scenario, params);
+        sim_config.seed = seed;
+        let mut controller = Controller::new(config).unwrap_or_else(|e| panic!("{e}"));
+        run(sim_config, &mut controller, PhInput::LastSample).unwrap_or_else(|e| panic!("{e}"))
+    }
+
+    #[test]
+    fn closed_loop_is_reproducible_remote_and_gives_every_controller_the_same_disturbances() {
+        let nominal = crate::control::ControlConfig::default();
+        let a = sim_run(nominal, 7);
+        let b = sim_run(nominal, 7);
+        assert_eq!(a.indices, b.indices, "same seed, same numbers");
+        assert_eq!(a.ticks.len(), 8640, "one day of 10 s ticks");
+        // The heartbeat keeps the PLC in remote mode: its local PI (in charge during the
+        // warm-up) hands over at the first heartbeat and never takes over again.
+        let local: Vec<usize> = a
+            .ticks
+            .iter()
+            .enumerate()
+            .filter(|(_, t)| t.plc_local_control)
+            .map(|(k, _)| k)
+            .collect();
+        assert!(
+            local.is_empty() || local == [0],
+            "local control at ticks {local:?}"
+        );
+        // The controller controls: active for hours, pH held near the setpoint.
+        assert!(
+            a.indices.activations >= 1 && a.indices.active_time_s > 4.0 * 3600.0,
+            "{:?}",
+            a.indices
+        );
+        assert!(a.indices.within_0_1_fraction > 0.6, "{:?}", a.indices);
+        // A healthy simulated plant never trips the watchdog.
+        assert_eq!(a.indices.fallback_ticks, 0, "{:?}", a.indices);
+        // Another controller on the same seed meets the same irradiance readings (weather and
+        // pyranometer noise do not depend on the control action) but acts differently.
+        let mut filtered = nominal;
+        filtered.pi.ph_filter_time_constant_s = 60.0;
+        let c = sim_run(filtered, 7);
+        let irradiance = |r: &RunOutput| -> Vec<f64> {
+            r.ticks
+                .iter()
+                .map(|t| t.decision.observation.0[1])
+                .collect()
+        };
+        assert_eq!(irradiance(&a), irradiance(&c));
+        assert!(
+            c.indices.cce_l_min < 0.5 * a.indices.cce_l_min,
+            "{:?} vs {:?}",
+            c.indices,
+            a.indices
+        );
+        // A different seed gives different weather.
+        let d = sim_run(nominal, 8);
+        assert_ne!(irradiance(&a), irradiance(&d));
+    }
+
+    #[test]
+    fn a_tick_period_that_is_not_whole_seconds_is_rejected() {
+        let config = crate::control::ControlConfig {
+            tick_period_s: 2.5,
+            ..crate::control::ControlConfig::default()
+        };
+        let scenario =
+            sim_plant::scenario::Scenario::by_name("november-15").unwrap_or_else(|e| panic!("{e}"));
+        let sim_config = SimConfig::new(scenario, sim_plant::params::PlantParams::default());
+        let mut controller = Controller::new(config).unwrap_or_else(|e| panic!("{e}"));
+        let e = run(sim_config, &mut controller, PhInput::LastSample)
+            .map(|_| ())
+            .err()
+            .map(|e| e.to_string());
+        assert_eq!(
+            e.as_deref(),
+            Some("tick_period_s: value 2.5 must be a whole number of seconds of at least 1")
+        );
+    }
+
+    #[test]
+    fn transient_iae_counts_the_first_30_minutes_of_each_period() {
+        // 200 active ticks of |e| 0.1 (the first 180 are the first 30 min), idle, then 10 more.
+        let mut ticks = vec![tick(true, true, -0.1, 1.0)];
+        ticks.extend((1..200).map(|_| tick(true, false, -0.1, 1.0)));
+        ticks.push(tick(false, false, -0.1, 0.0));
+        ticks.extend((0..10).map(|k| tick(true, k == 0, 0.1, 1.0)));
+        let i = compute_indices(&ticks, 10.0, 0.0);
+        assert!((i.iae_ph_s - 210.0).abs() < 1e-9, "{}", i.iae_ph_s);
+        assert!(
+            (i.iae_transient_ph_s - 190.0).abs() < 1e-9,
+            "{}",
+            i.iae_transient_ph_s
+        );
+    }
+
+    #[test]
+    fn no_active_tick_gives_zero_indices() {
+        let i = compute_indices(&[tick(false, false, 1.0, 5.0)], 10.0, 0.0);
+        assert_eq!(i, Indices::default());
+    }
+}

@@ -1,0 +1,402 @@
+//! The transition file format: what training reads, whoever wrote it (the PI on simulated
+//! days, the historian's export, an import of plant data from elsewhere).
+//!
+//! Format `phagent-transitions v1`: UTF-8 CSV; the first line is exactly
+//! `# phagent-transitions v1`, the second the header, then one row per transition from tick k
+//! to tick k+1 (consecutive ticks, one tick period apart):
+//!
+//! | column | meaning |
+//! |---|---|
+//! | `time_utc` | tick k, RFC 3339 UTC with milliseconds |
+//! | `utc_offset_s` | local plant time − UTC at tick k, s |
+//! | `mode` | `idle`, `agent`, `pid` or `fallback` at tick k |
+//! | `active` | 1 when the controller was active at tick k |
+//! | `usable` | 1 when the row may be used for training: ticks k and k+1 active, tick k nominal (no fallback), both observations finite, reward present |
+//! | `o.<field>` × 10 | observation at tick k (layout of `agent::observation`) |
+//! | `action_co2_l_min` | CO2 flow applied from tick k, L/min |
+//! | `reward` | reward of tick k+1, `−ln(e² + 1e−6)` (`NaN` when tick k+1's pH was invalid) |
+//! | `next_time_utc` | tick k+1 |
+//! | `next_active` | 1 when active at tick k+1 |
+//! | `next_o.<field>` × 10 | observation at tick k+1 |
+//!
+//! Numbers are written with Rust's shortest round-trip formatting (`NaN` for missing), so a
+//! write–read cycle is exact. The action is the setpoint the controller wrote (simulation) or,
+//! for plant data without logged setpoints, the CO2 flow measured at tick k+1 (the flow that
+//! was applied over the interval).
+
+pub mod plant_import;
+
+use std::io::{BufRead, BufReader, Read, Write};
+
+use chrono::{DateTime, SecondsFormat, Utc};
+
+use crate::agent::observation::{Observation, OBSERVATION_DIM, OBSERVATION_FIELDS};
+use crate::control::{Decision, Mode, TickTime};
+
+/// The version line.
+pub const VERSION_LINE: &str = "# phagent-transitions v1";
+
+/// Errors reading or writing a transition file.
+#[derive(Debug, thiserror::Error)]
+pub enum DatasetError {
+    /// An I/O error.
+    #[error("transition file: {0}")]
+    Io(#[from] std::io::Error),
+    /// A CSV error.
+    #[error("transition file: {0}")]
+    Csv(#[from] csv::Error),
+    /// The first line is not the version line.
+    #[error("transition file: first line {0:?} is not {VERSION_LINE:?}")]
+    Version(String),
+    /// The header differs from the format's.
+    #[error("transition file: header {found:?} differs from the v1 header {expected:?}")]
+    Header {
+        /// Header found.
+        found: String,
+        /// Header expected.
+        expected: String,
+    },
+    /// A field could not be parsed.
+    #[error("transition file: row {row}, column {column}: value {value:?} {reason}")]
+    Field {
+        /// Data row (1 = first row after the header).
+        row: usize,
+        /// Column name.
+        column: String,
+        /// The text found.
+        value: String,
+        /// Why it is rejected.
+        reason: &'static str,
+    },
+}
+
+/// The header columns of v1.
+pub fn header() -> Vec<String> {
+    let mut h: Vec<String> = ["time_utc", "utc_offset_s", "mode", "active", "usable"]
+        .iter()
+        .map(|s| s.to_string())
+        .collect();
+    h.extend(OBSERVATION_FIELDS.iter().map(|f| format!("o.{f}")));
+    h.extend(
+        ["action_co2_l_min", "reward", "next_time_utc", "next_active"]
+            .iter()
+            .map(|s| s.to_string()),
+    );
+    h.extend(OBSERVATION_FIELDS.iter().map(|f| format!("next_o.{f}")));
+    h
+}
+
+/// What the format keeps of one tick.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct DatasetTick {
+    /// When.
+    pub time: TickTime,
+    /// Mode.
+    pub mode: Mode,
+    /// Active.
+    pub active: bool,
+    /// Nominal and complete (see `Decision::usable_for_training`).
+    pub usable: bool,
+    /// Observation.
+    pub observation: Observation,
+    /// CO2 flow applied from this tick, L/min.
+    pub action_co2_l_min: f64,
+    /// Reward of this tick.
+    pub reward: Option<f64>,
+}
+
+impl DatasetTick {
+    /// The tick of a decision taken at `time`, with its setpoint as the action.
+    pub fn from_decision(decision: &Decision, time: TickTime) -> DatasetTick {
+        DatasetTick {
+            time,
+            mode: decision.mode,
+            active: decision.active,
+            usable: decision.usable_for_training(),
+            observation: decision.observation,
+            action_co2_l_min: decision.co2_setpoint_l_min,
+            reward: decision.reward,
+        }
+    }
+}
+
+/// One transition read back.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Transition {
+    /// Tick k.
+    pub time_utc: DateTime<Utc>,
+    /// Local offset at tick k, s.
+    pub utc_offset_s: i32,
+    /// Mode at tick k.
+    pub mode: Mode,
+    /// Active at tick k.
+    pub active: bool,
+    /// Usable for training.
+    pub usable: bool,
+    /// Observation at tick k.
+    pub observation: Observation,
+    /// Action, L/min.
+    pub action_co2_l_min: f64,
+    /// Reward of tick k+1 (NaN when absent).
+    pub reward: f64,
+    /// Tick k+1.
+    pub next_time_utc: DateTime<Utc>,
+    /// Active at tick k+1.
+    pub next_active: bool,
+    /// Observation at tick k+1.
+    pub next_observation: Observation,
+}
+
+fn time_text(t: DateTime<Utc>) -> String {
+    t.to_rfc3339_opts(SecondsFormat::Millis, true)
+}
+
+fn flag(b: bool) -> &'static str {
+    if b {
+        "1"
+    } else {
+        "0"
+    }
+}
+
+/// Writes transitions from a stream of consecutive ticks.
+pub struct TransitionWriter<W: Write> {
+    out: csv::Writer<W>,
+    previous: Option<DatasetTick>,
+    rows: usize,
+}
+
+impl<W: Write> TransitionWriter<W> {
+    /// Writes the version line and the header to `out`.
+    pub fn new(mut out: W) -> Result<TransitionWriter<W>, DatasetError> {
+        writeln!(out, "{VERSION_LINE}")?;
+        let mut out = csv::Writer::from_writer(out);
+        out.write_record(header())?;
+        Ok(TransitionWriter {
+            out,
+            previous: None,
+            rows: 0,
+        })
+    }
+
+    /// Adds the next tick; writes the transition from the previous one.
+    pub fn push(&mut self, tick: DatasetTick) -> Result<(), DatasetError> {
+        if let Some(p) = self.previous.replace(tick) {
+            let usable = p.usable
+                && p.active
+                && tick.active
+                && tick.observation.is_finite()
+                && tick.reward.is_some();
+            let mut row: Vec<String> = vec![
+                time_text(p.time.utc),
+                p.time.utc_offset_s.to_string(),
+                p.mode.name().to_owned(),
+                flag(p.active).to_owned(),
+                flag(usable).to_owned(),
+            ];
+            row.extend(p.observation.0.iter().map(|v| v.to_string()));
+            row.push(p.action_co2_l_min.to_string());
+            row.push(tick.reward.unwrap_or(f64::NAN).to_string());
+            row.push(time_text(tick.time.utc));
+            row.push(flag(tick.active).to_owned());
+            row.extend(tick.observation.0.iter().map(|v| v.to_string()));
+            self.out.write_record(&row)?;
+            self.rows += 1;
+        }
+        Ok(())
+    }
+
+    /// Flushes; returns the number of rows written.
+    pub fn finish(mut self) -> Result<usize, DatasetError> {
+        self.out.flush()?;
+        Ok(self.rows)
+    }
+}
+
+struct RowReader<'a> {
+    record: &'a csv::StringRecord,
+    row: usize,
+    header: &'a [String],
+}
+
+impl RowReader<'_> {
+    fn text(&self, i: usize) -> &str {
+        self.record.get(i).unwrap_or("")
+    }
+    fn err(&self, i: usize, reason: &'static str) -> DatasetError {
+        DatasetError::Field {
+            row: self.row,
+            column: self.header.get(i).cloned().unwrap_or_default(),
+            value: self.text(i).to_owned(),
+            reason,
+        }
+    }
+    fn number(&self, i: usize) -> Result<f64, DatasetError> {
+        self.text(i)
+            .parse::<f64>()
+            .map_err(|_| self.err(i, "is not a number"))
+    }
+    fn flag(&self, i: usize) -> Result<bool, DatasetError> {
+        match self.text(i) {
+            "0" => Ok(false),
+            "1" => Ok(true),
+            _ => Err(self.err(i, "is not 0 or 1")),
+        }
+    }
+    fn time(&self, i: usize) -> Result<DateTime<Utc>, DatasetError> {
+        DateTime::parse_from_rfc3339(self.text(i))
+            .map(|t| t.with_timezone(&Utc))
+            .map_err(|_| self.err(i, "is not an RFC 3339 time"))
+    }
+    fn observation(&self, start: usize) -> Result<Observation, DatasetError> {
+        let mut o = [0.0; OBSERVATION_DIM];
+        for (k, v) in o.iter_mut().enumerate() {
+            *v = self.number(start + k)?;
+        }
+        Ok(Observation(o))
+    }
+}
+
+/// Reads every transition of a v1 file, checking the version line and the header.
+pub fn read_transitions<R: Read>(input: R) -> Result<Vec<Transition>, DatasetError> {
+    let mut input = BufReader::new(input);
+    let mut first = String::new();
+    input.read_line(&mut first)?;
+    let first = first.trim_end_matches(['\r', '\n']);
+    if first != VERSION_LINE {
+        return Err(DatasetError::Version(first.to_owned()));
+    }
+    let mut reader = csv::Reader::from_reader(input);
+    let expected = header();
+    let found: Vec<String> = reader.headers()?.iter().map(str::to_owned).collect();
+    if found != expected {
+        return Err(DatasetError::Header {
+            found: found.join(","),
+            expected: expected.join(","),
+        });
+    }
+    let n = OBSERVATION_DIM;
+    let mut out = Vec::new();
+    for (k, record) in reader.records().enumerate() {
+        let record = record?;
+        let r = RowReader {
+            record: &record,
+            row: k + 1,
+            header: &expected,
+        };
+        let mode = Mode::from_name(r.text(2)).ok_or_else(|| r.err(2, "is not a mode"))?;
+        let offset = r
+            .text(1)
+            .parse::<i32>()
+            .map_err(|_| r.err(1, "is not a whole number of seconds"))?;
+        out.push(Transition {
+            time_utc: r.time(0)?,
+            utc_offset_s: offset,
+            mode,
+            active: r.flag(3)?,
+            usable: r.flag(4)?,
+            observation: r.observation(5)?,
+            action_co2_l_min: r.number(5 + n)?,
+            reward: r.number(6 + n)?,
+            next_time_utc: r.time(7 + n)?,
+            next_active: r.flag(8 + n)?,
+            next_observation: r.observation(9 + n)?,
+        });
+    }
+    Ok(out)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use chrono::{Duration, TimeZone};
+
+    fn tick(k: i64, active: bool, reward: Option<f64>) -> DatasetTick {
+        let t = Utc
+            .with_ymd_and_hms(2023, 4, 14, 9, 0, 0)
+            .single()
+            .unwrap_or_default()
+            + Duration::seconds(10 * k);
+        let mut o = [0.0; OBSERVATION_DIM];
+        for (i, v) in o.iter_mut().enumerate() {
+            *v = 0.1 * (i as f64) + k as f64 + 1.0 / 3.0;
+        }
+        DatasetTick {
+            time: TickTime::new(t, 7200),
+            mode: if active { Mode::Pid } else { Mode::Idle },
+            active,
+            usable: active,
+            observation: Observation(o),
+            action_co2_l_min: 2.0 + k as f64 / 7.0,
+            reward,
+        }
+    }
+
+    fn write(ticks: &[DatasetTick]) -> Vec<u8> {
+        let mut buf = Vec::new();
+        let mut w = TransitionWriter::new(&mut buf).unwrap_or_else(|e| panic!("{e}"));
+        for t in ticks {
+            w.push(*t).unwrap_or_else(|e| panic!("{e}"));
+        }
+        assert_eq!(
+            w.finish().unwrap_or_else(|e| panic!("{e}")),
+            ticks.len().saturating_sub(1)
+        );
+        buf
+    }
+
+    #[test]
+    fn write_then_read_is_exact_and_pairs_consecutive_ticks() {
+        let ticks = [
+            tick(0, false, Some(5.0)),
+            tick(1, true, Some(6.5)),
+            tick(2, true, None),
+            tick(3, true, Some(9.25)),
+        ];
+        let buf = write(&ticks);
+        let text = String::from_utf8(buf.clone()).unwrap_or_default();
+        assert!(text.starts_with("# phagent-transitions v1\ntime_utc,utc_offset_s,mode,active,usable,o.culture_temperature_c,"));
+        let read = read_transitions(buf.as_slice()).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(read.len(), 3);
+        let r = &read[0];
+        assert_eq!(
+            (r.mode, r.active, r.usable, r.next_active),
+            (Mode::Idle, false, false, true)
+        );
+        assert_eq!(r.observation, ticks[0].observation);
+        assert_eq!(r.next_observation, ticks[1].observation);
+        assert_eq!(r.action_co2_l_min, ticks[0].action_co2_l_min);
+        assert_eq!((r.reward, r.utc_offset_s), (6.5, 7200));
+        assert_eq!(
+            (r.time_utc, r.next_time_utc),
+            (ticks[0].time.utc, ticks[1].time.utc)
+        );
+        // Reward of tick 2 absent: not usable, NaN.
+        assert!(read[1].reward.is_nan() && !read[1].usable);
+        assert!(read[2].usable);
+    }
+
+    #[test]
+    fn wrong_version_header_or_field_is_rejected_with_its_place() {
+        let buf = write(&[tick(0, true, Some(1.0)), tick(1, true, Some(2.0))]);
+        let text = String::from_utf8(buf).unwrap_or_default();
+        let v2 = text.replacen("v1", "v2", 1);
+        assert!(
+            matches!(read_transitions(v2.as_bytes()), Err(DatasetError::Version(v)) if v == "# phagent-transitions v2")
+        );
+        let bad_header = text.replacen("o.irradiance_w_m2", "o.irr", 1);
+        assert!(matches!(
+            read_transitions(bad_header.as_bytes()),
+            Err(DatasetError::Header { .. })
+        ));
+        let bad_mode = text.replacen(",pid,", ",manual,", 1);
+        let e = read_transitions(bad_mode.as_bytes())
+            .map(|_| ())
+            .err()
+            .map(|e| e.to_string());
+        assert_eq!(
+            e.as_deref(),
+            Some("transition file: row 1, column mode: value \"manual\" is not a mode")
+        );
+    }
+}

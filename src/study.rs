@@ -1,0 +1,551 @@
+//! The simulation study: the classic baselines on held-out November days, and their tuning on
+//! April training days.
+//!
+//! Controllers (all through the one [`Controller::step`], same activation rule and limits):
+//! - `pid`: the paper's nominal PI on the raw measured pH;
+//! - `pi-filt`: the same PI on the pH through a first-order filter of time constant τ;
+//! - `pi-ff`: `pi-filt` plus a static irradiance feedforward `u_ff = k_ff · I`.
+//!
+//! Tuning ([`tune_baselines`]) uses the training scenario only (`april-training`, never the
+//! test days): first a grid over τ with `k_ff = 0`, minimising `J = IAE + w·CCE`; then, at the
+//! best τ, a grid over `k_ff`. The `--quick` grids are coarser. With common random numbers
+//! (one seed for all candidates) the comparison between candidates is paired.
+//!
+//! Evaluation ([`evaluate`]) runs each controller on the test scenario (`november-test`) for
+//! every weather seed and averages the indices (`closed_loop`). Same seeds → same numbers.
+
+use serde::Serialize;
+use sim_plant::params::PlantParams;
+use sim_plant::scenario::Scenario;
+use sim_plant::sim::SimConfig;
+
+use crate::closed_loop::{self, ClosedLoopError, Indices, PhInput};
+use crate::control::{ActivationConfig, ControlConfig, ControlError, Controller};
+use crate::dataset::{DatasetError, DatasetTick, TransitionWriter};
+
+/// Errors of the study.
+#[derive(Debug, thiserror::Error)]
+pub enum StudyError {
+    /// A scenario or parameter preset is unknown or invalid.
+    #[error("scenario {name}: {message}")]
+    Scenario {
+        /// The scenario or preset.
+        name: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// An unknown controller name.
+    #[error("controller {0}: unknown (known: pid, pi-filt, pi-ff)")]
+    UnknownController(String),
+    /// A controller config is invalid.
+    #[error(transparent)]
+    Control(#[from] ControlError),
+    /// A closed-loop run failed.
+    #[error(transparent)]
+    ClosedLoop(#[from] ClosedLoopError),
+    /// Writing a dataset failed.
+    #[error(transparent)]
+    Dataset(#[from] DatasetError),
+}
+
+/// A classic baseline.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Baseline {
+    /// The nominal PI.
+    Pid,
+    /// The PI on a filtered pH.
+    PiFilt,
+    /// The filtered PI with irradiance feedforward.
+    PiFf,
+}
+
+impl Baseline {
+    /// Parses `pid`, `pi-filt` or `pi-ff`.
+    pub fn parse(name: &str) -> Result<Baseline, StudyError> {
+        match name {
+            "pid" => Ok(Baseline::Pid),
+            "pi-filt" => Ok(Baseline::PiFilt),
+            "pi-ff" => Ok(Baseline::PiFf),
+            other => Err(StudyError::UnknownController(other.to_owned())),
+        }
+    }
+
+    /// The name used on the command line and in tables.
+    pub fn name(self) -> &'static str {
+        match self {
+            Baseline::Pid => "pid",
+            Baseline::PiFilt => "pi-filt",
+            Baseline::PiFf => "pi-ff",
+        }
+    }
+
+    /// Its controller config on top of `base`, with `tuning`.
+    pub fn config(self, base: &ControlConfig, tuning: &Tuning) -> ControlConfig {
+        let mut c = *base;
+        match self {
+            Baseline::Pid => {}
+            Baseline::PiFilt => c.pi.ph_filter_time_constant_s = tuning.ph_filter_time_constant_s,
+            Baseline::PiFf => {
+                c.pi.ph_filter_time_constant_s = tuning.ph_filter_time_constant_s;
+                c.pi.feedforward_l_min_per_w_m2 = tuning.feedforward_l_min_per_w_m2;
+            }
+        }
+        c
+    }
+}
+
+/// The tuned constants of `pi-filt` and `pi-ff`.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct Tuning {
+    /// Filter time constant, s.
+    pub ph_filter_time_constant_s: f64,
+    /// Feedforward gain, L/min per W/m².
+    pub feedforward_l_min_per_w_m2: f64,
+}
+
+/// How a study is run.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct StudyOptions {
+    /// Coarse grids and one weather seed.
+    pub quick: bool,
+    /// Weather/noise seeds of the test runs.
+    pub weather_seeds: Vec<u64>,
+    /// Seed of the tuning runs.
+    pub tuning_seed: u64,
+    /// Weight of CCE in the tuning objective `IAE + w·CCE`.
+    pub cce_weight: f64,
+    /// Use the paper's activation rule (100/100 W/m², no delays) instead of the default one.
+    pub paper_activation: bool,
+    /// Training scenario (tuning).
+    pub training_scenario: String,
+    /// Test scenario (evaluation).
+    pub test_scenario: String,
+    /// Plant parameter preset.
+    pub params_preset: String,
+}
+
+impl StudyOptions {
+    /// The defaults: `april-training` / `november-test`, `default` plant, seeds 1 (quick) or
+    /// 1, 2, 3 (full), tuning seed 101, `w = 1`, the paper's activation rule.
+    pub fn new(quick: bool) -> StudyOptions {
+        StudyOptions {
+            quick,
+            weather_seeds: if quick { vec![1] } else { vec![1, 2, 3] },
+            tuning_seed: 101,
+            cce_weight: 1.0,
+            paper_activation: true,
+            training_scenario: "april-training".into(),
+            test_scenario: "november-test".into(),
+            params_preset: "default".into(),
+        }
+    }
+
+    /// The controller config all baselines start from.
+    pub fn base_config(&self) -> ControlConfig {
+        let activation = if self.paper_activation {
+            ActivationConfig::paper()
+        } else {
+            ActivationConfig::default()
+        };
+        ControlConfig {
+            activation,
+            ..ControlConfig::default()
+        }
+    }
+}
+
+/// The simulation config of `scenario` with plant preset `params_preset` and `seed`.
+pub fn sim_config(scenario: &str, params_preset: &str, seed: u64) -> Result<SimConfig, StudyError> {
+    let scenario_value = Scenario::by_name(scenario).map_err(|e| StudyError::Scenario {
+        name: scenario.to_owned(),
+        message: e.to_string(),
+    })?;
+    let params = PlantParams::preset(params_preset).map_err(|e| StudyError::Scenario {
+        name: params_preset.to_owned(),
+        message: e.to_string(),
+    })?;
+    let mut config = SimConfig::new(scenario_value, params);
+    config.seed = seed;
+    Ok(config)
+}
+
+/// One controller on one scenario and seed.
+pub fn run_one(
+    scenario: &str,
+    params_preset: &str,
+    seed: u64,
+    config: ControlConfig,
+) -> Result<Indices, StudyError> {
+    let mut controller = Controller::new(config)?;
+    Ok(closed_loop::run(
+        sim_config(scenario, params_preset, seed)?,
+        &mut controller,
+        PhInput::LastSample,
+    )?
+    .indices)
+}
+
+/// Step 1 of the paper: runs the controller of `config` (normally the nominal PI) on the
+/// simulated days of `scenario` and writes every transition to `out` (format of
+/// `crate::dataset`); returns the number of rows and the indices of the run.
+pub fn generate_dataset<W: std::io::Write>(
+    scenario: &str,
+    params_preset: &str,
+    seed: u64,
+    config: ControlConfig,
+    out: W,
+) -> Result<(usize, Indices), StudyError> {
+    let mut controller = Controller::new(config)?;
+    let run = closed_loop::run(
+        sim_config(scenario, params_preset, seed)?,
+        &mut controller,
+        PhInput::LastSample,
+    )?;
+    let mut writer = TransitionWriter::new(out)?;
+    for t in &run.ticks {
+        writer.push(DatasetTick::from_decision(&t.decision, t.time))?;
+    }
+    Ok((writer.finish()?, run.indices))
+}
+
+/// One evaluated point of a tuning grid.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct GridPoint {
+    /// Filter time constant, s.
+    pub ph_filter_time_constant_s: f64,
+    /// Feedforward gain, L/min per W/m².
+    pub feedforward_l_min_per_w_m2: f64,
+    /// Indices on the training days.
+    pub indices: Indices,
+    /// `IAE + w·CCE`.
+    pub objective: f64,
+}
+
+/// The result of tuning.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct TuningReport {
+    /// The chosen constants.
+    pub tuning: Tuning,
+    /// Every evaluated point, τ grid first, then the feedforward grid.
+    pub grid: Vec<GridPoint>,
+    /// Whether a chosen value is the largest of its grid (the grid may be too narrow).
+    pub at_grid_edge: bool,
+}
+
+/// The τ grid, s.
+pub fn filter_grid_s(quick: bool) -> Vec<f64> {
+    if quick {
+        vec![0.0, 30.0, 60.0, 90.0]
+    } else {
+        vec![0.0, 15.0, 30.0, 45.0, 60.0, 90.0, 120.0, 180.0]
+    }
+}
+
+/// The feedforward grid, L/min per W/m².
+pub fn feedforward_grid(quick: bool) -> Vec<f64> {
+    if quick {
+        vec![0.0, 0.003, 0.006, 0.009, 0.012]
+    } else {
+        vec![0.0, 0.002, 0.004, 0.006, 0.008, 0.010, 0.012, 0.014, 0.016]
+    }
+}
+
+fn best(points: &[GridPoint]) -> Option<GridPoint> {
+    points
+        .iter()
+        .copied()
+        .min_by(|a, b| a.objective.total_cmp(&b.objective))
+}
+
+/// Tunes `pi-filt` and `pi-ff` on the training scenario (procedure in the module docs);
+/// `progress` is told of each evaluated point.
+pub fn tune_baselines(
+    options: &StudyOptions,
+    mut progress: impl FnMut(&GridPoint),
+) -> Result<TuningReport, StudyError> {
+    let base = options.base_config();
+    let mut evaluate = |tau: f64, k: f64| -> Result<GridPoint, StudyError> {
+        let tuning = Tuning {
+            ph_filter_time_constant_s: tau,
+            feedforward_l_min_per_w_m2: k,
+        };
+        let config = Baseline::PiFf.config(&base, &tuning);
+        let indices = run_one(
+            &options.training_scenario,
+            &options.params_preset,
+            options.tuning_seed,
+            config,
+        )?;
+        let point = GridPoint {
+            ph_filter_time_constant_s: tau,
+            feedforward_l_min_per_w_m2: k,
+            indices,
+            objective: indices.iae_ph_s + options.cce_weight * indices.cce_l_min,
+        };
+        progress(&point);
+        Ok(point)
+    };
+    let mut grid = Vec::new();
+    for tau in filter_grid_s(options.quick) {
+        grid.push(evaluate(tau, 0.0)?);
+    }
+    let tau = best(&grid).map_or(0.0, |p| p.ph_filter_time_constant_s);
+    let mut ff_points = Vec::new();
+    for k in feedforward_grid(options.quick) {
+        // k = 0 at the best τ is already in the τ grid.
+        match grid
+            .iter()
+            .find(|p| p.ph_filter_time_constant_s == tau && p.feedforward_l_min_per_w_m2 == k)
+        {
+            Some(p) => ff_points.push(*p),
+            None => ff_points.push(evaluate(tau, k)?),
+        }
+    }
+    let k = best(&ff_points).map_or(0.0, |p| p.feedforward_l_min_per_w_m2);
+    grid.extend(
+        ff_points
+            .into_iter()
+            .filter(|p| p.feedforward_l_min_per_w_m2 != 0.0),
+    );
+    let last = |g: Vec<f64>| g.last().copied().unwrap_or(0.0);
+    let at_grid_edge =
+        tau == last(filter_grid_s(options.quick)) || k == last(feedforward_grid(options.quick));
+    Ok(TuningReport {
+        tuning: Tuning {
+            ph_filter_time_constant_s: tau,
+            feedforward_l_min_per_w_m2: k,
+        },
+        grid,
+        at_grid_edge,
+    })
+}
+
+/// One controller's results on the test scenario.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct ControllerResult {
+    /// Its name.
+    pub controller: &'static str,
+    /// Its filter time constant, s.
+    pub ph_filter_time_constant_s: f64,
+    /// Its feedforward gain, L/min per W/m².
+    pub feedforward_l_min_per_w_m2: f64,
+    /// Indices per weather seed, in the order of the options' seeds.
+    pub per_seed: Vec<Indices>,
+    /// Mean over the seeds.
+    pub mean: Indices,
+}
+
+/// Mean of the indices (counts rounded down).
+pub fn mean_indices(all: &[Indices]) -> Indices {
+    let n = all.len().max(1) as f64;
+    let sum = |f: fn(&Indices) -> f64| all.iter().map(f).sum::<f64>() / n;
+    Indices {
+        iae_ph_s: sum(|i| i.iae_ph_s),
+        iae_measured_ph_s: sum(|i| i.iae_measured_ph_s),
+        iae_transient_ph_s: sum(|i| i.iae_transient_ph_s),
+        cce_l_min: sum(|i| i.cce_l_min),
+        max_abs_error_ph: sum(|i| i.max_abs_error_ph),
+        within_0_1_fraction: sum(|i| i.within_0_1_fraction),
+        co2_used_m3: sum(|i| i.co2_used_m3),
+        activations: (all.iter().map(|i| f64::from(i.activations)).sum::<f64>() / n) as u32,
+        active_time_s: sum(|i| i.active_time_s),
+        fallback_ticks: (all.iter().map(|i| f64::from(i.fallback_ticks)).sum::<f64>() / n) as u32,
+    }
+}
+
+/// Runs every baseline on the test scenario for every weather seed.
+pub fn evaluate(
+    options: &StudyOptions,
+    baselines: &[Baseline],
+    tuning: &Tuning,
+) -> Result<Vec<ControllerResult>, StudyError> {
+    let base = options.base_config();
+    baselines
+        .iter()
+        .map(|b| {
+            let config = b.config(&base, tuning);
+            let per_seed = options
+                .weather_seeds
+                .iter()
+                .map(|seed| {
+                    run_one(
+                        &options.test_scenario,
+                        &options.params_preset,
+                        *seed,
+                        config,
+                    )
+                })
+                .collect::<Result<Vec<_>, _>>()?;
+            Ok(ControllerResult {
+                controller: b.name(),
+                ph_filter_time_constant_s: config.pi.ph_filter_time_constant_s,
+                feedforward_l_min_per_w_m2: config.pi.feedforward_l_min_per_w_m2,
+                mean: mean_indices(&per_seed),
+                per_seed,
+            })
+        })
+        .collect()
+}
+
+/// The paper's PID indices on its November test days (for the table).
+pub const PAPER_PID_IAE: f64 = 2339.1;
+/// The paper's PID control effort.
+pub const PAPER_PID_CCE: f64 = 302.43;
+
+/// The results as a Markdown table, the paper's PID as the last row.
+pub fn markdown_table(results: &[ControllerResult]) -> String {
+    let mut s = String::from(
+        "| controller | τ filter (s) | k_ff (L/min per W/m²) | IAE (pH·s) | IAE measured (pH·s) | IAE first 30 min (pH·s) | CCE (L/min) | max abs e (pH) | within ±0.1 | CO2 (m³) | activations | active (h) |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+    );
+    for r in results {
+        let m = &r.mean;
+        s.push_str(&format!(
+            "| {} | {:.0} | {:.4} | {:.1} | {:.1} | {:.1} | {:.2} | {:.3} | {:.1} % | {:.2} | {} | {:.1} |\n",
+            r.controller,
+            r.ph_filter_time_constant_s,
+            r.feedforward_l_min_per_w_m2,
+            m.iae_ph_s,
+            m.iae_measured_ph_s,
+            m.iae_transient_ph_s,
+            m.cce_l_min,
+            m.max_abs_error_ph,
+            100.0 * m.within_0_1_fraction,
+            m.co2_used_m3,
+            m.activations,
+            m.active_time_s / 3600.0
+        ));
+    }
+    s.push_str(&format!(
+        "| paper PID | – | – | {PAPER_PID_IAE:.1} | – | – | {PAPER_PID_CCE:.2} | – | – | – | – | – |\n"
+    ));
+    s
+}
+
+/// The JSON document of a study.
+#[derive(Clone, Debug, PartialEq, Serialize)]
+pub struct StudyReport {
+    /// Options used.
+    pub options: StudyOptions,
+    /// Tuning (absent when no tuned baseline was requested).
+    pub tuning: Option<TuningReport>,
+    /// Results per controller.
+    pub results: Vec<ControllerResult>,
+}
+
+/// Runs the study: tunes if `pi-filt` or `pi-ff` is requested, then evaluates.
+pub fn run_study(
+    options: &StudyOptions,
+    baselines: &[Baseline],
+    progress: impl FnMut(&GridPoint),
+) -> Result<StudyReport, StudyError> {
+    let needs_tuning = baselines.iter().any(|b| *b != Baseline::Pid);
+    let tuning = if needs_tuning {
+        Some(tune_baselines(options, progress)?)
+    } else {
+        None
+    };
+    let constants = tuning.as_ref().map_or(
+        Tuning {
+            ph_filter_time_constant_s: 0.0,
+            feedforward_l_min_per_w_m2: 0.0,
+        },
+        |t| t.tuning,
+    );
+    let results = evaluate(options, baselines, &constants)?;
+    Ok(StudyReport {
+        options: options.clone(),
+        tuning,
+        results,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn baselines_parse_and_configure() {
+        let tuning = Tuning {
+            ph_filter_time_constant_s: 45.0,
+            feedforward_l_min_per_w_m2: 0.003,
+        };
+        let base = StudyOptions::new(true).base_config();
+        let configs: Vec<(f64, f64)> = ["pid", "pi-filt", "pi-ff"]
+            .iter()
+            .map(|n| Baseline::parse(n).map(|b| b.config(&base, &tuning)))
+            .map(|c| {
+                c.map(|c| {
+                    (
+                        c.pi.ph_filter_time_constant_s,
+                        c.pi.feedforward_l_min_per_w_m2,
+                    )
+                })
+            })
+            .collect::<Result<_, _>>()
+            .unwrap_or_default();
+        assert_eq!(configs, vec![(0.0, 0.0), (45.0, 0.0), (45.0, 0.003)]);
+        assert!(
+            matches!(Baseline::parse("mpc"), Err(StudyError::UnknownController(n)) if n == "mpc")
+        );
+    }
+
+    #[test]
+    fn generated_dataset_reads_back_with_active_and_idle_rows() {
+        let mut out = Vec::new();
+        let (rows, indices) = generate_dataset(
+            "november-15",
+            "default",
+            3,
+            ControlConfig::default(),
+            &mut out,
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(rows, 8639);
+        let t = crate::dataset::read_transitions(out.as_slice()).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(t.len(), rows);
+        let usable = t.iter().filter(|r| r.usable).count();
+        let active_ticks = (indices.active_time_s / 10.0) as usize;
+        assert!(
+            usable > 0 && usable <= active_ticks,
+            "{usable} usable, {active_ticks} active"
+        );
+        assert!(t.iter().any(|r| !r.active));
+        // Usable rows have a finite reward of the next tick, in the reward's range.
+        assert!(t
+            .iter()
+            .filter(|r| r.usable)
+            .all(|r| r.reward.is_finite() && r.reward <= 13.82));
+    }
+
+    #[test]
+    fn mean_and_table() {
+        let a = Indices {
+            iae_ph_s: 100.0,
+            cce_l_min: 10.0,
+            activations: 3,
+            ..Indices::default()
+        };
+        let b = Indices {
+            iae_ph_s: 300.0,
+            cce_l_min: 30.0,
+            activations: 4,
+            ..Indices::default()
+        };
+        let m = mean_indices(&[a, b]);
+        assert_eq!((m.iae_ph_s, m.cce_l_min, m.activations), (200.0, 20.0, 3));
+        let r = ControllerResult {
+            controller: "pid",
+            ph_filter_time_constant_s: 0.0,
+            feedforward_l_min_per_w_m2: 0.0,
+            per_seed: vec![a, b],
+            mean: m,
+        };
+        let t = markdown_table(&[r]);
+        assert!(t.contains("| pid | 0 | 0.0000 | 200.0 |"), "{t}");
+        assert!(
+            t.contains("| paper PID | – | – | 2339.1 | – | – | 302.43 |"),
+            "{t}"
+        );
+    }
+}
