@@ -1,7 +1,55 @@
-//! The learned controller's pure parts: the observation, the reward and the policy interface.
+//! The learned controller: its observation, reward and policy interface (pure), the DDPG /
+//! TD3+BC actor–critic trained offline on the PI's logged operation and fine-tuned every night,
+//! and the plain-Rust policy the control loop calls.
 //!
-//! Nothing here names tch: networks, training and the replay buffer come in their own modules.
+//! Pure parts, used by the control step (no tch):
+//! - [`observation`]: the paper's inputs in a fixed layout; [`reward`]: `−ln(e² + ε)`;
+//!   [`policy`]: the [`Policy`](policy::Policy) trait and the PI as a policy.
+//!
+//! Learning parts, in the order data flows through them (only these name tch types):
+//! - [`replay`]: [`Transition`]s and the fixed-capacity FIFO [`ReplayBuffer`] (seeded sampling,
+//!   optional protected share of historical transitions).
+//! - [`config`]: [`TrainConfig`], its documented defaults and named [`Preset`]s.
+//! - [`normalise`]: observation mean/std taken from the dataset and frozen into the artifact.
+//! - [`networks`]: the tch actor and critics, their initial weights and their export.
+//! - [`dataset`]: [`Dataset`] (names, transitions, window) and its SHA-256 fingerprint.
+//! - `learner`: the gradient step of DDPG / TD3+BC.
+//! - [`trainer`]: [`train`] (offline) and [`fine_tune`] (Step 3 of the paper).
+//! - [`weights`]: plain named f32 tensors and their safetensors encoding.
+//! - [`artifact`]: the [`PolicyArtifact`] (weights + JSON manifest), saved and verified.
+//! - [`inference`]: [`InferencePolicy`], a `Send + Sync` forward pass with no tch types.
+//!
+//! Invariants kept across the module:
+//! - Actions are L/min outside the networks and normalised to [−1, 1] inside them: the actor ends
+//!   in tanh, critics take the normalised action, the BC term compares normalised actions.
+//! - Every random draw of training (initial weights, batch indices, target smoothing noise) comes
+//!   from a ChaCha RNG seeded by the config: two runs with the same seed and data give the same
+//!   weights bit for bit, whatever else the process does with libtorch's global generator.
+//! - A saved artifact is never modified: a fine-tuned candidate is a new version whose manifest
+//!   names its parent.
 
 pub mod observation;
 pub mod policy;
 pub mod reward;
+
+pub mod artifact;
+pub mod config;
+pub mod dataset;
+pub mod inference;
+mod learner;
+pub mod networks;
+pub mod normalise;
+pub mod replay;
+mod rng;
+pub mod trainer;
+pub mod weights;
+
+pub use artifact::{ArtifactError, Manifest, PolicyArtifact};
+pub use config::{Algorithm, ConfigError, FineTuneConfig, Preset, TrainConfig};
+pub use dataset::{Dataset, DatasetError, DatasetWindow};
+pub use inference::{InferenceError, InferencePolicy};
+pub use networks::{reference_actions_l_min, ActionBounds, Architecture, NetworkError};
+pub use normalise::ObservationNormaliser;
+pub use replay::{Batch, ReplayBuffer, ReplayError, Transition};
+pub use trainer::{fine_tune, train, EpochLog, Phase, TrainError, TrainOutcome, TrainingLog};
+pub use weights::{NamedWeights, WeightTensor, WeightsError};

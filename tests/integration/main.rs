@@ -1,3 +1,4 @@
 //! Integration tests of package phagent, in one binary (one link against libtorch).
 
+mod agent;
 mod libtorch;

@@ -1,0 +1,402 @@
+//! Training configuration: the algorithm, its hyperparameters and the fine-tuning schedule,
+//! with documented defaults and named presets.
+//!
+//! Invariants: a config that passes [`TrainConfig::validate`] can be trained with: learning
+//! rates positive, γ in [0, 1), τ in (0, 1], batch, epoch length and delay positive, fractions
+//! in [0, 1]. The config is serialised into every artifact's manifest as trained.
+//!
+//! Defaults are the `td3_bc` preset: TD3+BC (twin critics, target smoothing, policy delay 2,
+//! α = 2.5, observation normalisation) with the paper's learning rates, γ, τ and batch. They
+//! are provisional until the simulation study measures the alternatives; the `paper` preset
+//! reproduces the paper's plain DDPG as closely as the paper states it.
+
+use std::fmt;
+use std::str::FromStr;
+
+/// The actor objective.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Algorithm {
+    /// Deterministic policy gradient: the actor maximises Q, plus `bc_weight` × BC MSE.
+    Ddpg,
+    /// TD3+BC: the actor minimises −λ·Q + `bc_weight` × BC MSE with λ = α / mean|Q|.
+    Td3Bc,
+}
+
+/// Named presets.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Preset {
+    /// The paper: plain DDPG, one critic, no smoothing, no delay, no normalisation.
+    Paper,
+    /// TD3+BC with the paper's learning rates (the default).
+    Td3Bc,
+    /// Pure behaviour cloning: TD3+BC with α = 0 (the critic is trained but never used).
+    BehaviourCloning,
+}
+
+impl Preset {
+    /// Every preset, for help texts.
+    pub const ALL: [Preset; 3] = [Preset::Paper, Preset::Td3Bc, Preset::BehaviourCloning];
+
+    /// The preset's name as the command line and config files spell it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Preset::Paper => "paper",
+            Preset::Td3Bc => "td3_bc",
+            Preset::BehaviourCloning => "behaviour_cloning",
+        }
+    }
+}
+
+impl fmt::Display for Preset {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Preset {
+    type Err = ConfigError;
+
+    fn from_str(name: &str) -> Result<Self, Self::Err> {
+        Preset::ALL
+            .into_iter()
+            .find(|p| p.name() == name)
+            .ok_or_else(|| ConfigError::UnknownPreset(name.to_owned()))
+    }
+}
+
+/// The nightly fine-tuning schedule (Step 3 of the paper).
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FineTuneConfig {
+    /// Epochs per fine-tuning run (paper: 50).
+    pub epochs: usize,
+    /// FIFO capacity of the replay buffer, transitions: historical data first, then the recent
+    /// data replaces the oldest (paper: "progressively replaced"). Default 100 000 (≈ 11.5 days
+    /// of 10 s ticks at 24 h activity, more than the four to eight days a run sees).
+    pub replay_capacity: usize,
+    /// Share of each batch drawn from a protected copy of the historical data, [0, 1]
+    /// (0 = off, as in the paper).
+    pub protected_historical_fraction: f64,
+    /// Factor applied to the BC weight after each fine-tuning epoch (1 = constant).
+    pub bc_weight_decay_per_epoch: f64,
+    /// The BC weight never decays below this value.
+    pub bc_weight_floor: f64,
+}
+
+impl Default for FineTuneConfig {
+    fn default() -> Self {
+        Self {
+            epochs: 50,
+            replay_capacity: 100_000,
+            protected_historical_fraction: 0.0,
+            bc_weight_decay_per_epoch: 1.0,
+            bc_weight_floor: 0.0,
+        }
+    }
+}
+
+/// Everything a training or fine-tuning run needs besides data.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct TrainConfig {
+    /// The actor objective (default TD3+BC).
+    pub algorithm: Algorithm,
+    /// Units per hidden layer of actor and critics (paper: 256).
+    pub hidden_units: usize,
+    /// Adam learning rate of the actor (paper: 1e−5).
+    pub actor_learning_rate: f64,
+    /// Adam learning rate of the critics (paper: 1e−4).
+    pub critic_learning_rate: f64,
+    /// Discount factor γ (paper: 0.9).
+    pub discount_gamma: f64,
+    /// Soft target update rate τ (paper: 0.01).
+    pub target_update_tau: f64,
+    /// Mini-batch size (paper: 64).
+    pub batch_size: usize,
+    /// Gradient steps per epoch (MATLAB's NumStepsPerEpoch default: 500).
+    pub gradient_steps_per_epoch: usize,
+    /// Epochs of offline training (paper: 4000).
+    pub epochs: usize,
+    /// Critic-only gradient steps before the first actor update (they evaluate the initial
+    /// actor: for fine-tuning, the parent policy). Default 0.
+    pub critic_pretraining_steps: usize,
+    /// Two critics and a min target (TD3); one critic otherwise.
+    pub twin_critics: bool,
+    /// Standard deviation of the target policy smoothing noise, normalised action units
+    /// (0 = off; TD3: 0.2).
+    pub target_noise_sigma: f64,
+    /// Clip of the smoothing noise, normalised action units (TD3: 0.5).
+    pub target_noise_clip: f64,
+    /// Critic updates per actor and target update (TD3: 2; DDPG: 1).
+    pub policy_delay: usize,
+    /// Normalise observations by the dataset's mean and standard deviation.
+    pub normalise_observations: bool,
+    /// TD3+BC's α in λ = α / mean|Q| (2.5 in the TD3+BC paper; 0 = pure BC).
+    pub td3_bc_alpha: f64,
+    /// Weight of the BC term, MSE between actor and dataset action in [−1, 1] units.
+    pub bc_weight: f64,
+    /// The fine-tuning schedule.
+    pub fine_tune: FineTuneConfig,
+    /// Seed of every random draw of a run.
+    pub seed: u64,
+    /// Print one line per epoch to stderr.
+    pub print_epochs: bool,
+    /// Show a progress bar on stderr when it is a terminal and the run has at least
+    /// 10 000 gradient steps.
+    pub progress_bar: bool,
+}
+
+impl Default for TrainConfig {
+    fn default() -> Self {
+        Self::preset(Preset::Td3Bc)
+    }
+}
+
+/// A config value that cannot be trained with.
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum ConfigError {
+    /// A key holds a value outside its range.
+    #[error("train config {key}: {value} is outside {range}")]
+    OutOfRange {
+        /// The key path, e.g. `fine_tune.bc_weight_floor`.
+        key: &'static str,
+        /// The value found.
+        value: f64,
+        /// The allowed range, in words.
+        range: &'static str,
+    },
+    /// No preset has this name.
+    #[error("train config: unknown preset {0:?} (known: paper, td3_bc, behaviour_cloning)")]
+    UnknownPreset(String),
+}
+
+impl TrainConfig {
+    /// The config of a named preset.
+    pub fn preset(preset: Preset) -> Self {
+        let td3_bc = Self {
+            algorithm: Algorithm::Td3Bc,
+            hidden_units: 256,
+            actor_learning_rate: 1e-5,
+            critic_learning_rate: 1e-4,
+            discount_gamma: 0.9,
+            target_update_tau: 0.01,
+            batch_size: 64,
+            gradient_steps_per_epoch: 500,
+            epochs: 4000,
+            critic_pretraining_steps: 0,
+            twin_critics: true,
+            target_noise_sigma: 0.2,
+            target_noise_clip: 0.5,
+            policy_delay: 2,
+            normalise_observations: true,
+            td3_bc_alpha: 2.5,
+            bc_weight: 1.0,
+            fine_tune: FineTuneConfig::default(),
+            seed: 0,
+            print_epochs: false,
+            progress_bar: true,
+        };
+        match preset {
+            Preset::Td3Bc => td3_bc,
+            Preset::Paper => Self {
+                algorithm: Algorithm::Ddpg,
+                twin_critics: false,
+                target_noise_sigma: 0.0,
+                target_noise_clip: 0.0,
+                policy_delay: 1,
+                normalise_observations: false,
+                td3_bc_alpha: 0.0,
+                bc_weight: 0.0,
+                ..td3_bc
+            },
+            Preset::BehaviourCloning => Self {
+                td3_bc_alpha: 0.0,
+                ..td3_bc
+            },
+        }
+    }
+
+    /// Checks every range; the first problem found is returned.
+    pub fn validate(&self) -> Result<(), ConfigError> {
+        let checks: [(&'static str, f64, bool, &'static str); 14] = [
+            (
+                "hidden_units",
+                self.hidden_units as f64,
+                self.hidden_units > 0,
+                "[1, ∞)",
+            ),
+            (
+                "actor_learning_rate",
+                self.actor_learning_rate,
+                self.actor_learning_rate > 0.0 && self.actor_learning_rate.is_finite(),
+                "(0, ∞)",
+            ),
+            (
+                "critic_learning_rate",
+                self.critic_learning_rate,
+                self.critic_learning_rate > 0.0 && self.critic_learning_rate.is_finite(),
+                "(0, ∞)",
+            ),
+            (
+                "discount_gamma",
+                self.discount_gamma,
+                (0.0..1.0).contains(&self.discount_gamma),
+                "[0, 1)",
+            ),
+            (
+                "target_update_tau",
+                self.target_update_tau,
+                self.target_update_tau > 0.0 && self.target_update_tau <= 1.0,
+                "(0, 1]",
+            ),
+            (
+                "batch_size",
+                self.batch_size as f64,
+                self.batch_size > 0,
+                "[1, ∞)",
+            ),
+            (
+                "gradient_steps_per_epoch",
+                self.gradient_steps_per_epoch as f64,
+                self.gradient_steps_per_epoch > 0,
+                "[1, ∞)",
+            ),
+            (
+                "policy_delay",
+                self.policy_delay as f64,
+                self.policy_delay > 0,
+                "[1, ∞)",
+            ),
+            (
+                "target_noise_sigma",
+                self.target_noise_sigma,
+                (0.0..=1.0).contains(&self.target_noise_sigma),
+                "[0, 1]",
+            ),
+            (
+                "target_noise_clip",
+                self.target_noise_clip,
+                (0.0..=1.0).contains(&self.target_noise_clip),
+                "[0, 1]",
+            ),
+            (
+                "td3_bc_alpha",
+                self.td3_bc_alpha,
+                self.td3_bc_alpha >= 0.0 && self.td3_bc_alpha.is_finite(),
+                "[0, ∞)",
+            ),
+            (
+                "bc_weight",
+                self.bc_weight,
+                self.bc_weight >= 0.0 && self.bc_weight.is_finite(),
+                "[0, ∞)",
+            ),
+            (
+                "fine_tune.protected_historical_fraction",
+                self.fine_tune.protected_historical_fraction,
+                (0.0..=1.0).contains(&self.fine_tune.protected_historical_fraction),
+                "[0, 1]",
+            ),
+            (
+                "fine_tune.bc_weight_decay_per_epoch",
+                self.fine_tune.bc_weight_decay_per_epoch,
+                self.fine_tune.bc_weight_decay_per_epoch > 0.0
+                    && self.fine_tune.bc_weight_decay_per_epoch <= 1.0,
+                "(0, 1]",
+            ),
+        ];
+        for (key, value, ok, range) in checks {
+            if !ok {
+                return Err(ConfigError::OutOfRange { key, value, range });
+            }
+        }
+        let floor = self.fine_tune.bc_weight_floor;
+        if !(floor >= 0.0 && floor <= self.bc_weight) {
+            return Err(ConfigError::OutOfRange {
+                key: "fine_tune.bc_weight_floor",
+                value: floor,
+                range: "[0, bc_weight]",
+            });
+        }
+        if self.fine_tune.replay_capacity == 0 {
+            return Err(ConfigError::OutOfRange {
+                key: "fine_tune.replay_capacity",
+                value: 0.0,
+                range: "[1, ∞)",
+            });
+        }
+        Ok(())
+    }
+
+    /// Number of critics the config trains.
+    pub fn critic_count(&self) -> usize {
+        if self.twin_critics {
+            2
+        } else {
+            1
+        }
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used)] // a panicking unwrap is how a test reports failure
+mod tests {
+    use super::*;
+
+    #[test]
+    fn presets_validate_and_round_trip_by_name() {
+        for preset in Preset::ALL {
+            let config = TrainConfig::preset(preset);
+            config.validate().unwrap();
+            assert_eq!(preset.name().parse::<Preset>().unwrap(), preset);
+            let json = serde_json::to_string(&config).unwrap();
+            assert_eq!(serde_json::from_str::<TrainConfig>(&json).unwrap(), config);
+        }
+        assert_eq!(TrainConfig::default(), TrainConfig::preset(Preset::Td3Bc));
+        let paper = TrainConfig::preset(Preset::Paper);
+        assert_eq!(
+            (paper.actor_learning_rate, paper.critic_learning_rate),
+            (1e-5, 1e-4)
+        );
+        assert_eq!((paper.discount_gamma, paper.target_update_tau), (0.9, 0.01));
+        assert_eq!(
+            (paper.batch_size, paper.epochs, paper.fine_tune.epochs),
+            (64, 4000, 50)
+        );
+        assert_eq!(paper.algorithm, Algorithm::Ddpg);
+    }
+
+    #[test]
+    fn out_of_range_values_name_their_key() {
+        let check = |edit: fn(&mut TrainConfig), expected: &str| {
+            let mut config = TrainConfig::default();
+            edit(&mut config);
+            assert_eq!(config.validate().unwrap_err().to_string(), expected);
+        };
+        check(
+            |c| c.discount_gamma = 1.0,
+            "train config discount_gamma: 1 is outside [0, 1)",
+        );
+        check(
+            |c| c.fine_tune.bc_weight_floor = 2.0,
+            "train config fine_tune.bc_weight_floor: 2 is outside [0, bc_weight]",
+        );
+        check(
+            |c| c.batch_size = 0,
+            "train config batch_size: 0 is outside [1, ∞)",
+        );
+        assert_eq!(
+            "ppo".parse::<Preset>().unwrap_err().to_string(),
+            "train config: unknown preset \"ppo\" (known: paper, td3_bc, behaviour_cloning)"
+        );
+    }
+
+    #[test]
+    fn partial_config_files_take_defaults_and_unknown_keys_are_refused() {
+        let config: TrainConfig = serde_json::from_str(r#"{"seed": 9}"#).unwrap();
+        assert_eq!(config.seed, 9);
+        assert_eq!(config.batch_size, 64);
+        assert!(serde_json::from_str::<TrainConfig>(r#"{"sed": 9}"#).is_err());
+    }
+}
