@@ -482,7 +482,11 @@ mod tests {
 
     #[test]
     fn kinetics_noon_and_night() {
-        let p = BioParams::default();
+        // The nitrate medium of the spec ([A] α_N = 0.14; the calibrated default is 0).
+        let p = BioParams {
+            alpha_n_eq_mol: 0.14,
+            ..BioParams::default()
+        };
         let noon = uniform_kinetics(&p, 900.0, 500.0, 0.15, 28.0);
         assert!(
             noon.light_factor > 0.9 && noon.light_factor < 1.0,

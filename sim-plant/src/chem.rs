@@ -271,6 +271,19 @@ pub struct HydrogenSolution {
 pub const MAX_NEWTON_ITERATIONS: u32 = 30;
 /// Newton stops when the step in ln h is below this (spec §4.2).
 const NEWTON_TOLERANCE: f64 = 1e-10;
+/// The batch solve stops after a sweep whose largest step in ln h is below this: Newton converges
+/// quadratically here (|next step| ≈ c·|step|² with c of order 1 for the carbonate charge
+/// balance in ln h), so the solution is then within ≈ 1e-14 of the root, inside the 1e-10 step
+/// tolerance, and the confirming sweep that the step test would need is saved.
+const BATCH_QUADRATIC_STOP: f64 = 1e-7;
+/// Whether a batch Newton step in ln h is below [`BATCH_QUADRATIC_STOP`] (false for NaN).
+#[inline(always)]
+fn step_converged(d: f64) -> bool {
+    d.abs() < BATCH_QUADRATIC_STOP
+}
+
+/// The batch solve finishes the cells one by one once at most 1/this of them are unconverged.
+const FINISH_SINGLY_FRACTION_INV: usize = 4;
 /// ln h bounds of the bisection: pH 13 and pH 2, in mol m⁻³.
 const LN_H_MIN: f64 = -10.0 * std::f64::consts::LN_10; // ln(1e-10)
 const LN_H_MAX: f64 = std::f64::consts::LN_10; // ln(10)
@@ -362,7 +375,8 @@ pub fn solve_hydrogen_with(
 /// Statistics of a batch solve.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct BatchSolve {
-    /// Newton sweeps done.
+    /// Newton sweeps done, or, when the last cells were finished one by one, the most Newton
+    /// iterations any cell took.
     pub iterations: u32,
     /// Cells that needed the bisection fallback.
     pub bisected: usize,
@@ -370,7 +384,10 @@ pub struct BatchSolve {
 
 /// Solves many cells at once: the same Newton as [`solve_hydrogen`], done in lock-step sweeps
 /// over all cells (independent, so the sweeps pipeline and vectorise) until every cell's last
-/// step is below 1e-10; cells not converged after `MAX_NEWTON_ITERATIONS` sweeps are bisected.
+/// step is below 1e-7, after which the quadratic convergence leaves it within ≈ 1e-14 of the
+/// root (so within the 1e-10 tolerance of [`solve_hydrogen`]). Once at most a quarter of the
+/// cells are unconverged, those are finished one by one (`iterations` is then the most any cell
+/// took); cells not converged after `MAX_NEWTON_ITERATIONS` sweeps are bisected.
 /// `ln_h` holds the warm starts on entry and the solutions on exit; `h` must hold exp(ln_h) on
 /// entry (it is kept equal to it, to rounding, without calling `exp` for small steps). `dx` is
 /// scratch. All slices must have the length of `dic`; extra elements are left alone.
@@ -421,13 +438,40 @@ pub fn solve_hydrogen_cells(
                 *hh = x.exp();
             }
         }
-        if largest < NEWTON_TOLERANCE {
+        if largest < BATCH_QUADRATIC_STOP {
+            break;
+        }
+        // Few cells left (typically those just past the sump): finish them one by one instead
+        // of sweeping every cell again.
+        let unconverged = dx.iter().filter(|&&d| !step_converged(d)).count();
+        if unconverged * FINISH_SINGLY_FRACTION_INV <= n {
+            let mut most = stats.iterations;
+            for (((x, hh), d), (&ct, &a)) in ln_h
+                .iter_mut()
+                .zip(h.iter_mut())
+                .zip(dx.iter_mut())
+                .zip(dic.iter().zip(alk))
+            {
+                let mut iterations = stats.iterations;
+                while !step_converged(*d) && iterations < MAX_NEWTON_ITERATIONS {
+                    iterations += 1;
+                    *d = newton_step(ct, a, *hh, k1, k1k2, kw).max(-1.0).min(1.0);
+                    *x += *d;
+                    *hh = if d.abs() < 1e-3 {
+                        *hh * exp_series(*d)
+                    } else {
+                        x.exp()
+                    };
+                }
+                most = most.max(iterations);
+            }
+            stats.iterations = most;
             break;
         }
     }
     for k in 0..n {
         // NaN steps (non-finite inputs) also end up here: `largest` ignores them.
-        if !(dx[k].abs() < NEWTON_TOLERANCE && ln_h[k].is_finite()) {
+        if !(dx[k].abs() < BATCH_QUADRATIC_STOP && ln_h[k].is_finite()) {
             let sol = bisect(dic[k], alk[k], c, stats.iterations);
             ln_h[k] = sol.ln_h;
             h[k] = sol.h_mol_m3;
@@ -590,6 +634,34 @@ mod tests {
         assert!(bis.bisected && !newton.bisected);
         assert!((bis.ln_h - newton.ln_h).abs() < 1e-12);
         assert_root(17.0, 17.0, &c, &bis);
+    }
+
+    #[test]
+    fn batch_solve_finishes_a_few_far_cells_singly_to_the_root() {
+        // Eight converged cells; one is pushed far (a CO2 slug): after the first sweep it is the
+        // only unconverged cell and is finished on its own, to the same root as a cold solve.
+        let c = lit(25.0);
+        let mut dic = [17.2; 8];
+        let alk = [17.0; 8];
+        let start = solve_hydrogen(17.2, 17.0, f64::NAN, &c).ln_h;
+        let mut ln_h = [start; 8];
+        let mut h = [start.exp(); 8];
+        let mut dx = [0.0; 8];
+        dic[3] = 19.0;
+        let stats = solve_hydrogen_cells(&dic, &alk, &mut ln_h, &mut h, &mut dx, &c);
+        assert_eq!(stats.bisected, 0);
+        assert!(stats.iterations >= 2, "{stats:?}");
+        for k in 0..8 {
+            let single = solve_hydrogen(dic[k], alk[k], f64::NAN, &c);
+            assert!((ln_h[k] - single.ln_h).abs() < 1e-12, "cell {k}");
+            let sol = HydrogenSolution {
+                h_mol_m3: h[k],
+                ln_h: ln_h[k],
+                iterations: 0,
+                bisected: false,
+            };
+            assert_root(dic[k], alk[k], &c, &sol);
+        }
     }
 
     #[test]

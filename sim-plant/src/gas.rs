@@ -179,7 +179,11 @@ mod tests {
     #[test]
     fn pure_co2_at_10_l_min_is_about_94_percent_absorbed() {
         let c = consts(25.0);
-        let p = GasParams::default();
+        // The spec's uncalibrated sump (f_s = 1; the calibrated default is 0.8).
+        let p = GasParams {
+            kla_factor: 1.0,
+            ..GasParams::default()
+        };
         let t = sump_transfer(&p, &c, &conditions(10.0, 0.0, 0.1, 0.0));
         let eff = t.co2_mol_s / supplied_mol_s(10.0);
         assert!(eff > 0.92 && eff < 0.96, "efficiency {eff}");
@@ -254,8 +258,8 @@ mod tests {
     fn channel_kla_scales_with_depth() {
         let p = GasParams::default();
         let (co2, o2) = channel_kla(&p, 0.15);
-        assert_eq!((co2, o2), (1.35e-4, 2.24e-4));
+        assert_eq!((co2, o2), (p.channel_kla_co2_s, p.channel_kla_o2_s));
         let (co2_deep, _) = channel_kla(&p, 0.30);
-        assert!((co2_deep - 0.675e-4).abs() < 1e-15);
+        assert!((co2_deep - 0.5 * p.channel_kla_co2_s).abs() < 1e-15);
     }
 }

@@ -7,7 +7,8 @@
 //! problem at once with its key path (e.g. `chem.pressure_atm`).
 //!
 //! Source tags as in the spec: [BM] benchmark (v = checked against the paper's table), [D] plant
-//! data, [LIT] literature, [A] assumption, [PBR] facility page.
+//! data, [LIT] literature, [A] assumption, [PBR] facility page; [A/D-fit] fitted to the measured
+//! IFAPA replay (sim-plant/CALIBRATION.md), the spec's value given next to it.
 
 use serde::{Deserialize, Serialize};
 
@@ -153,7 +154,7 @@ impl Default for ChemParams {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct BioParams {
-    /// Maximum specific photosynthesis μ_max, s⁻¹ ([BM v] 2.23e-5 = 1.93 d⁻¹).
+    /// Maximum specific photosynthesis μ_max, s⁻¹ ([A/D-fit] 2.0e-5; [BM v] 2.23e-5 = 1.93 d⁻¹).
     pub mu_max_s: f64,
     /// Light extinction K_a, m² g⁻¹ ([BM v]).
     pub extinction_m2_g: f64,
@@ -193,14 +194,16 @@ pub struct BioParams {
     pub maintenance_dark_s: f64,
     /// Q₁₀ of respiration, – ([BM v]).
     pub q10: f64,
-    /// Alkalinity gained per mol C assimilated α_N, eq mol⁻¹ ([A] +0.14 nitrate, −0.14 ammonium).
+    /// Alkalinity gained per mol C assimilated α_N, eq mol⁻¹ ([A/D-fit] 0; [A] +0.14 nitrate,
+    /// −0.14 ammonium).
     pub alpha_n_eq_mol: f64,
 }
 
 impl Default for BioParams {
     fn default() -> Self {
         BioParams {
-            mu_max_s: 2.23e-5,
+            // [A/D-fit] 2.23e-5 [BM v] → 2.0e-5: afternoon pH and DO excess of the replay (fitted to the open-loop replay of the four IFAPA days, see CALIBRATION.md).
+            mu_max_s: 2.0e-5,
             extinction_m2_g: 0.0824,
             light_half_saturation_umol_m2_s: 122.27,
             hill_exponent: 2.86,
@@ -220,7 +223,9 @@ impl Default for BioParams {
             maintenance_20_s: 6.6e-7,
             maintenance_dark_s: 2.6e-7,
             q10: 2.17,
-            alpha_n_eq_mol: 0.14,
+            // [A/D-fit] 0.14 [A] → 0: the nitrate alkalinity gain drifts A and pH up over the
+            // replay days (fitted to the open-loop replay of the four IFAPA days, see CALIBRATION.md).
+            alpha_n_eq_mol: 0.0,
         }
     }
 }
@@ -231,7 +236,8 @@ impl Default for BioParams {
 pub struct GasParams {
     /// Channel O₂ exchange k_L a_O2,ch at the reference depth, s⁻¹ ([BM v] 0.81 h⁻¹).
     pub channel_kla_o2_s: f64,
-    /// Channel CO₂ exchange k_L a_CO2,ch at the reference depth, s⁻¹ ([BM v] 0.49 h⁻¹).
+    /// Channel CO₂ exchange k_L a_CO2,ch at the reference depth, s⁻¹ ([A/D-fit] 0.6e-4;
+    /// [BM v] 1.35e-4 = 0.49 h⁻¹).
     pub channel_kla_co2_s: f64,
     /// Depth at which the channel k_L a hold; scaled by reference/h otherwise, m ([A] 0.15).
     pub reference_depth_m: f64,
@@ -241,7 +247,7 @@ pub struct GasParams {
     pub kla_coefficient: f64,
     /// Bubble k_L a exponent b_s, – ([LIT] 0.70).
     pub kla_exponent: f64,
-    /// Sump calibration factor f_s, – ([A] 1, range 0.5–1.5).
+    /// Sump calibration factor f_s, – ([A/D-fit] 0.8; [A] 1, range 0.5–1.5).
     pub kla_factor: f64,
     /// k_L a_CO2 / k_L a_O2, – ([LIT] 0.9).
     pub kla_ratio_co2_o2: f64,
@@ -273,12 +279,16 @@ impl Default for GasParams {
     fn default() -> Self {
         GasParams {
             channel_kla_o2_s: 2.24e-4,
-            channel_kla_co2_s: 1.35e-4,
+            // [A/D-fit] 1.35e-4 [BM v] → 0.6e-4: CO2 loss to the atmosphere, night and evening pH
+            // (fitted to the open-loop replay of the four IFAPA days, see CALIBRATION.md).
+            channel_kla_co2_s: 0.6e-4,
             reference_depth_m: 0.15,
             sump_model: SumpModel::Bubble,
             kla_coefficient: 0.32,
             kla_exponent: 0.70,
-            kla_factor: 1.0,
+            // [A/D-fit] 1.0 [A] → 0.8: sump CO2 efficiency and air stripping, balance of the pH and
+            // DO errors (fitted to the open-loop replay of the four IFAPA days, see CALIBRATION.md).
+            kla_factor: 0.8,
             kla_ratio_co2_o2: 0.9,
             pressure_factor: 1.0,
             shared_diffuser: false,
@@ -299,9 +309,9 @@ impl Default for GasParams {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct DilutionParams {
-    /// DIC of the medium C_T,in, mol m⁻³ ([BM] 17).
+    /// DIC of the medium C_T,in, mol m⁻³ ([A/D-fit] 5.3; [BM] 17).
     pub dic_mol_m3: f64,
-    /// Alkalinity of the medium A_in, eq m⁻³ ([BM] 11; pH ≈ 6.6).
+    /// Alkalinity of the medium A_in, eq m⁻³ ([A/D-fit] 5.0, pH ≈ 8.3; [BM] 11, pH ≈ 6.6).
     pub alkalinity_eq_m3: f64,
     /// Medium temperature T_in, °C ([BM] 20); its O₂ is saturated with air at T_in.
     pub temperature_c: f64,
@@ -312,8 +322,10 @@ pub struct DilutionParams {
 impl Default for DilutionParams {
     fn default() -> Self {
         DilutionParams {
-            dic_mol_m3: 17.0,
-            alkalinity_eq_m3: 11.0,
+            // [A/D-fit] 17 / 11 [BM] → 5.3 / 5.0: a low-alkalinity make-up water (pH ≈ 8.3); with
+            // A_in > A every make-up raised A and the replay pH drifted up ≈ 0.045/day (fitted to the open-loop replay of the four IFAPA days, see CALIBRATION.md).
+            dic_mol_m3: 5.3,
+            alkalinity_eq_m3: 5.0,
             temperature_c: 20.0,
             biomass_g_m3: 0.0,
         }
@@ -396,7 +408,7 @@ pub struct InitialParams {
     pub biomass_g_m3: f64,
     /// Depth h₀, m ([BM], [D] 0.15).
     pub depth_m: f64,
-    /// Alkalinity A₀ everywhere, eq m⁻³ ([BM] 17; data gain allows 10–17).
+    /// Alkalinity A₀ everywhere, eq m⁻³ ([A/D-fit] 11; [BM] 17; data gain allows 10–17).
     pub alkalinity_eq_m3: f64,
     /// pH₀ everywhere; C_T,0 follows from the charge balance, – ([D] 8.3).
     pub ph: f64,
@@ -409,14 +421,17 @@ impl Default for InitialParams {
         InitialParams {
             biomass_g_m3: 500.0,
             depth_m: 0.15,
-            alkalinity_eq_m3: 17.0,
+            // [A/D-fit] 17 [BM] → 11: buffer capacity; 17 gave a +0.26…+0.41 replay pH bias (fitted to the open-loop replay of the four IFAPA days, see CALIBRATION.md;
+            // §13a-2 allows 10–17).
+            alkalinity_eq_m3: 11.0,
             ph: 8.3,
             do_percent: 90.0,
         }
     }
 }
 
-/// All plant-model parameters. `Default` is the spec's default set (§6).
+/// All plant-model parameters. `Default` is the spec's default set (§6) with the [A/D-fit]
+/// calibration of CALIBRATION.md (A₀, A_in, C_T,in, α_N, μ_max, f_s, k_L a_CO2,ch).
 #[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct PlantParams {
@@ -442,7 +457,7 @@ pub struct PlantParams {
 
 impl PlantParams {
     /// A named preset (see [`PRESET_NAMES`]):
-    /// - `default`: the spec's defaults (§6);
+    /// - `default`: the spec's defaults (§6) with the [A/D-fit] calibration;
     /// - `geometric`: t_c = L_loop / v, sensor S2 in the last compartment (§1);
     /// - `benchmark`: [BM] van't Hoff constants, [BM] sump term, k_m = 0.01, y_CO2 = 3.9e-4;
     /// - `low-buffer`: A₀ = A_in = 3 eq m⁻³ (synthetic, limit-cycles the nominal PI, §13b);

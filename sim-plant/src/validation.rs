@@ -158,7 +158,8 @@ impl LineDelay {
 }
 
 /// Replays the file at `path` open loop with `params` and `actuators`.
-/// With `trajectory`, writes one CSV row per logged minute (model and measured pH/DO at S2).
+/// With `trajectory`, writes one CSV row per logged minute (model and measured pH/DO at S2, the
+/// gas flows, G, and model and measured depth and biomass).
 pub fn run_replay(
     path: &Path,
     params: &PlantParams,
@@ -187,7 +188,7 @@ pub fn replay_data(
 ) -> Result<ReplayResult, ReplayRunError> {
     let io = |e: std::io::Error| ReplayRunError::Trajectory(e.to_string());
     if let Some(out) = trajectory.as_mut() {
-        writeln!(out, "minute,ph_model,ph_measured,do_model_percent,do_measured_percent,co2_l_min,air_l_min,g_w_m2,depth_model_m,depth_measured_m")
+        writeln!(out, "minute,ph_model,ph_measured,do_model_percent,do_measured_percent,co2_l_min,air_l_min,g_w_m2,depth_model_m,depth_measured_m,x_model_g_m3,x_measured_g_m3")
             .map_err(io)?;
     }
     let started = std::time::Instant::now();
@@ -271,7 +272,7 @@ pub fn replay_data(
             if let Some(out) = trajectory.as_mut() {
                 writeln!(
                     out,
-                    "{},{ph:.4},{:.4},{dissolved_oxygen:.2},{:.2},{:.3},{:.1},{:.1},{:.5},{:.5}",
+                    "{},{ph:.4},{:.4},{dissolved_oxygen:.2},{:.2},{:.3},{:.1},{:.1},{:.5},{:.5},{:.1},{:.1}",
                     elapsed / 60,
                     measured.ph,
                     measured.dissolved_oxygen_percent,
@@ -279,7 +280,9 @@ pub fn replay_data(
                     sample.measured.air_flow_l_min,
                     w.global_irradiance_w_m2,
                     raceway.depth_m(),
-                    measured.depth_m
+                    measured.depth_m,
+                    raceway.biomass_g_m3(),
+                    measured.biomass_g_m3
                 )
                 .map_err(io)?;
             }
@@ -378,6 +381,29 @@ mod tests {
             "{:?}",
             result.overall
         );
+    }
+
+    #[test]
+    fn default_parameters_pass_the_measured_replay_on_every_day() {
+        // The calibration of CALIBRATION.md: the §14 replay targets with the defaults.
+        let path = Path::new(env!("CARGO_MANIFEST_DIR"))
+            .join("../../shared/data/ifapa-raceway-4days-1min.csv");
+        if !path.exists() {
+            eprintln!("skipped: {} not found", path.display());
+            return;
+        }
+        let result = run_replay(
+            &path,
+            &PlantParams::default(),
+            &ActuatorConfig::default(),
+            None,
+        )
+        .expect("replay of the shared data");
+        assert_eq!(result.per_day.len(), 4);
+        for (day, s) in result.per_day.iter().enumerate() {
+            assert!(s.ph_rmse < 0.10, "day {day}: {s:?}");
+            assert!(s.do_rmse_percent < 15.0, "day {day}: {s:?}");
+        }
     }
 
     #[test]

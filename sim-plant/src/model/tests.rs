@@ -54,7 +54,10 @@ fn run(m: &mut Raceway, seconds: usize, weather: &Weather, inputs: &ModelInputs)
 
 #[test]
 fn initial_state_matches_section_12() {
-    let m = model(&PlantParams::default(), 21.5);
+    // §12 with the spec's A₀ = 17 (the calibrated default is 11).
+    let mut p = PlantParams::default();
+    p.initial.alkalinity_eq_m3 = 17.0;
+    let m = model(&p, 21.5);
     assert!((m.ph(Site::S1) - 8.3).abs() < 1e-10 && (m.ph(Site::S2) - 8.3).abs() < 1e-10);
     assert!((m.dissolved_oxygen_percent(Site::S2) - 90.0).abs() < 1e-10);
     assert!((m.depth_m() - 0.15).abs() < 1e-12 && (m.volume_m3() - 12.65).abs() < 1e-12);
@@ -118,7 +121,10 @@ fn busy_inputs(t_s: f64, m: &Raceway) -> ModelInputs {
 
 #[test]
 fn carbon_and_charge_inventories_close_over_a_day() {
-    let mut m = model(&PlantParams::default(), 20.0);
+    // α_N ≠ 0 (the spec's nitrate medium) so that the uptake moves charge too.
+    let mut p = PlantParams::default();
+    p.bio.alpha_n_eq_mol = 0.14;
+    let mut m = model(&p, 20.0);
     let (c0, a0) = (m.carbon_inventory_mol(), m.charge_inventory_eq());
     for s in 0..86_400 {
         let t = s as f64;

@@ -193,6 +193,41 @@ fn parse_whole(text: &str, line: u64, column: &'static str, max: i64) -> Result<
     Ok(v as i64)
 }
 
+/// Byte offsets of the line starts of a text, for 1-based line numbers of byte positions.
+struct LineIndex<'a> {
+    bytes: &'a [u8],
+    /// Byte offset just after every `\n`.
+    starts: Vec<u64>,
+}
+
+impl<'a> LineIndex<'a> {
+    fn new(bytes: &'a [u8]) -> LineIndex<'a> {
+        LineIndex {
+            bytes,
+            starts: bytes
+                .iter()
+                .enumerate()
+                .filter(|(_, &b)| b == b'\n')
+                .map(|(i, _)| i as u64 + 1)
+                .collect(),
+        }
+    }
+
+    /// 1-based line (the first line is 1) of the record or error at byte offset `byte`. The
+    /// parser may place a record's start on the `\n` of the previous CRLF; line ends at the
+    /// offset are skipped, since a record never starts with one.
+    fn line_at(&self, byte: u64) -> u64 {
+        let skipped = self
+            .bytes
+            .iter()
+            .skip(usize::try_from(byte).unwrap_or(usize::MAX))
+            .take_while(|&&b| b == b'\r' || b == b'\n')
+            .count() as u64;
+        let byte = byte + skipped;
+        self.starts.partition_point(|&start| start <= byte) as u64 + 1
+    }
+}
+
 impl ReplayData {
     /// Read a file; `first_date` is the local date of `day` 0.
     pub fn from_path(path: &Path, first_date: NaiveDate) -> Result<ReplayData, ReplayError> {
@@ -204,17 +239,28 @@ impl ReplayData {
     }
 
     /// Read CSV text from any reader; `first_date` is the local date of `day` 0.
+    /// Line numbers in errors are 1-based lines of the text (the header is line 1), counted from
+    /// the byte offsets, so that CRLF files are numbered like LF files.
     pub fn from_reader(
-        reader: impl std::io::Read,
+        mut reader: impl std::io::Read,
         first_date: NaiveDate,
     ) -> Result<ReplayData, ReplayError> {
+        let mut bytes = Vec::new();
+        reader
+            .read_to_end(&mut bytes)
+            .map_err(|e| ReplayError::Csv {
+                line: 0,
+                message: format!("reading the replay text failed: {e}"),
+            })?;
+        let lines = LineIndex::new(&bytes);
+        let line_of = |p: Option<&csv::Position>| p.map_or(0, |p| lines.line_at(p.byte()));
         let csv_error = |e: csv::Error| ReplayError::Csv {
-            line: e.position().map_or(0, |p| p.line()),
+            line: line_of(e.position()),
             message: e.to_string(),
         };
         let mut csv = csv::ReaderBuilder::new()
             .trim(csv::Trim::All)
-            .from_reader(reader);
+            .from_reader(bytes.as_slice());
         let header = csv.headers().map_err(csv_error)?.clone();
         let mut index = [0usize; REQUIRED_COLUMNS.len()];
         for (slot, column) in index.iter_mut().zip(REQUIRED_COLUMNS) {
@@ -226,7 +272,7 @@ impl ReplayData {
         let mut rows: Vec<Row> = Vec::new();
         for record in csv.records() {
             let record = record.map_err(csv_error)?;
-            let line = record.position().map_or(0, |p| p.line());
+            let line = line_of(record.position());
             let field = |i: usize| record.get(index[i]).unwrap_or("");
             let day = parse_whole(field(0), line, REQUIRED_COLUMNS[0], i64::MAX / 2)?;
             let minute = parse_whole(field(1), line, REQUIRED_COLUMNS[1], 1440)?;
@@ -471,6 +517,42 @@ mod tests {
         assert!(matches!(
             parse(&format!("{HEADER}\n")),
             Err(ReplayError::Empty)
+        ));
+    }
+
+    #[test]
+    fn malformed_value_on_the_fourth_line_is_reported_as_line_4() {
+        // Header = line 1, data rows = lines 2, 3, 4: the bad value sits on line 4.
+        let text = format!(
+            "{}0,602,abc,290,300,4,1,0,52,26,-90,3,0.6,8.2,160,0.152,25\n",
+            two_rows()
+        );
+        let err = parse(&text).unwrap_err();
+        assert!(
+            matches!(
+                err,
+                ReplayError::Malformed {
+                    line: 4,
+                    column: "G_global_Wm2",
+                    ..
+                }
+            ),
+            "{err}"
+        );
+        assert!(err.to_string().starts_with("replay csv line 4,"), "{err}");
+        // The same with CRLF line ends (the csv parser's own count was one short there).
+        let crlf = text.replace('\n', "\r\n");
+        let err = parse(&crlf).unwrap_err();
+        assert!(
+            matches!(err, ReplayError::Malformed { line: 4, .. }),
+            "{err}"
+        );
+        let short = two_rows()
+            .replace(",0.152,25\n", "\n")
+            .replace('\n', "\r\n");
+        assert!(matches!(
+            parse(&short),
+            Err(ReplayError::Csv { line: 3, .. })
         ));
     }
 
