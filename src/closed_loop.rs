@@ -201,6 +201,21 @@ pub fn run(
     controller: &mut Controller,
     ph_input: PhInput,
 ) -> Result<RunOutput, ClosedLoopError> {
+    run_with_nightly(sim_config, controller, ph_input, |_, _| {})
+}
+
+/// Local time of day of the nightly hook, s (23:59).
+pub const NIGHTLY_LOCAL_SECONDS_OF_DAY: f64 = 86_340.0;
+
+/// [`run`] with a nightly hook: at the first tick at or after local 23:59 of each day, before
+/// that tick's decision, `nightly` gets the controller (e.g. to swap its policy) and the ticks
+/// since the previous call (the day's experience).
+pub fn run_with_nightly(
+    sim_config: SimConfig,
+    controller: &mut Controller,
+    ph_input: PhInput,
+    mut nightly: impl FnMut(&mut Controller, &[TickRecord]),
+) -> Result<RunOutput, ClosedLoopError> {
     let tick_period_s = controller.config().tick_period_s;
     if !(tick_period_s >= 1.0 && tick_period_s.fract() == 0.0 && tick_period_s <= 3600.0) {
         return Err(ClosedLoopError::TickPeriod(tick_period_s));
@@ -210,9 +225,17 @@ pub fn run(
     let mut sim = Simulation::new(sim_config)?;
     let mut heartbeat: u64 = 0;
     let mut ticks = Vec::new();
+    let mut day_start = 0;
+    let mut before_hook = true;
     while !sim.is_finished() {
         let plant_time = sim.time();
         let now = TickTime::new(plant_time.utc, plant_time.utc_offset_hours() * 3600);
+        let late = now.local_seconds_of_day() >= NIGHTLY_LOCAL_SECONDS_OF_DAY;
+        if late && before_hook {
+            nightly(controller, &ticks[day_start..]);
+            day_start = ticks.len();
+        }
+        before_hook = !late;
         let ph = match ph_input {
             PhInput::LastSample => sim.readings().ph_s2,
             PhInput::Mean10s => sim.ph_s2_mean_10s().map_or(
@@ -367,6 +390,39 @@ mod tests {
         // A different seed gives different weather.
         let d = sim_run(nominal, 8);
         assert_ne!(irradiance(&a), irradiance(&d));
+    }
+
+    #[test]
+    fn the_nightly_hook_runs_once_a_day_at_23_59_with_that_days_ticks() {
+        let scenario =
+            sim_plant::scenario::Scenario::by_name("november-15").unwrap_or_else(|e| panic!("{e}"));
+        let params =
+            sim_plant::params::PlantParams::preset("default").unwrap_or_else(|e| panic!("{e}"));
+        let mut sim_config = SimConfig::new(scenario, params);
+        sim_config.seed = 7;
+        let mut controller = Controller::new(crate::control::ControlConfig::default())
+            .unwrap_or_else(|e| panic!("{e}"));
+        let mut calls = Vec::new();
+        let output = run_with_nightly(sim_config, &mut controller, PhInput::LastSample, |_, t| {
+            calls.push((
+                t.len(),
+                t.first().map(|r| r.time.utc),
+                t.last().map(|r| r.time.local_seconds_of_day()),
+            ));
+        })
+        .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(calls.len(), 1, "{calls:?}");
+        let (day_ticks, first_utc, last_s) = calls[0];
+        assert_eq!(day_ticks, 8640 - 6, "every tick before 23:59:00");
+        assert_eq!(first_utc, output.ticks.first().map(|t| t.time.utc));
+        assert!(
+            last_s.is_some_and(|s| s < NIGHTLY_LOCAL_SECONDS_OF_DAY),
+            "{last_s:?}"
+        );
+        assert_eq!(
+            output.ticks[day_ticks].time.local_seconds_of_day(),
+            NIGHTLY_LOCAL_SECONDS_OF_DAY
+        );
     }
 
     #[test]

@@ -31,6 +31,7 @@ use std::io::{BufRead, BufReader, Read, Write};
 use chrono::{DateTime, SecondsFormat, Utc};
 
 use crate::agent::observation::{Observation, OBSERVATION_DIM, OBSERVATION_FIELDS};
+use crate::agent::{Dataset as AgentDataset, DatasetWindow, Transition as AgentTransition};
 use crate::control::{Decision, Mode, TickTime};
 
 /// The version line.
@@ -67,6 +68,12 @@ pub enum DatasetError {
         value: String,
         /// Why it is rejected.
         reason: &'static str,
+    },
+    /// No row of the file may be trained on.
+    #[error("transition file: none of its {rows} rows is usable for training")]
+    NoUsableRows {
+        /// Rows in the file.
+        rows: usize,
     },
 }
 
@@ -257,6 +264,39 @@ impl RowReader<'_> {
     }
 }
 
+/// The usable rows of a transition file as the agent's training [`AgentDataset`]: the one
+/// conversion from this format to training data. A row is kept only when its `usable` flag is
+/// set (ticks k and k+1 active, tick k nominal, finite observations and reward); the
+/// observation names are the control core's layout; a row is terminal when the controller was
+/// inactive at tick k+1 (never the case for a usable row, kept for the format's sake); the
+/// window spans the first kept tick to the last kept next tick.
+pub fn training_dataset(rows: &[Transition]) -> Result<AgentDataset, DatasetError> {
+    let kept: Vec<&Transition> = rows.iter().filter(|r| r.usable).collect();
+    let (Some(first), Some(last)) = (kept.first(), kept.last()) else {
+        return Err(DatasetError::NoUsableRows { rows: rows.len() });
+    };
+    let window = DatasetWindow {
+        start: first.time_utc,
+        end: last.next_time_utc,
+    };
+    let to_f32 = |o: &Observation| o.0.iter().map(|&v| v as f32).collect::<Vec<f32>>();
+    let transitions = kept
+        .iter()
+        .map(|r| AgentTransition {
+            observation: to_f32(&r.observation),
+            action_l_min: r.action_co2_l_min as f32,
+            reward: r.reward as f32,
+            next_observation: to_f32(&r.next_observation),
+            terminal: !r.next_active,
+        })
+        .collect();
+    Ok(AgentDataset {
+        observation_names: OBSERVATION_FIELDS.iter().map(|s| (*s).to_owned()).collect(),
+        transitions,
+        window,
+    })
+}
+
 /// Reads every transition of a v1 file, checking the version line and the header.
 pub fn read_transitions<R: Read>(input: R) -> Result<Vec<Transition>, DatasetError> {
     let mut input = BufReader::new(input);
@@ -374,6 +414,38 @@ mod tests {
         // Reward of tick 2 absent: not usable, NaN.
         assert!(read[1].reward.is_nan() && !read[1].usable);
         assert!(read[2].usable);
+    }
+
+    #[test]
+    fn training_dataset_keeps_only_usable_rows_in_the_control_layout() {
+        let ticks = [
+            tick(0, false, Some(5.0)),
+            tick(1, true, Some(6.5)),
+            tick(2, true, None),
+            tick(3, true, Some(9.25)),
+            tick(4, true, Some(3.0)),
+        ];
+        let read = read_transitions(write(&ticks).as_slice()).unwrap_or_else(|e| panic!("{e}"));
+        let usable: Vec<&Transition> = read.iter().filter(|r| r.usable).collect();
+        assert_eq!(usable.len(), 2, "rows 2→3 and 3→4 only");
+        let d = training_dataset(&read).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(d.observation_names, OBSERVATION_FIELDS.to_vec());
+        assert_eq!(d.transitions.len(), 2);
+        assert_eq!(
+            (d.window.start, d.window.end),
+            (ticks[2].time.utc, ticks[4].time.utc)
+        );
+        let t = &d.transitions[0];
+        assert_eq!(t.action_l_min, ticks[2].action_co2_l_min as f32);
+        assert_eq!(t.reward, 9.25_f32);
+        assert_eq!(t.observation[0], ticks[2].observation.0[0] as f32);
+        assert_eq!(t.next_observation[0], ticks[3].observation.0[0] as f32);
+        assert!(!t.terminal);
+        let idle_only = read_transitions(write(&ticks[..2]).as_slice()).unwrap_or_default();
+        assert!(matches!(
+            training_dataset(&idle_only),
+            Err(DatasetError::NoUsableRows { rows: 1 })
+        ));
     }
 
     #[test]

@@ -2,13 +2,16 @@
 //! controller that starts as a copy of the plant's PI and a PI fallback.
 //!
 //! Module map: [`control`] is the pure decision core (PI, activation, validity, limits, the
-//! tick step); [`agent`] holds the agent's pure parts (observation, reward, the policy trait);
+//! tick step); [`agent`] holds the learned controller (observation, reward, the policy trait,
+//! networks, training, artifacts, inference);
 //! [`dataset`] is the one transition file format training reads; [`closed_loop`] drives the
 //! `sim-plant` simulation with any controller and computes the performance indices;
-//! [`study`] runs the comparisons and the baseline tuning.
+//! [`study`] runs the comparisons and the baseline tuning; [`training`] holds the `train` and
+//! `finetune` commands (transition files → policy artifacts).
 
 pub mod agent;
 pub mod closed_loop;
 pub mod control;
 pub mod dataset;
 pub mod study;
+pub mod training;

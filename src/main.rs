@@ -8,9 +8,12 @@ use std::process::ExitCode;
 use anyhow::Context;
 use chrono::NaiveDate;
 use clap::{Parser, Subcommand};
+use phagent::agent::TrainOutcome;
 use phagent::control::ControlConfig;
 use phagent::dataset::plant_import::{import_plant_csv, PlantImportOptions};
+use phagent::study::learned::{self, Learned, LearnedOptions};
 use phagent::study::{self, Baseline, GridPoint, StudyOptions};
+use phagent::training::{self, TrainOverrides};
 
 #[derive(Parser)]
 #[command(
@@ -40,6 +43,44 @@ struct StudyArgs {
     /// Write the full results as JSON here.
     #[arg(long)]
     json: Option<PathBuf>,
+    /// Training seeds of `rl` / `rl-ft` (comma-separated); default 0,1 (quick) or 0,1,2,3,4.
+    #[arg(long, value_delimiter = ',')]
+    train_seeds: Option<Vec<u64>>,
+    /// Hyperparameter preset of `rl` / `rl-ft` (paper, td3-bc, behaviour-cloning); the study's
+    /// learning rates, width and step counts are kept.
+    #[arg(long)]
+    rl_preset: Option<String>,
+    /// Discount factor γ of `rl` / `rl-ft`.
+    #[arg(long)]
+    rl_gamma: Option<f64>,
+    /// Offline training epochs (of 500 gradient steps) of `rl` / `rl-ft`.
+    #[arg(long)]
+    rl_epochs: Option<usize>,
+    /// `rl` / `rl-ft`: the PI owns each activation transient until |e| first falls inside
+    /// this band, pH (0 = the agent acts from the activation on).
+    #[arg(long, default_value_t = 0.0)]
+    rl_handover_band: f64,
+}
+
+impl StudyArgs {
+    fn learned_options(&self) -> anyhow::Result<LearnedOptions> {
+        let mut options = LearnedOptions::new(self.quick);
+        if let Some(s) = &self.train_seeds {
+            options.train_seeds.clone_from(s);
+        }
+        if let Some(name) = &self.rl_preset {
+            options = options.with_preset(training::parse_preset(name)?);
+        }
+        if let Some(g) = self.rl_gamma {
+            options.train.discount_gamma = g;
+        }
+        if let Some(e) = self.rl_epochs {
+            options.train.epochs = e;
+        }
+        options.handover_band_ph = self.rl_handover_band;
+        options.train.validate()?;
+        Ok(options)
+    }
 }
 
 impl StudyArgs {
@@ -93,7 +134,7 @@ enum Command {
     /// Tune pi-filt and pi-ff on the April training days, then compare the baselines on the
     /// November test days; prints a Markdown table.
     Study {
-        /// Comma-separated controllers: pid, pi-filt, pi-ff.
+        /// Comma-separated controllers: pid, pi-filt, pi-ff, rl, rl-ft.
         #[arg(long, value_delimiter = ',', default_value = "pid,pi-filt,pi-ff")]
         controllers: Vec<String>,
         #[command(flatten)]
@@ -109,6 +150,73 @@ enum Command {
         #[command(subcommand)]
         command: DatasetCommand,
     },
+    /// Train a policy offline on a transition file (Step 2 of the paper); writes an artifact.
+    Train {
+        /// Transition file (phagent-transitions v1); only usable rows train.
+        #[arg(long)]
+        dataset: PathBuf,
+        /// Output artifact directory (must not hold an artifact).
+        #[arg(long)]
+        out: PathBuf,
+        /// Hyperparameter preset: paper, td3-bc, behaviour-cloning.
+        #[arg(long, default_value = "td3-bc")]
+        preset: String,
+        #[command(flatten)]
+        overrides: OverrideArgs,
+    },
+    /// Fine-tune a policy on recent transitions (Step 3); writes a candidate artifact and never
+    /// touches the parent.
+    Finetune {
+        /// Parent artifact directory.
+        #[arg(long)]
+        policy: PathBuf,
+        /// Recent transitions (phagent-transitions v1).
+        #[arg(long)]
+        recent: PathBuf,
+        /// Historical transitions filling the replay buffer first.
+        #[arg(long)]
+        historical: Option<PathBuf>,
+        /// Output candidate directory (not the parent's).
+        #[arg(long)]
+        out: PathBuf,
+        #[command(flatten)]
+        overrides: OverrideArgs,
+    },
+}
+
+#[derive(clap::Args)]
+struct OverrideArgs {
+    /// Epochs (fine-tuning epochs for `finetune`).
+    #[arg(long)]
+    epochs: Option<usize>,
+    /// Gradient steps per epoch.
+    #[arg(long)]
+    steps_per_epoch: Option<usize>,
+    /// Seed of every random draw of training.
+    #[arg(long)]
+    seed: Option<u64>,
+}
+
+impl OverrideArgs {
+    fn overrides(&self) -> TrainOverrides {
+        TrainOverrides {
+            epochs: self.epochs,
+            steps_per_epoch: self.steps_per_epoch,
+            seed: self.seed,
+        }
+    }
+}
+
+fn print_outcome(outcome: &TrainOutcome, out: &Path) {
+    let m = &outcome.artifact.manifest;
+    println!(
+        "policy {} written to {} ({} transitions, {} gradient steps, {:.1} s)",
+        m.version_id,
+        out.display(),
+        m.dataset.transitions,
+        m.training.gradient_steps,
+        m.training.wall_time_s
+    );
 }
 
 fn print_point(p: &GridPoint) {
@@ -136,17 +244,37 @@ fn create(path: &Path) -> anyhow::Result<BufWriter<File>> {
 fn run(command: Command) -> anyhow::Result<()> {
     match command {
         Command::Study { controllers, args } => {
-            let baselines = controllers
-                .iter()
-                .map(|c| Baseline::parse(c))
-                .collect::<Result<Vec<_>, _>>()?;
-            let report = study::run_study(&args.options(), &baselines, print_point)?;
+            let mut baselines = Vec::new();
+            let mut learned = Vec::new();
+            for c in &controllers {
+                match Learned::parse(c) {
+                    Some(l) => learned.push(l),
+                    None => baselines.push(Baseline::parse(c)?),
+                }
+            }
+            let options = args.options();
+            let learned_options = args.learned_options()?;
+            let report = study::run_study(&options, &baselines, print_point)?;
             if report.tuning.as_ref().is_some_and(|t| t.at_grid_edge) {
                 eprintln!("warning: a tuned constant is at the edge of its grid");
             }
+            let learned_results =
+                learned::evaluate_learned(&options, &learned_options, &learned, |line| {
+                    eprintln!("{line}")
+                })?;
             print!("{}", study::markdown_table(&report.results));
+            println!();
+            print!(
+                "{}",
+                learned::comparison_table(&report.results, &learned_results)
+            );
             if let Some(path) = &args.json {
-                write_json(path, &report)?;
+                let document = serde_json::json!({
+                    "baselines": report,
+                    "learned_options": learned_options,
+                    "learned": learned_results,
+                });
+                write_json(path, &document)?;
             }
         }
         Command::Tune { args } => {
@@ -206,6 +334,32 @@ fn run(command: Command) -> anyhow::Result<()> {
             };
             let rows = import_plant_csv(input, &options, create(&out)?)?;
             println!("{rows} transitions written to {}", out.display());
+        }
+        Command::Train {
+            dataset,
+            out,
+            preset,
+            overrides,
+        } => {
+            let preset = training::parse_preset(&preset)?;
+            let outcome = training::train_command(&dataset, &out, preset, overrides.overrides())?;
+            print_outcome(&outcome, &out);
+        }
+        Command::Finetune {
+            policy,
+            recent,
+            historical,
+            out,
+            overrides,
+        } => {
+            let outcome = training::finetune_command(
+                &policy,
+                &recent,
+                historical.as_deref(),
+                &out,
+                overrides.overrides(),
+            )?;
+            print_outcome(&outcome, &out);
         }
     }
     Ok(())

@@ -11,8 +11,12 @@
 //! best τ, a grid over `k_ff`. The `--quick` grids are coarser. With common random numbers
 //! (one seed for all candidates) the comparison between candidates is paired.
 //!
+//! The learned rows `rl` and `rl-ft` are in [`learned`].
+//!
 //! Evaluation ([`evaluate`]) runs each controller on the test scenario (`november-test`) for
 //! every weather seed and averages the indices (`closed_loop`). Same seeds → same numbers.
+
+pub mod learned;
 
 use serde::Serialize;
 use sim_plant::params::PlantParams;
@@ -35,7 +39,7 @@ pub enum StudyError {
         message: String,
     },
     /// An unknown controller name.
-    #[error("controller {0}: unknown (known: pid, pi-filt, pi-ff)")]
+    #[error("controller {0}: unknown (known: pid, pi-filt, pi-ff, rl, rl-ft)")]
     UnknownController(String),
     /// A controller config is invalid.
     #[error(transparent)]
@@ -46,6 +50,12 @@ pub enum StudyError {
     /// Writing a dataset failed.
     #[error(transparent)]
     Dataset(#[from] DatasetError),
+    /// Training or fine-tuning a learned controller failed.
+    #[error(transparent)]
+    Train(#[from] crate::agent::TrainError),
+    /// A trained artifact cannot drive the control step.
+    #[error(transparent)]
+    Policy(#[from] crate::agent::LearnedPolicyError),
 }
 
 /// A classic baseline.

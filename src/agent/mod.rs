@@ -18,6 +18,9 @@
 //! - [`weights`]: plain named f32 tensors and their safetensors encoding.
 //! - [`artifact`]: the [`PolicyArtifact`] (weights + JSON manifest), saved and verified.
 //! - [`inference`]: [`InferencePolicy`], a `Send + Sync` forward pass with no tch types.
+//! - [`learned_policy`]: [`LearnedPolicy`], the inference policy as a control
+//!   [`Policy`](policy::Policy) (f64 observation → f32; a failure makes the step fall back).
+//! - [`gate`]: the validation gate a fine-tuned candidate passes before it may be used.
 //!
 //! Invariants kept across the module:
 //! - Actions are L/min outside the networks and normalised to [−1, 1] inside them: the actor ends
@@ -35,7 +38,9 @@ pub mod reward;
 pub mod artifact;
 pub mod config;
 pub mod dataset;
+pub mod gate;
 pub mod inference;
+pub mod learned_policy;
 mod learner;
 pub mod networks;
 pub mod normalise;
@@ -47,7 +52,9 @@ pub mod weights;
 pub use artifact::{ArtifactError, Manifest, PolicyArtifact};
 pub use config::{Algorithm, ConfigError, FineTuneConfig, Preset, TrainConfig};
 pub use dataset::{Dataset, DatasetError, DatasetWindow};
+pub use gate::{validate_candidate, CostEstimate, GateConfig, GateEvidence, GateRejection};
 pub use inference::{InferenceError, InferencePolicy};
+pub use learned_policy::{LearnedPolicy, LearnedPolicyError};
 pub use networks::{reference_actions_l_min, ActionBounds, Architecture, NetworkError};
 pub use normalise::ObservationNormaliser;
 pub use replay::{Batch, ReplayBuffer, ReplayError, Transition};

@@ -69,6 +69,10 @@ pub struct ControlConfig {
     pub takeover_min_co2_flow_l_min: f64,
     /// Who acts when all is well.
     pub primary: Primary,
+    /// With `primary = agent`: after each activation the PI acts until the measured |error|
+    /// first falls to this band, then the policy takes over, pH (0 = the policy acts from the
+    /// activation on).
+    pub agent_handover_band_ph: f64,
     /// What to do when something is wrong.
     pub fallback: FallbackAction,
     /// The PI.
@@ -91,6 +95,7 @@ impl Default for ControlConfig {
             idle_co2_flow_l_min: 0.0,
             takeover_min_co2_flow_l_min: 0.5,
             primary: Primary::Pi,
+            agent_handover_band_ph: 0.0,
             fallback: FallbackAction::PiOnLastGood,
             pi: PiConfig::default(),
             activation: ActivationConfig::default(),
@@ -128,6 +133,12 @@ impl ControlConfig {
             p.push(format!(
                 "takeover_min_co2_flow_l_min: value {} must be positive",
                 self.takeover_min_co2_flow_l_min
+            ));
+        }
+        let band = self.agent_handover_band_ph;
+        if !(band.is_finite() && band >= 0.0) {
+            p.push(format!(
+                "agent_handover_band_ph: value {band} must be finite and at least 0"
             ));
         }
         p.extend(self.pi.gains.problems("pi.gains"));

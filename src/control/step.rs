@@ -161,6 +161,8 @@ pub struct Controller {
     previous_setpoint_l_min: Option<f64>,
     last_actor: Actor,
     started: bool,
+    /// Since the last activation the error has been inside the agent handover band.
+    handed_over: bool,
 }
 
 impl std::fmt::Debug for Controller {
@@ -197,6 +199,7 @@ impl Controller {
             previous_setpoint_l_min: None,
             last_actor: Actor::Idle,
             started: false,
+            handed_over: false,
         })
     }
 
@@ -241,6 +244,9 @@ impl Controller {
             now,
         );
         let active = self.activation.is_active();
+        if !active || transition == Transition::Activated {
+            self.handed_over = false;
+        }
         if !active {
             self.pi.reset();
             self.error_integral.reset();
@@ -286,6 +292,12 @@ impl Controller {
                 },
                 (Primary::Agent, None) => {
                     self.fallback(FallbackReason::NoPolicy, true, current(Channel::Co2Flow))
+                }
+                (Primary::Agent, Some(_)) if !self.agent_owns_tick(error_now) => {
+                    match self.run_pi(true, current(Channel::Co2Flow)) {
+                        Some(u) => (u, Mode::Pid, None),
+                        None => self.hold(FallbackReason::Measurement(missing_ph_fault())),
+                    }
                 }
                 (Primary::Agent, Some(policy)) => match policy.act(&observation) {
                     Ok(u) if u.is_finite() => {
@@ -342,6 +354,16 @@ impl Controller {
         }
         self.activation
             .update(irradiance, ph, self.config.setpoint_ph, now.utc)
+    }
+
+    /// Whether the policy acts this tick: always without a handover band; with one, from the
+    /// first tick since activation whose measured |error| is inside the band.
+    fn agent_owns_tick(&mut self, error_ph: Option<f64>) -> bool {
+        let band = self.config.agent_handover_band_ph;
+        if band > 0.0 && !self.handed_over {
+            self.handed_over = error_ph.is_some_and(|e| e.abs() <= band);
+        }
+        band <= 0.0 || self.handed_over
     }
 
     /// The PI's output this tick, or `None` when no pH has ever been valid. `ph_valid`: whether

@@ -405,3 +405,41 @@ proptest! {
 }
 
 use crate::control::snapshot::seconds_between;
+
+#[test]
+fn with_a_handover_band_the_pi_owns_the_transient_then_the_agent_keeps_the_tick() {
+    let run = |band: f64| -> Vec<Mode> {
+        let mut c = controller(ControlConfig {
+            primary: Primary::Agent,
+            agent_handover_band_ph: band,
+            ..paper_config()
+        });
+        c.set_policy(Some(Arc::new(Constant(7.0))));
+        (0..300)
+            .map(|k| {
+                // pH 8.4 falling to 8.0, then a disturbance back out of the band at k ≥ 250.
+                let ph = if k < 250 { ph_trace(k) } else { 8.3 };
+                c.step(&snap(k, ph, 500.0, if k == 0 { 0.0 } else { 3.0 }), at(k))
+                    .mode
+            })
+            .collect()
+    };
+    let banded = run(0.05);
+    let first_agent = banded.iter().position(|m| *m == Mode::Agent);
+    let first_agent = first_agent.unwrap_or_else(|| panic!("never handed over: {banded:?}"));
+    assert!(first_agent > 10, "handed over at tick {first_agent}");
+    assert!(banded[..first_agent].iter().all(|m| *m == Mode::Pid));
+    assert!(banded[first_agent..].iter().all(|m| *m == Mode::Agent));
+    assert!((ph_trace(first_agent as i64) - 8.0).abs() <= 0.05);
+    assert!((ph_trace(first_agent as i64 - 1) - 8.0).abs() > 0.05);
+    assert!(run(0.0).iter().all(|m| *m == Mode::Agent));
+    let negative = ControlConfig {
+        agent_handover_band_ph: -0.1,
+        ..ControlConfig::default()
+    };
+    let e = Controller::new(negative)
+        .map(|_| ())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("agent_handover_band_ph: value -0.1"), "{e}");
+}

@@ -5,5 +5,6 @@
 #![allow(clippy::unwrap_used)]
 
 mod artifact;
+mod pipeline;
 mod support;
 mod training;

@@ -1,0 +1,187 @@
+//! The training commands the daemon runs as child processes (`phagent train`, `phagent
+//! finetune`): transition files in, a policy artifact directory out.
+//!
+//! Training reads only the `phagent-transitions v1` format, through the one conversion
+//! [`crate::dataset::training_dataset`] (usable rows only). Fine-tuning writes a new candidate
+//! directory and never writes into its parent's: the output must be a different directory and
+//! the artifact store refuses to overwrite an existing artifact.
+
+use std::fs::File;
+use std::path::{Path, PathBuf};
+
+use crate::agent::{
+    fine_tune, train, ArtifactError, ConfigError, Dataset, PolicyArtifact, Preset, TrainConfig,
+    TrainError, TrainOutcome,
+};
+use crate::dataset::{read_transitions, training_dataset, DatasetError};
+
+/// Why a training command failed; each names the file or value concerned.
+#[derive(Debug, thiserror::Error)]
+pub enum TrainingError {
+    /// A transition file could not be opened.
+    #[error("transition file {path}: {error}")]
+    Open {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        error: std::io::Error,
+    },
+    /// A transition file could not be read or holds nothing usable.
+    #[error("{path}: {error}")]
+    Dataset {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        error: DatasetError,
+    },
+    /// A value given on the command line is out of range.
+    #[error("{what} {value}: must be at least 1")]
+    Zero {
+        /// The option.
+        what: &'static str,
+        /// Its value.
+        value: usize,
+    },
+    /// Training or fine-tuning failed.
+    #[error(transparent)]
+    Train(#[from] TrainError),
+    /// The artifact could not be loaded or saved.
+    #[error(transparent)]
+    Artifact(#[from] ArtifactError),
+    /// The candidate would be written into its parent's directory.
+    #[error("fine-tuning output {out}: is the parent's directory {parent}, a candidate is always a new directory")]
+    OutputIsParent {
+        /// The output directory.
+        out: PathBuf,
+        /// The parent directory.
+        parent: PathBuf,
+    },
+}
+
+/// Overrides of a preset given on the command line.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct TrainOverrides {
+    /// Epochs (offline training) or fine-tuning epochs.
+    pub epochs: Option<usize>,
+    /// Gradient steps per epoch.
+    pub steps_per_epoch: Option<usize>,
+    /// Seed of every random draw.
+    pub seed: Option<u64>,
+}
+
+impl TrainOverrides {
+    fn check(&self) -> Result<(), TrainingError> {
+        for (what, value) in [
+            ("--epochs", self.epochs),
+            ("--steps-per-epoch", self.steps_per_epoch),
+        ] {
+            if value == Some(0) {
+                return Err(TrainingError::Zero { what, value: 0 });
+            }
+        }
+        Ok(())
+    }
+
+    /// `config` with the offline-training overrides applied.
+    pub fn apply_train(&self, mut config: TrainConfig) -> TrainConfig {
+        if let Some(e) = self.epochs {
+            config.epochs = e;
+        }
+        if let Some(s) = self.steps_per_epoch {
+            config.gradient_steps_per_epoch = s;
+        }
+        if let Some(s) = self.seed {
+            config.seed = s;
+        }
+        config
+    }
+
+    /// `config` with the fine-tuning overrides applied (`epochs` are fine-tuning epochs).
+    pub fn apply_fine_tune(&self, mut config: TrainConfig) -> TrainConfig {
+        if let Some(e) = self.epochs {
+            config.fine_tune.epochs = e;
+        }
+        if let Some(s) = self.steps_per_epoch {
+            config.gradient_steps_per_epoch = s;
+        }
+        if let Some(s) = self.seed {
+            config.seed = s;
+        }
+        config
+    }
+}
+
+/// A preset by its command-line name: `paper`, `td3-bc` / `td3_bc`, `behaviour-cloning` /
+/// `behaviour_cloning`.
+pub fn parse_preset(name: &str) -> Result<Preset, ConfigError> {
+    name.replace('-', "_").parse::<Preset>()
+}
+
+/// Reads a transition file into a training dataset (usable rows only).
+pub fn read_training_file(path: &Path) -> Result<Dataset, TrainingError> {
+    let file = File::open(path).map_err(|error| TrainingError::Open {
+        path: path.to_owned(),
+        error,
+    })?;
+    let dataset_error = |error| TrainingError::Dataset {
+        path: path.to_owned(),
+        error,
+    };
+    let rows = read_transitions(std::io::BufReader::new(file)).map_err(dataset_error)?;
+    training_dataset(&rows).map_err(dataset_error)
+}
+
+/// `phagent train`: trains on `dataset_path` with `preset` and the overrides, saves the
+/// artifact into `out` (which must not hold one).
+pub fn train_command(
+    dataset_path: &Path,
+    out: &Path,
+    preset: Preset,
+    overrides: TrainOverrides,
+) -> Result<TrainOutcome, TrainingError> {
+    overrides.check()?;
+    let dataset = read_training_file(dataset_path)?;
+    let config = TrainConfig {
+        progress_bar: false,
+        ..overrides.apply_train(TrainConfig::preset(preset))
+    };
+    let outcome = train(&dataset, &config)?;
+    outcome.artifact.save(out)?;
+    Ok(outcome)
+}
+
+/// `phagent finetune`: fine-tunes the artifact in `policy_dir` on `recent_path` (and
+/// `historical_path`, if given) with the parent's hyperparameters and the overrides; saves the
+/// candidate into `out`, a directory other than the parent's.
+pub fn finetune_command(
+    policy_dir: &Path,
+    recent_path: &Path,
+    historical_path: Option<&Path>,
+    out: &Path,
+    overrides: TrainOverrides,
+) -> Result<TrainOutcome, TrainingError> {
+    overrides.check()?;
+    let same = match (policy_dir.canonicalize(), out.canonicalize()) {
+        (Ok(a), Ok(b)) => a == b,
+        _ => policy_dir == out,
+    };
+    if same {
+        return Err(TrainingError::OutputIsParent {
+            out: out.to_owned(),
+            parent: policy_dir.to_owned(),
+        });
+    }
+    let parent = PolicyArtifact::load(policy_dir)?;
+    let recent = read_training_file(recent_path)?;
+    let historical = match historical_path {
+        Some(p) => read_training_file(p)?.transitions,
+        None => Vec::new(),
+    };
+    let config = TrainConfig {
+        progress_bar: false,
+        ..overrides.apply_fine_tune(parent.manifest.hyperparameters.clone())
+    };
+    let outcome = fine_tune(&parent, &recent, &historical, &config)?;
+    outcome.artifact.save(out)?;
+    Ok(outcome)
+}
