@@ -4,6 +4,7 @@
 //! Module map: [`control`] is the pure decision core (PI, activation, validity, limits, the
 //! tick step); [`agent`] holds the learned controller (observation, reward, the policy trait,
 //! networks, training, artifacts, inference);
+//! [`field`] reads the plant and writes to it (the `FieldIo` trait, its OPC UA client);
 //! [`dataset`] is the one transition file format training reads; [`closed_loop`] drives the
 //! `sim-plant` simulation with any controller and computes the performance indices;
 //! [`study`] runs the comparisons and the baseline tuning; [`training`] holds the `train` and
@@ -13,5 +14,6 @@ pub mod agent;
 pub mod closed_loop;
 pub mod control;
 pub mod dataset;
+pub mod field;
 pub mod study;
 pub mod training;

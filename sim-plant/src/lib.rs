@@ -4,6 +4,9 @@
 //! The plant model knows nothing of the daemon: it takes actuator commands and weather, and gives
 //! sensor readings. Every random process draws from its own seeded stream ([`rng`]), so two runs
 //! with the same seed see the same weather, noise and events whatever the controller does.
+//!
+//! [`server`] puts the simulation behind an OPC UA server (`sim-plant serve`); it is the only
+//! module that knows tokio or OPC UA.
 
 pub mod actuators;
 pub mod bio;
@@ -17,6 +20,7 @@ pub mod plc;
 pub mod rng;
 pub mod scenario;
 pub mod sensors;
+pub mod server;
 pub mod sim;
 pub mod summary;
 pub mod targets;

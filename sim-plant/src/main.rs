@@ -86,6 +86,12 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Serve the plant over OPC UA (exit codes: 2 bad config, 3 port in use, 4 PKI directory).
+    Serve {
+        /// Serve config TOML (documented in config/sim-plant.toml).
+        #[arg(long)]
+        config: PathBuf,
+    },
 }
 
 fn settings(path: Option<&PathBuf>) -> anyhow::Result<Settings> {
@@ -180,6 +186,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     .context("writing the result")?;
             }
         }
+        Command::Serve { config } => sim_plant::server::run_serve(&config)?,
     }
     Ok(())
 }
@@ -200,7 +207,10 @@ fn main() -> ExitCode {
                 }
             }
             eprintln!("sim-plant: {message}");
-            ExitCode::FAILURE
+            match error.downcast_ref::<sim_plant::server::ServerError>() {
+                Some(e) => ExitCode::from(e.exit_code()),
+                None => ExitCode::FAILURE,
+            }
         }
     }
 }

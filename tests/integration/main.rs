@@ -1,4 +1,5 @@
 //! Integration tests of package phagent, in one binary (one link against libtorch).
 
 mod agent;
+mod hil;
 mod libtorch;

@@ -1,0 +1,206 @@
+//! Tests of the plant core (lockstep, faults, writes) and of the start-up errors.
+
+use std::path::Path;
+
+use super::*;
+use crate::params::PlantParams;
+use crate::scenario::Scenario;
+use crate::sim::SimConfig;
+
+fn core(time: TimeMode) -> PlantCore {
+    let scenario = Scenario::by_name("november-15").unwrap();
+    let mut config = SimConfig::new(scenario, PlantParams::default());
+    config.warm_up_days = 0;
+    PlantCore::new(Simulation::new(config).unwrap(), time)
+}
+
+fn double(v: TagValue) -> f64 {
+    match v.data {
+        TagData::Double(x) => x,
+        other => panic!("not a double: {other:?}"),
+    }
+}
+
+#[test]
+fn lockstep_advances_one_period_per_heartbeat_change_only() {
+    let mut plant = core(TimeMode::Lockstep { tick_period_s: 10 });
+    let t0 = plant.simulation().time().utc;
+    plant.write_heartbeat(1);
+    assert_eq!((plant.simulation().time().utc - t0).num_seconds(), 10);
+    plant.write_heartbeat(1);
+    assert_eq!(
+        (plant.simulation().time().utc - t0).num_seconds(),
+        10,
+        "same value: no step"
+    );
+    plant.write_heartbeat(2);
+    assert_eq!((plant.simulation().time().utc - t0).num_seconds(), 20);
+    let clock = plant.read(Tag::PlantClock);
+    assert_eq!(
+        clock.data,
+        TagData::DateTime(t0 + chrono::Duration::seconds(20))
+    );
+    assert_eq!(plant.read(Tag::Heartbeat).data, TagData::UInt64(2));
+    // Realtime mode: a heartbeat never steps the plant (its clock task does).
+    let mut free = core(TimeMode::Realtime);
+    let t1 = free.simulation().time().utc;
+    free.write_heartbeat(5);
+    assert_eq!(free.simulation().time().utc, t1);
+}
+
+#[test]
+fn setpoint_writes_are_checked_and_served_back() {
+    let mut plant = core(TimeMode::Lockstep { tick_period_s: 10 });
+    assert_eq!(plant.write_co2_setpoint(4.5), Ok(()));
+    assert_eq!(double(plant.read(Tag::Co2SetpointLMin)), 4.5);
+    for bad in [f64::NAN, f64::INFINITY, -0.5] {
+        let e = plant.write_co2_setpoint(bad).unwrap_err().to_string();
+        assert!(e.starts_with("tag co2_setpoint_l_min: value"), "{e}");
+    }
+    assert_eq!(
+        double(plant.read(Tag::Co2SetpointLMin)),
+        4.5,
+        "refused writes change nothing"
+    );
+}
+
+#[test]
+fn tag_faults_freeze_degrade_or_force_what_is_served() {
+    let mut plant = core(TimeMode::Lockstep { tick_period_s: 10 });
+    plant.write_heartbeat(1);
+    let before = plant.read(Tag::PhS2);
+    assert!(before.good);
+    plant.set_fault(Tag::PhS2, TagFault::Freeze);
+    plant.set_fault(Tag::IrradianceWM2, TagFault::BadQuality);
+    plant.set_fault(Tag::DissolvedOxygenS2Percent, TagFault::Force(f64::NAN));
+    plant.write_heartbeat(2);
+    plant.write_heartbeat(3);
+    let now = plant.simulation().time().utc;
+    assert_eq!(
+        plant.read(Tag::PhS2),
+        before,
+        "frozen: old value and old timestamp"
+    );
+    let irradiance = plant.read(Tag::IrradianceWM2);
+    assert!(!irradiance.good);
+    assert_eq!(irradiance.source_time, now);
+    let dissolved = plant.read(Tag::DissolvedOxygenS2Percent);
+    assert!(double(dissolved).is_nan() && dissolved.good);
+    plant.clear_faults();
+    let live = plant.read(Tag::PhS2);
+    assert_eq!(live.source_time, now);
+    assert!(plant.read(Tag::IrradianceWM2).good);
+}
+
+#[test]
+fn a_bad_sensor_is_served_with_bad_quality() {
+    let mut plant = core(TimeMode::Lockstep { tick_period_s: 10 });
+    plant
+        .simulation_mut()
+        .sensors_mut()
+        .sensor_mut(crate::sensors::Channel::PhS2)
+        .set_bad_quality(true);
+    plant.write_heartbeat(1);
+    assert!(!plant.read(Tag::PhS2).good);
+    assert!(plant.read(Tag::PhS1).good);
+}
+
+fn config_text(port: u16, pki: &Path) -> String {
+    format!(
+        "[server]\nport = {port}\npki_dir = {pki:?}\n[[endpoints]]\nsecurity = \"none\"\nanonymous = true\n"
+    )
+}
+
+fn start_error(text: &str) -> ServerError {
+    let config = ServeConfig::from_toml_str(text, "t.toml", Path::new("/")).unwrap();
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    match runtime.block_on(PlantServer::start(config)) {
+        Ok(_) => panic!("server started"),
+        Err(e) => e,
+    }
+}
+
+#[test]
+fn a_port_in_use_is_reported_with_exit_code_3() {
+    let taken = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = taken.local_addr().unwrap().port();
+    let dir = tempfile_dir("port");
+    let e = start_error(&config_text(port, &dir));
+    assert_eq!(
+        e.to_string(),
+        format!("listen address 127.0.0.1:{port}: port already in use")
+    );
+    assert_eq!(e.exit_code(), 3);
+}
+
+#[test]
+fn an_unusable_pki_directory_is_reported_with_exit_code_4() {
+    let dir = tempfile_dir("pki");
+    let file = dir.join("not-a-directory");
+    std::fs::write(&file, b"x").unwrap();
+    let e = start_error(&config_text(0, &file));
+    assert!(
+        e.to_string().starts_with(&format!(
+            "pki directory {}: cannot be created",
+            file.display()
+        )),
+        "{e}"
+    );
+    assert_eq!(e.exit_code(), 4);
+}
+
+#[test]
+fn a_bad_config_has_exit_code_2() {
+    let e = ServerError::from(
+        ServeConfig::from_toml_str("[time]\nmode = \"warp\"\n", "t.toml", Path::new("."))
+            .unwrap_err(),
+    );
+    assert!(e.to_string().starts_with("config file t.toml:"), "{e}");
+    assert_eq!(e.exit_code(), 2);
+}
+
+fn tempfile_dir(name: &str) -> std::path::PathBuf {
+    let dir = std::env::temp_dir().join(format!(
+        "sim-plant-server-test-{name}-{}",
+        std::process::id()
+    ));
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+#[test]
+fn the_scaled_clock_runs_the_plant_by_itself_and_stops_with_the_server() {
+    let dir = tempfile_dir("scaled");
+    let text = format!(
+        "[plant]\nwarm_up_days = 0\n[time]\nmode = \"scaled\"\nscale = 600.0\n{}",
+        config_text(0, &dir)
+    );
+    let config = ServeConfig::from_toml_str(&text, "t.toml", Path::new("/")).unwrap();
+    let runtime = tokio::runtime::Builder::new_multi_thread()
+        .worker_threads(2)
+        .enable_all()
+        .build()
+        .unwrap();
+    runtime.block_on(async {
+        let server = PlantServer::start(config).await.unwrap();
+        assert!(server.is_serving());
+        assert_ne!(server.port(), 0);
+        let t0 = server.with_plant(|p| p.simulation().time().utc);
+        tokio::time::sleep(std::time::Duration::from_millis(500)).await;
+        let t1 = server.with_plant(|p| p.simulation().time().utc);
+        let advanced_s = (t1 - t0).num_seconds();
+        // 0.5 s at 600x is 300 plant seconds; allow for a slow, shared machine.
+        assert!((60..=400).contains(&advanced_s), "advanced {advanced_s} s");
+        // A heartbeat does not step a free-running plant.
+        let before = server.with_plant(|p| {
+            p.write_heartbeat(7);
+            p.simulation().time().utc
+        });
+        let after = server.with_plant(|p| p.simulation().time().utc);
+        assert_eq!(before, after);
+        server.shutdown().await.unwrap();
+    });
+}

@@ -1,0 +1,331 @@
+//! The field I/O configuration: the OPC UA endpoint, its security, where the credentials are
+//! (a separate file, owner-only permissions), the node id of every tag, and the timeouts and
+//! backoff of the client. Raw TOML (`deny_unknown_fields`) validated with every problem at
+//! once, each naming its key (`field.<key>`).
+
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+use super::FieldError;
+
+/// Message security of the connection.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Security {
+    /// No signing, no encryption.
+    None,
+    /// Basic256Sha256, signed and encrypted.
+    Basic256Sha256SignAndEncrypt,
+}
+
+/// Node ids (`ns=2;s=...` text) of the tags the client reads and writes.
+#[derive(Clone, Debug, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NodeIds {
+    /// pH at the controlled point.
+    pub ph: String,
+    /// Global irradiance, W/m².
+    pub irradiance_w_m2: String,
+    /// Culture temperature, °C.
+    pub culture_temperature_c: String,
+    /// Dissolved oxygen, % sat.
+    pub dissolved_oxygen_percent: String,
+    /// Air flow, L/min.
+    pub air_flow_l_min: String,
+    /// Dilution flow, L/min.
+    pub dilution_flow_l_min: String,
+    /// Measured CO2 flow, L/min.
+    pub co2_flow_l_min: String,
+    /// CO2 flow setpoint (written), L/min.
+    pub co2_setpoint_l_min: String,
+    /// Heartbeat (written, UInt64).
+    pub heartbeat: String,
+    /// Optional: the plant clock (DateTime), read with the measurements.
+    #[serde(default)]
+    pub plant_clock: Option<String>,
+    /// Optional: the PLC's local-control flag (Boolean), read with the measurements.
+    #[serde(default)]
+    pub plc_local_control: Option<String>,
+}
+
+impl NodeIds {
+    /// The node ids of the sim-plant server's default tags in namespace `ns`.
+    pub fn sim_plant_defaults(ns: u16) -> NodeIds {
+        let id = |s: &str| format!("ns={ns};s=Raceway.{s}");
+        NodeIds {
+            ph: id("pH_S2"),
+            irradiance_w_m2: id("Irradiance_W_m2"),
+            culture_temperature_c: id("CultureTemperature_C"),
+            dissolved_oxygen_percent: id("DO_S2_percent"),
+            air_flow_l_min: id("AirFlow_L_min"),
+            dilution_flow_l_min: id("DilutionFlow_L_min"),
+            co2_flow_l_min: id("CO2Flow_L_min"),
+            co2_setpoint_l_min: id("CO2Setpoint_L_min"),
+            heartbeat: id("Heartbeat"),
+            plant_clock: Some(id("PlantClock")),
+            plc_local_control: Some(id("PlcLocalControl")),
+        }
+    }
+
+    /// (key, node id text) of every configured node, measurements first in
+    /// [`crate::control::Channel::ALL`] order, then setpoint, heartbeat and the optional ones.
+    pub fn entries(&self) -> Vec<(&'static str, &str)> {
+        let mut out = vec![
+            ("ph", self.ph.as_str()),
+            ("irradiance_w_m2", self.irradiance_w_m2.as_str()),
+            ("culture_temperature_c", self.culture_temperature_c.as_str()),
+            (
+                "dissolved_oxygen_percent",
+                self.dissolved_oxygen_percent.as_str(),
+            ),
+            ("air_flow_l_min", self.air_flow_l_min.as_str()),
+            ("dilution_flow_l_min", self.dilution_flow_l_min.as_str()),
+            ("co2_flow_l_min", self.co2_flow_l_min.as_str()),
+            ("co2_setpoint_l_min", self.co2_setpoint_l_min.as_str()),
+            ("heartbeat", self.heartbeat.as_str()),
+        ];
+        if let Some(c) = &self.plant_clock {
+            out.push(("plant_clock", c.as_str()));
+        }
+        if let Some(c) = &self.plc_local_control {
+            out.push(("plc_local_control", c.as_str()));
+        }
+        out
+    }
+}
+
+/// The `[field]` table as written.
+#[derive(Clone, Debug, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct FieldConfig {
+    /// `opc.tcp://host:port/path`; the host must be one the server certificate lists.
+    pub endpoint_url: String,
+    /// `none` or `basic256-sha256-sign-and-encrypt`.
+    pub security: Security,
+    /// TOML file with `username` and `password` (owner-only permissions); absent: anonymous.
+    #[serde(default)]
+    pub credentials_file: Option<PathBuf>,
+    /// The client's PKI directory (own certificate, generated if missing; trusted servers).
+    pub pki_dir: PathBuf,
+    /// Trust the server certificate on first contact (otherwise it must be in `trusted/`).
+    #[serde(default)]
+    pub trust_server_certs: bool,
+    /// Application URI of the client (also in its certificate).
+    #[serde(default = "default_application_uri")]
+    pub application_uri: String,
+    /// Bound on one Read, s.
+    #[serde(default = "default_request_timeout_s")]
+    pub read_timeout_s: f64,
+    /// Bound on one Write, s.
+    #[serde(default = "default_request_timeout_s")]
+    pub write_timeout_s: f64,
+    /// Bound on one connection attempt (endpoints, channel, session), s.
+    #[serde(default = "default_connect_timeout_s")]
+    pub connect_timeout_s: f64,
+    /// First wait after a failed connection, s (doubles up to `backoff_max_s`).
+    #[serde(default = "default_backoff_initial_s")]
+    pub backoff_initial_s: f64,
+    /// Longest wait between connection attempts, s; also the wait after an authentication or
+    /// certificate refusal.
+    #[serde(default = "default_backoff_max_s")]
+    pub backoff_max_s: f64,
+    /// Node ids.
+    pub nodes: NodeIds,
+}
+
+fn default_application_uri() -> String {
+    "urn:phagent:daemon".to_string()
+}
+fn default_request_timeout_s() -> f64 {
+    2.0
+}
+fn default_connect_timeout_s() -> f64 {
+    5.0
+}
+fn default_backoff_initial_s() -> f64 {
+    0.5
+}
+fn default_backoff_max_s() -> f64 {
+    30.0
+}
+
+/// User name and password, from the credentials file.
+#[derive(Clone, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Credentials {
+    /// User name.
+    pub username: String,
+    /// Password.
+    pub password: String,
+}
+
+impl std::fmt::Debug for Credentials {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Credentials")
+            .field("username", &self.username)
+            .field("password", &"<redacted>")
+            .finish()
+    }
+}
+
+impl Credentials {
+    /// Reads `path`; refuses a file that group or others may read (unix).
+    pub fn from_path(path: &Path) -> Result<Credentials, FieldError> {
+        let err = |message: String| FieldError::Credentials {
+            path: path.to_path_buf(),
+            message,
+        };
+        #[cfg(unix)]
+        {
+            use std::os::unix::fs::PermissionsExt;
+            let mode = std::fs::metadata(path)
+                .map_err(|e| err(e.to_string()))?
+                .permissions()
+                .mode();
+            if mode & 0o077 != 0 {
+                return Err(err(format!(
+                    "permissions {:o} let group or others read it (chmod 600)",
+                    mode & 0o777
+                )));
+            }
+        }
+        let text = std::fs::read_to_string(path).map_err(|e| err(e.to_string()))?;
+        let c: Credentials = toml::from_str(&text).map_err(|e| err(e.message().to_string()))?;
+        if c.username.is_empty() {
+            return Err(err("username: must not be empty".to_string()));
+        }
+        Ok(c)
+    }
+}
+
+impl FieldConfig {
+    /// Every problem of the values (node id syntax is checked by the client that parses them).
+    pub fn validate(&self) -> Result<(), FieldError> {
+        let mut problems = Vec::new();
+        if !self.endpoint_url.starts_with("opc.tcp://") {
+            problems.push(format!(
+                "field.endpoint_url: value {:?} must start with opc.tcp://",
+                self.endpoint_url
+            ));
+        }
+        for (key, value) in [
+            ("read_timeout_s", self.read_timeout_s),
+            ("write_timeout_s", self.write_timeout_s),
+            ("connect_timeout_s", self.connect_timeout_s),
+            ("backoff_initial_s", self.backoff_initial_s),
+            ("backoff_max_s", self.backoff_max_s),
+        ] {
+            if !(value.is_finite() && value > 0.0 && value <= 3600.0) {
+                problems.push(format!("field.{key}: value {value} must be in (0, 3600]"));
+            }
+        }
+        if self.backoff_max_s < self.backoff_initial_s {
+            problems.push(format!(
+                "field.backoff_max_s: value {} is below backoff_initial_s {}",
+                self.backoff_max_s, self.backoff_initial_s
+            ));
+        }
+        for (key, id) in self.nodes.entries() {
+            if id.trim().is_empty() {
+                problems.push(format!("field.nodes.{key}: must not be empty"));
+            }
+        }
+        if problems.is_empty() {
+            Ok(())
+        } else {
+            Err(FieldError::Config(problems))
+        }
+    }
+
+    /// Parses and validates a `[field]` table given as TOML text.
+    pub fn from_toml_str(text: &str) -> Result<FieldConfig, FieldError> {
+        let c: FieldConfig = toml::from_str(text)
+            .map_err(|e| FieldError::Config(vec![format!("field: {}", e.message())]))?;
+        c.validate()?;
+        Ok(c)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn base() -> String {
+        "endpoint_url = \"opc.tcp://localhost:4840/\"\nsecurity = \"none\"\npki_dir = \"pki\"\n[nodes]\nph = \"ns=2;s=a\"\nirradiance_w_m2 = \"ns=2;s=b\"\nculture_temperature_c = \"ns=2;s=c\"\ndissolved_oxygen_percent = \"ns=2;s=d\"\nair_flow_l_min = \"ns=2;s=e\"\ndilution_flow_l_min = \"ns=2;s=f\"\nco2_flow_l_min = \"ns=2;s=g\"\nco2_setpoint_l_min = \"ns=2;s=h\"\nheartbeat = \"ns=2;s=i\"\n".to_string()
+    }
+
+    fn check(text: &str, expected: &[&str]) {
+        match FieldConfig::from_toml_str(text) {
+            Ok(_) => assert!(expected.is_empty(), "accepted; expected {expected:?}"),
+            Err(FieldError::Config(problems)) => {
+                assert_eq!(problems.len(), expected.len(), "{problems:?}");
+                for (p, e) in problems.iter().zip(expected) {
+                    assert!(p.contains(e), "{p:?} lacks {e:?}");
+                }
+            }
+            Err(e) => panic!("unexpected error {e}"),
+        }
+    }
+
+    #[test]
+    fn field_configs_are_validated_with_keys() {
+        check(&base(), &[]);
+        check(
+            &base().replace("opc.tcp://localhost", "http://localhost"),
+            &["field.endpoint_url"],
+        );
+        check(
+            &format!("read_timeout_s = 0.0\nbackoff_max_s = 0.1\n{}", base()),
+            &[
+                "field.read_timeout_s: value 0",
+                "field.backoff_max_s: value 0.1",
+            ],
+        );
+        check(
+            &format!("colour = 1\n{}", base()),
+            &["unknown field `colour`"],
+        );
+        check(
+            &base().replace("ns=2;s=a", ""),
+            &["field.nodes.ph: must not be empty"],
+        );
+        check(
+            &base().replace("\"none\"", "\"rot13\""),
+            &["unknown variant"],
+        );
+    }
+
+    #[test]
+    fn the_documented_example_is_valid_and_matches_the_sim_plant_tags() {
+        #[derive(Deserialize)]
+        struct File {
+            field: FieldConfig,
+        }
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/phagent-field.toml");
+        let text = std::fs::read_to_string(&path).unwrap();
+        let file: File = toml::from_str(&text).unwrap();
+        file.field.validate().unwrap();
+        assert_eq!(file.field.nodes, NodeIds::sim_plant_defaults(2));
+        assert_eq!(file.field.security, Security::Basic256Sha256SignAndEncrypt);
+    }
+
+    #[cfg(unix)]
+    #[test]
+    fn credentials_must_be_owner_only_and_complete() {
+        use std::os::unix::fs::PermissionsExt;
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("opcua.toml");
+        std::fs::write(&path, "username = \"operator\"\npassword = \"x\"\n").unwrap();
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o644)).unwrap();
+        let e = Credentials::from_path(&path).unwrap_err().to_string();
+        assert!(e.contains("permissions 644"), "{e}");
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).unwrap();
+        let c = Credentials::from_path(&path).unwrap();
+        assert_eq!(c.username, "operator");
+        assert!(!format!("{c:?}").contains("\"x\""), "password redacted");
+        std::fs::write(&path, "username = \"operator\"\n").unwrap();
+        let e = Credentials::from_path(&path).unwrap_err().to_string();
+        assert!(e.contains("password"), "{e}");
+    }
+}

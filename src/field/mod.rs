@@ -1,0 +1,152 @@
+//! Field I/O: how the daemon reads the plant and writes to it, behind the [`FieldIo`] trait.
+//!
+//! One tick is one [`FieldIo::read`] (every configured tag in one request, into a control
+//! [`Snapshot`] with values, qualities and source timestamps) and one [`FieldIo::write`] (CO2
+//! setpoint and heartbeat in one request). Both are bounded by timeouts; neither panics on field
+//! data. A failed read is an `Err`: the caller turns it into [`Snapshot::all_missing`], which
+//! the control step treats as a fallback cause.
+//!
+//! - [`config`]: endpoint, security, credentials file, node ids, timeouts, backoff;
+//! - [`opcua`]: the OPC UA client (the only file naming OPC UA types): reconnection with
+//!   backoff by itself, authentication and certificate refusals reported as such.
+
+pub mod config;
+pub mod opcua;
+
+use std::future::Future;
+use std::path::PathBuf;
+
+use chrono::{DateTime, Utc};
+
+use crate::control::Snapshot;
+
+pub use config::{Credentials, FieldConfig, NodeIds, Security};
+pub use opcua::OpcUaField;
+
+/// Errors of field I/O.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum FieldError {
+    /// The configuration has problems (every one, with its key).
+    #[error("invalid field config: {}", .0.join("; "))]
+    Config(Vec<String>),
+    /// The credentials file cannot be used.
+    #[error("credentials file {}: {message}", .path.display())]
+    Credentials {
+        /// The file.
+        path: PathBuf,
+        /// What is wrong.
+        message: String,
+    },
+    /// The server cannot be reached (down, refused, timed out); retried with backoff.
+    #[error("endpoint {endpoint}: cannot connect: {message}")]
+    Connect {
+        /// The endpoint URL.
+        endpoint: String,
+        /// Why.
+        message: String,
+    },
+    /// The server refused the user (wrong credentials, anonymous not allowed).
+    #[error("endpoint {endpoint}: authentication refused: {status}")]
+    Authentication {
+        /// The endpoint URL.
+        endpoint: String,
+        /// The status code's name.
+        status: String,
+    },
+    /// A certificate was refused (the server's by us, or ours by the server) or security
+    /// negotiation failed.
+    #[error("endpoint {endpoint}: certificate or security refused: {status}")]
+    Certificate {
+        /// The endpoint URL.
+        endpoint: String,
+        /// The status code's name.
+        status: String,
+    },
+    /// Not connected; the next attempt is due later (the last failure is given).
+    #[error(
+        "endpoint {endpoint}: not connected, next attempt in {retry_in_s:.1} s (last: {last})"
+    )]
+    NotConnected {
+        /// The endpoint URL.
+        endpoint: String,
+        /// Seconds until the next attempt.
+        retry_in_s: f64,
+        /// The last failure.
+        last: String,
+    },
+    /// A request did not complete in time.
+    #[error("{operation}: no response within {timeout_s} s")]
+    Timeout {
+        /// `read` or `write`.
+        operation: &'static str,
+        /// The bound, s.
+        timeout_s: f64,
+    },
+    /// The server answered a request with an error.
+    #[error("{operation}: {status}")]
+    Request {
+        /// `read` or `write`.
+        operation: &'static str,
+        /// The status code's name.
+        status: String,
+    },
+    /// The server refused to write one tag.
+    #[error("write of {tag} (node {node_id}): refused: {status}")]
+    WriteRefused {
+        /// The config key of the tag.
+        tag: &'static str,
+        /// Its node id.
+        node_id: String,
+        /// The status code's name.
+        status: String,
+    },
+    /// The setpoint to write is not a finite number.
+    #[error("write of co2_setpoint_l_min: value {0} is not finite")]
+    NonFiniteSetpoint(f64),
+}
+
+impl FieldError {
+    /// Whether retrying the same configuration cannot help (credentials, certificates, config).
+    pub fn is_refusal(&self) -> bool {
+        matches!(
+            self,
+            FieldError::Config(_)
+                | FieldError::Credentials { .. }
+                | FieldError::Authentication { .. }
+                | FieldError::Certificate { .. }
+        )
+    }
+}
+
+/// One read of the field: the control snapshot and the status tags when configured.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FieldReading {
+    /// The measurements, with quality and source timestamps.
+    pub snapshot: Snapshot,
+    /// The plant clock tag, when configured and good.
+    pub plant_time: Option<DateTime<Utc>>,
+    /// The PLC's local-control flag, when configured and good.
+    pub plc_local_control: Option<bool>,
+}
+
+/// What the controller writes each tick.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct FieldCommand {
+    /// CO2 flow setpoint, L/min.
+    pub co2_setpoint_l_min: f64,
+    /// Heartbeat: changes every tick so the PLC keeps remote control.
+    pub heartbeat: u64,
+}
+
+/// The plant as the control loop sees it.
+pub trait FieldIo: Send {
+    /// Reads every configured tag in one request (bounded by the read timeout).
+    fn read(&mut self) -> impl Future<Output = Result<FieldReading, FieldError>> + Send;
+
+    /// Writes the setpoint and the heartbeat in one request, in that order (bounded by the
+    /// write timeout).
+    fn write(
+        &mut self,
+        command: FieldCommand,
+    ) -> impl Future<Output = Result<(), FieldError>> + Send;
+}

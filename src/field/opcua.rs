@@ -1,0 +1,630 @@
+//! [`OpcUaField`]: the [`FieldIo`] of a plant behind an OPC UA server (async-opcua client).
+//! The only file of the daemon that names OPC UA types.
+//!
+//! Per tick: one Read of every configured node (measurements, then the optional plant clock
+//! and PLC flag) and one Write of (setpoint, heartbeat), each under its own timeout. Status
+//! codes map to [`Quality`] (good / uncertain / bad); a value that is missing, not numeric or
+//! has no timestamp is `Bad`. Source timestamps go into the samples unchanged.
+//!
+//! Connection: the client owns its link. The library's own reconnection is limited to one
+//! immediate try (`session_retry_limit(0)`); anything longer is this file's backoff, so a
+//! server that is down never blocks a tick: while a retry is not due, calls fail at once with
+//! [`FieldError::NotConnected`]. Each attempt is bounded by `connect_timeout_s`. A refusal of
+//! the user or of a certificate is returned as [`FieldError::Authentication`] or
+//! [`FieldError::Certificate`] on every call (never retried faster than `backoff_max_s`), so it
+//! is never hidden behind silent retries.
+
+use std::str::FromStr;
+use std::sync::Arc;
+use std::time::Duration;
+
+use chrono::{DateTime, Utc};
+use futures_util::StreamExt;
+use opcua::client::{Client, ClientBuilder, IdentityToken, Session, SessionPollResult};
+use opcua::crypto::SecurityPolicy;
+use opcua::types::{
+    AttributeId, DataValue, MessageSecurityMode, NodeId, NumericRange, QualifiedName, ReadValueId,
+    StatusCode, TimestampsToReturn, UserTokenType, Variant, WriteValue,
+};
+use tokio::sync::watch;
+use tokio::task::JoinHandle;
+use tokio::time::Instant;
+
+use super::config::{Credentials, FieldConfig, Security};
+use super::{FieldCommand, FieldError, FieldIo, FieldReading};
+use crate::control::{Quality, Sample, Snapshot};
+
+/// Number of measurement nodes (the snapshot's channels) at the head of the read list.
+const MEASUREMENTS: usize = 7;
+
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum LinkState {
+    Connecting,
+    Connected,
+    Lost(StatusCode),
+    Ended(StatusCode),
+}
+
+struct Link {
+    session: Arc<Session>,
+    state: watch::Receiver<LinkState>,
+    task: JoinHandle<()>,
+}
+
+impl Drop for Link {
+    fn drop(&mut self) {
+        self.task.abort();
+    }
+}
+
+/// The OPC UA field client.
+pub struct OpcUaField {
+    client: Client,
+    endpoint_url: String,
+    policy: SecurityPolicy,
+    mode: MessageSecurityMode,
+    identity: IdentityToken,
+    read_ids: Vec<ReadValueId>,
+    has_clock: bool,
+    has_plc_flag: bool,
+    setpoint_id: NodeId,
+    heartbeat_id: NodeId,
+    read_timeout: Duration,
+    write_timeout: Duration,
+    connect_timeout: Duration,
+    backoff_initial: Duration,
+    backoff_max: Duration,
+    backoff: Duration,
+    next_attempt: Option<Instant>,
+    last_error: Option<FieldError>,
+    link: Option<Link>,
+}
+
+fn parse_node(key: &str, text: &str) -> Result<NodeId, String> {
+    NodeId::from_str(text)
+        .map_err(|_| format!("field.nodes.{key}: value {text:?} is not a node id (ns=2;s=...)"))
+}
+
+fn status_name(status: StatusCode) -> String {
+    status.to_string()
+}
+
+fn seconds(s: f64) -> Duration {
+    Duration::from_secs_f64(s)
+}
+
+impl OpcUaField {
+    /// A client for `config` (validated here; node ids parsed; credentials read from their
+    /// file). Connects on the first call.
+    pub fn new(config: &FieldConfig) -> Result<OpcUaField, FieldError> {
+        config.validate()?;
+        let mut problems = Vec::new();
+        let mut ids = Vec::new();
+        for (key, text) in config.nodes.entries() {
+            match parse_node(key, text) {
+                Ok(id) => ids.push(id),
+                Err(p) => problems.push(p),
+            }
+        }
+        if !problems.is_empty() {
+            return Err(FieldError::Config(problems));
+        }
+        let identity = match &config.credentials_file {
+            Some(path) => {
+                let c = Credentials::from_path(path)?;
+                IdentityToken::new_user_name(c.username, c.password)
+            }
+            None => IdentityToken::new_anonymous(),
+        };
+        let (policy, mode) = match config.security {
+            Security::None => (SecurityPolicy::None, MessageSecurityMode::None),
+            Security::Basic256Sha256SignAndEncrypt => (
+                SecurityPolicy::Basic256Sha256,
+                MessageSecurityMode::SignAndEncrypt,
+            ),
+        };
+        let client = ClientBuilder::new()
+            .application_name("phagent")
+            .application_uri(config.application_uri.clone())
+            .product_uri("urn:phagent")
+            .pki_dir(config.pki_dir.clone())
+            .create_sample_keypair(true)
+            .trust_server_certs(config.trust_server_certs)
+            .session_retry_limit(0)
+            .max_failed_keep_alive_count(3)
+            .keep_alive_interval(Duration::from_secs(5))
+            .request_timeout(seconds(config.read_timeout_s.max(config.write_timeout_s)))
+            .session_timeout(60_000)
+            .client()
+            .map_err(FieldError::Config)?;
+        // entries() always lists the 7 measurements, the setpoint and the heartbeat (then the
+        // optional status nodes), and every entry parsed: `ids` has at least 9 elements, so
+        // these indexes and slices are in bounds.
+        let setpoint_id = ids[MEASUREMENTS].clone();
+        let heartbeat_id = ids[MEASUREMENTS + 1].clone();
+        let read_ids: Vec<ReadValueId> = ids[..MEASUREMENTS]
+            .iter()
+            .chain(ids[MEASUREMENTS + 2..].iter())
+            .map(|id| ReadValueId {
+                node_id: id.clone(),
+                attribute_id: AttributeId::Value as u32,
+                index_range: NumericRange::None,
+                data_encoding: QualifiedName::null(),
+            })
+            .collect();
+        Ok(OpcUaField {
+            client,
+            endpoint_url: config.endpoint_url.clone(),
+            policy,
+            mode,
+            identity,
+            read_ids,
+            has_clock: config.nodes.plant_clock.is_some(),
+            has_plc_flag: config.nodes.plc_local_control.is_some(),
+            setpoint_id,
+            heartbeat_id,
+            read_timeout: seconds(config.read_timeout_s),
+            write_timeout: seconds(config.write_timeout_s),
+            connect_timeout: seconds(config.connect_timeout_s),
+            backoff_initial: seconds(config.backoff_initial_s),
+            backoff_max: seconds(config.backoff_max_s),
+            backoff: seconds(config.backoff_initial_s),
+            next_attempt: None,
+            last_error: None,
+            link: None,
+        })
+    }
+
+    /// Whether a session is up now.
+    pub fn is_connected(&self) -> bool {
+        self.link
+            .as_ref()
+            .is_some_and(|l| *l.state.borrow() == LinkState::Connected)
+    }
+
+    /// The last connection failure, if the client is not connected.
+    pub fn last_error(&self) -> Option<&FieldError> {
+        self.last_error.as_ref()
+    }
+
+    fn classify(&self, status: StatusCode, message: &str) -> FieldError {
+        let name = status_name(status);
+        let endpoint = self.endpoint_url.clone();
+        let auth = [
+            StatusCode::BadUserAccessDenied,
+            StatusCode::BadIdentityTokenInvalid,
+            StatusCode::BadIdentityTokenRejected,
+            StatusCode::BadUserSignatureInvalid,
+        ];
+        let security = [
+            StatusCode::BadSecurityChecksFailed,
+            StatusCode::BadSecurityPolicyRejected,
+            StatusCode::BadSecurityModeRejected,
+            StatusCode::BadNoValidCertificates,
+            StatusCode::BadApplicationSignatureInvalid,
+        ];
+        if auth.contains(&status) {
+            FieldError::Authentication {
+                endpoint,
+                status: name,
+            }
+        } else if name.starts_with("BadCertificate") || security.contains(&status) {
+            FieldError::Certificate {
+                endpoint,
+                status: name,
+            }
+        } else {
+            FieldError::Connect {
+                endpoint,
+                message: format!("{name}: {message}"),
+            }
+        }
+    }
+
+    fn fail_connect(&mut self, error: FieldError) -> FieldError {
+        let now = Instant::now();
+        if error.is_refusal() {
+            self.next_attempt = Some(now + self.backoff_max);
+            self.backoff = self.backoff_max;
+        } else {
+            self.next_attempt = Some(now + self.backoff);
+            self.backoff = (self.backoff * 2).min(self.backoff_max);
+        }
+        self.last_error = Some(error.clone());
+        error
+    }
+
+    async fn connect(&mut self) -> Result<Link, FieldError> {
+        let deadline = Instant::now() + self.connect_timeout;
+        let timeout_error = |what: &str| FieldError::Connect {
+            endpoint: self.endpoint_url.clone(),
+            message: format!(
+                "{what}: no answer within {} s",
+                self.connect_timeout.as_secs_f64()
+            ),
+        };
+        let discovery = self
+            .client
+            .get_server_endpoints_from_url(self.endpoint_url.as_str());
+        let endpoints = match tokio::time::timeout_at(deadline, discovery).await {
+            Err(_) => return Err(timeout_error("endpoints")),
+            Ok(Err(e)) => return Err(self.classify(e.status(), &e.to_string())),
+            Ok(Ok(endpoints)) => endpoints,
+        };
+        let Some(endpoint) =
+            Client::find_matching_endpoint(&endpoints, &self.endpoint_url, self.policy, self.mode)
+        else {
+            return Err(FieldError::Certificate {
+                endpoint: self.endpoint_url.clone(),
+                status: format!(
+                    "BadSecurityPolicyRejected (the server offers no {} / {} endpoint)",
+                    self.policy, self.mode
+                ),
+            });
+        };
+        let (token_type, token_name) = match self.identity {
+            IdentityToken::Anonymous => (UserTokenType::Anonymous, "anonymous"),
+            _ => (UserTokenType::UserName, "user name"),
+        };
+        let offered = endpoint
+            .user_identity_tokens
+            .iter()
+            .flatten()
+            .any(|t| t.token_type == token_type);
+        if !offered {
+            return Err(FieldError::Authentication {
+                endpoint: self.endpoint_url.clone(),
+                status: format!(
+                    "BadIdentityTokenRejected (the endpoint offers no {token_name} login)"
+                ),
+            });
+        }
+        let (session, event_loop) = self
+            .client
+            .connect_to_endpoint_directly(endpoint, self.identity.clone())
+            .map_err(|e| self.classify(e.status(), &e.to_string()))?;
+        let (tx, mut rx) = watch::channel(LinkState::Connecting);
+        let task = tokio::spawn(async move {
+            let events = event_loop.enter();
+            futures_util::pin_mut!(events);
+            while let Some(event) = events.next().await {
+                let state = match event {
+                    Ok(SessionPollResult::Reconnected(_)) => LinkState::Connected,
+                    Ok(SessionPollResult::ConnectionLost(code)) => LinkState::Lost(code),
+                    Ok(SessionPollResult::ReconnectFailed(code)) => LinkState::Lost(code),
+                    Err(code) => {
+                        let _ = tx.send(LinkState::Ended(code));
+                        return;
+                    }
+                    Ok(_) => continue,
+                };
+                let _ = tx.send(state);
+            }
+            let _ = tx.send(LinkState::Ended(StatusCode::BadConnectionClosed));
+        });
+        let link = Link {
+            session,
+            state: rx.clone(),
+            task,
+        };
+        loop {
+            let state = *rx.borrow_and_update();
+            match state {
+                LinkState::Connected => return Ok(link),
+                LinkState::Lost(code) | LinkState::Ended(code) => {
+                    return Err(self.classify(code, "session refused or closed"))
+                }
+                LinkState::Connecting => {}
+            }
+            match tokio::time::timeout_at(deadline, rx.changed()).await {
+                Err(_) => return Err(timeout_error("session")),
+                Ok(Err(_)) => {
+                    return Err(self.classify(StatusCode::BadConnectionClosed, "event loop ended"))
+                }
+                Ok(Ok(())) => {}
+            }
+        }
+    }
+
+    /// The session, connecting first if none is up and an attempt is due.
+    async fn session(&mut self) -> Result<Arc<Session>, FieldError> {
+        if let Some(link) = &self.link {
+            if *link.state.borrow() == LinkState::Connected {
+                return Ok(link.session.clone());
+            }
+            self.link = None;
+        }
+        let now = Instant::now();
+        if let Some(due) = self.next_attempt.filter(|due| *due > now) {
+            let last = self.last_error.clone();
+            return Err(match last {
+                Some(e) if e.is_refusal() => e,
+                other => FieldError::NotConnected {
+                    endpoint: self.endpoint_url.clone(),
+                    retry_in_s: (due - now).as_secs_f64(),
+                    last: other.map_or_else(|| "none".to_string(), |e| e.to_string()),
+                },
+            });
+        }
+        match self.connect().await {
+            Ok(link) => {
+                let session = link.session.clone();
+                self.link = Some(link);
+                self.backoff = self.backoff_initial;
+                self.next_attempt = None;
+                self.last_error = None;
+                Ok(session)
+            }
+            Err(e) => Err(self.fail_connect(e)),
+        }
+    }
+
+    /// Drops the link after a failed request: the next call reconnects at once, later failures
+    /// back off.
+    fn drop_link(&mut self, error: &FieldError) {
+        if self.link.take().is_some() {
+            self.last_error = Some(error.clone());
+            self.next_attempt = None;
+        }
+    }
+
+    fn reading(&self, values: &[DataValue], now: DateTime<Utc>) -> FieldReading {
+        let sample = |i: usize| {
+            values
+                .get(i)
+                .map_or(Sample::missing(now), |v| sample(v, now))
+        };
+        let snapshot = Snapshot {
+            ph: sample(0),
+            irradiance_w_m2: sample(1),
+            culture_temperature_c: sample(2),
+            dissolved_oxygen_percent: sample(3),
+            air_flow_l_min: sample(4),
+            dilution_flow_l_min: sample(5),
+            co2_flow_l_min: sample(6),
+        };
+        let mut next = MEASUREMENTS;
+        let mut status = |present: bool| {
+            present.then(|| {
+                next += 1;
+                values
+                    .get(next - 1)
+                    .filter(|v| v.status.is_none_or(|s| s.is_good()))
+                    .and_then(|v| v.value.as_ref())
+            })
+        };
+        let plant_time = status(self.has_clock).flatten().and_then(|v| match v {
+            Variant::DateTime(t) => Some(t.as_chrono()),
+            _ => None,
+        });
+        let plc_local_control = status(self.has_plc_flag).flatten().and_then(|v| match v {
+            Variant::Boolean(b) => Some(*b),
+            _ => None,
+        });
+        FieldReading {
+            snapshot,
+            plant_time,
+            plc_local_control,
+        }
+    }
+}
+
+/// One data value as a control sample: status → quality; a value that is missing or not a
+/// number, or a value without any timestamp, is `Bad` (NaN when there is no number).
+fn sample(value: &DataValue, now: DateTime<Utc>) -> Sample {
+    let status = value.status.unwrap_or(StatusCode::Good);
+    let number = value.value.as_ref().and_then(Variant::as_f64);
+    let time = value.source_timestamp.or(value.server_timestamp);
+    let quality = if status.is_good() {
+        Quality::Good
+    } else if status.is_uncertain() {
+        Quality::Uncertain
+    } else {
+        Quality::Bad
+    };
+    match (number, time) {
+        (Some(v), Some(t)) => Sample {
+            value: v,
+            quality,
+            source_time: t.as_chrono(),
+        },
+        (number, time) => Sample {
+            value: number.unwrap_or(f64::NAN),
+            quality: Quality::Bad,
+            source_time: time.map_or(now, |t| t.as_chrono()),
+        },
+    }
+}
+
+fn write_value(node_id: &NodeId, value: Variant) -> WriteValue {
+    WriteValue {
+        node_id: node_id.clone(),
+        attribute_id: AttributeId::Value as u32,
+        index_range: NumericRange::None,
+        value: DataValue {
+            value: Some(value),
+            ..DataValue::default()
+        },
+    }
+}
+
+impl FieldIo for OpcUaField {
+    async fn read(&mut self) -> Result<FieldReading, FieldError> {
+        let session = self.session().await?;
+        let request = session.read(&self.read_ids, TimestampsToReturn::Both, 0.0);
+        match tokio::time::timeout(self.read_timeout, request).await {
+            Err(_) => {
+                let e = FieldError::Timeout {
+                    operation: "read",
+                    timeout_s: self.read_timeout.as_secs_f64(),
+                };
+                self.drop_link(&e);
+                Err(e)
+            }
+            Ok(Err(error)) => {
+                let e = FieldError::Request {
+                    operation: "read",
+                    status: status_name(error.status()),
+                };
+                self.drop_link(&e);
+                Err(e)
+            }
+            Ok(Ok(values)) => Ok(self.reading(&values, Utc::now())),
+        }
+    }
+
+    async fn write(&mut self, command: FieldCommand) -> Result<(), FieldError> {
+        if !command.co2_setpoint_l_min.is_finite() {
+            return Err(FieldError::NonFiniteSetpoint(command.co2_setpoint_l_min));
+        }
+        let session = self.session().await?;
+        let values = [
+            write_value(
+                &self.setpoint_id,
+                Variant::Double(command.co2_setpoint_l_min),
+            ),
+            write_value(&self.heartbeat_id, Variant::UInt64(command.heartbeat)),
+        ];
+        let results = match tokio::time::timeout(self.write_timeout, session.write(&values)).await {
+            Err(_) => {
+                let e = FieldError::Timeout {
+                    operation: "write",
+                    timeout_s: self.write_timeout.as_secs_f64(),
+                };
+                self.drop_link(&e);
+                return Err(e);
+            }
+            Ok(Err(error)) => {
+                let e = FieldError::Request {
+                    operation: "write",
+                    status: status_name(error.status()),
+                };
+                self.drop_link(&e);
+                return Err(e);
+            }
+            Ok(Ok(results)) => results,
+        };
+        for (i, (tag, node_id)) in [
+            ("co2_setpoint_l_min", &self.setpoint_id),
+            ("heartbeat", &self.heartbeat_id),
+        ]
+        .into_iter()
+        .enumerate()
+        {
+            let status = results.get(i).copied().unwrap_or(StatusCode::BadNoData);
+            if !status.is_good() {
+                return Err(FieldError::WriteRefused {
+                    tag,
+                    node_id: node_id.to_string(),
+                    status: status_name(status),
+                });
+            }
+        }
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use chrono::TimeZone;
+
+    #[test]
+    fn data_values_map_to_samples_by_status_value_and_timestamp() {
+        let t = Utc.with_ymd_and_hms(2023, 11, 15, 12, 0, 0).unwrap();
+        let now = Utc.with_ymd_and_hms(2023, 11, 15, 12, 0, 5).unwrap();
+        let dv = |value: Option<Variant>, status: Option<StatusCode>, ts: bool| DataValue {
+            value,
+            status,
+            source_timestamp: ts.then(|| opcua::types::DateTime::from(t)),
+            ..DataValue::default()
+        };
+        let check = |v: DataValue, value: f64, quality: Quality, time| {
+            let s = sample(&v, now);
+            assert_eq!(
+                (s.quality, s.source_time),
+                (quality, time),
+                "{v:?} -> {s:?}"
+            );
+            assert!(
+                s.value == value || (s.value.is_nan() && value.is_nan()),
+                "{s:?}"
+            );
+        };
+        check(
+            dv(Some(Variant::Double(8.1)), None, true),
+            8.1,
+            Quality::Good,
+            t,
+        );
+        check(
+            dv(
+                Some(Variant::Double(8.1)),
+                Some(StatusCode::BadSensorFailure),
+                true,
+            ),
+            8.1,
+            Quality::Bad,
+            t,
+        );
+        check(
+            dv(
+                Some(Variant::Double(8.1)),
+                Some(StatusCode::UncertainLastUsableValue),
+                true,
+            ),
+            8.1,
+            Quality::Uncertain,
+            t,
+        );
+        check(
+            dv(Some(Variant::Double(f64::NAN)), None, true),
+            f64::NAN,
+            Quality::Good,
+            t,
+        );
+        check(
+            dv(None, Some(StatusCode::BadNodeIdUnknown), false),
+            f64::NAN,
+            Quality::Bad,
+            now,
+        );
+        check(
+            dv(Some(Variant::String("x".into())), None, true),
+            f64::NAN,
+            Quality::Bad,
+            t,
+        );
+        check(
+            dv(Some(Variant::Double(8.1)), None, false),
+            8.1,
+            Quality::Bad,
+            now,
+        );
+    }
+
+    #[test]
+    fn bad_node_ids_are_reported_with_their_keys() {
+        let mut nodes = crate::field::NodeIds::sim_plant_defaults(2);
+        nodes.heartbeat = "heartbeat please".to_string();
+        let config = FieldConfig {
+            endpoint_url: "opc.tcp://localhost:1/".to_string(),
+            security: Security::None,
+            credentials_file: None,
+            pki_dir: std::env::temp_dir().join("phagent-field-unit-pki"),
+            trust_server_certs: true,
+            application_uri: "urn:phagent:test".to_string(),
+            read_timeout_s: 1.0,
+            write_timeout_s: 1.0,
+            connect_timeout_s: 1.0,
+            backoff_initial_s: 0.5,
+            backoff_max_s: 2.0,
+            nodes,
+        };
+        let e = OpcUaField::new(&config).err().map(|e| e.to_string());
+        assert_eq!(
+            e.as_deref(),
+            Some("invalid field config: field.nodes.heartbeat: value \"heartbeat please\" is not a node id (ns=2;s=...)")
+        );
+    }
+}

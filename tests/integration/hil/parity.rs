@@ -1,0 +1,100 @@
+//! One simulated day with the nominal PI through OPC UA gives the in-process runner's indices.
+//!
+//! Tolerance: none (exact equality). Every value crosses OPC UA as an IEEE double, the plant
+//! clock and source timestamps are whole seconds (exact in OPC UA's 100 ns DateTime), and in
+//! lockstep the server applies (setpoint, heartbeat) and advances 10 one-second steps exactly
+//! where `closed_loop::run` does, so the same seed gives the same sequence bit for bit. Any
+//! difference is a defect of the field path (a dropped tick, a wrong quality, a lost digit).
+
+use phagent::closed_loop::{self, compute_indices, IndexTick, PhInput};
+use phagent::control::{ControlConfig, Controller, Mode, Quality, TickTime, Transition};
+use phagent::field::{FieldCommand, FieldIo, Security};
+use sim_plant::clock::PlantTime;
+use sim_plant::model::Site;
+
+use super::support;
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_day_over_opc_ua_in_lockstep_gives_the_closed_loop_indices() {
+    let config = support::server_config("november-15", 7, false, true);
+    let reference = {
+        let mut controller = Controller::new(ControlConfig::default()).unwrap();
+        closed_loop::run(config.sim.clone(), &mut controller, PhInput::LastSample).unwrap()
+    };
+    let server = support::start(config).await;
+    let field_config = support::field_config(&server, Security::None, None);
+    let mut field = support::client(&field_config).await;
+    let mut controller = Controller::new(ControlConfig::default()).unwrap();
+    let setpoint_ph = controller.config().setpoint_ph;
+    let mut heartbeat: u64 = 0;
+    let mut ticks = Vec::new();
+    let mut setpoints = Vec::new();
+    let mut local_control_ticks = 0usize;
+    loop {
+        let (finished, true_ph) = server.with_plant(|p| {
+            let sim = p.simulation();
+            (sim.is_finished(), sim.truth().ph(Site::S2))
+        });
+        if finished {
+            break;
+        }
+        let reading = field.read().await.unwrap();
+        let plant_utc = reading.plant_time.expect("plant clock tag");
+        if reading.plc_local_control == Some(true) {
+            local_control_ticks += 1;
+        }
+        let now = TickTime::new(
+            plant_utc,
+            PlantTime { utc: plant_utc }.utc_offset_hours() * 3600,
+        );
+        let decision = controller.step(&reading.snapshot, now);
+        heartbeat += 1;
+        field
+            .write(FieldCommand {
+                co2_setpoint_l_min: decision.co2_setpoint_l_min,
+                heartbeat,
+            })
+            .await
+            .unwrap();
+        setpoints.push(decision.co2_setpoint_l_min);
+        // As `Measurement::usable`: the value only when good and finite.
+        let measured = reading.snapshot.ph;
+        let measured_ph = if measured.quality == Quality::Good && measured.value.is_finite() {
+            measured.value
+        } else {
+            f64::NAN
+        };
+        ticks.push(IndexTick {
+            active: decision.active,
+            activated: decision.transition == Transition::Activated,
+            true_error_ph: setpoint_ph - true_ph,
+            measured_error_ph: setpoint_ph - measured_ph,
+            co2_setpoint_l_min: decision.co2_setpoint_l_min,
+            fallback: decision.mode == Mode::Fallback,
+        });
+    }
+    let co2_m3 = server.with_plant(|p| p.simulation().totals().co2_m3);
+    let indices = compute_indices(&ticks, controller.config().tick_period_s, co2_m3);
+    assert_eq!(ticks.len(), reference.ticks.len(), "one tick per 10 s");
+    let reference_setpoints: Vec<f64> = reference
+        .ticks
+        .iter()
+        .map(|t| t.decision.co2_setpoint_l_min)
+        .collect();
+    assert!(
+        setpoints == reference_setpoints,
+        "first differing tick: {:?}",
+        setpoints
+            .iter()
+            .zip(&reference_setpoints)
+            .position(|(a, b)| a != b)
+    );
+    assert_eq!(indices, reference.indices);
+    // The run controls something: active for hours, the PLC stays remote after the handover.
+    assert!(indices.active_time_s > 4.0 * 3600.0, "{indices:?}");
+    assert!(
+        local_control_ticks <= 1,
+        "{local_control_ticks} ticks in local control"
+    );
+    server.shutdown().await.unwrap();
+}

@@ -1,0 +1,86 @@
+//! Shared set-up: server configs, a client config, a test PKI reused across runs (key
+//! generation is the slow part), and a lock so that two tests never generate keys at once.
+
+use std::path::{Path, PathBuf};
+
+use phagent::field::{FieldConfig, NodeIds, OpcUaField, Security};
+use sim_plant::server::{PlantServer, ServeConfig};
+
+/// Serialises key generation and server start-up (both PKI directories are shared).
+static PKI: tokio::sync::Mutex<()> = tokio::sync::Mutex::const_new(());
+
+pub const USER: &str = "operator";
+pub const PASSWORD: &str = "raceway-operator";
+
+pub fn pki_root() -> PathBuf {
+    Path::new(env!("CARGO_TARGET_TMPDIR")).join("hil-pki")
+}
+
+/// A lockstep server config: `scenario`, `seed`, one None endpoint (anonymous + operator) and,
+/// when `secure`, a Basic256Sha256/SignAndEncrypt endpoint for the operator only.
+pub fn server_config(scenario: &str, seed: u64, secure: bool, none_anonymous: bool) -> ServeConfig {
+    let mut text = format!(
+        "[plant]\nscenario = \"{scenario}\"\nseed = {seed}\n\
+         [time]\nmode = \"lockstep\"\ntick_period_s = 10\n\
+         [server]\nport = 0\npki_dir = {:?}\ntrust_client_certs = true\n\
+         [[users]]\nname = \"{USER}\"\npassword = \"{PASSWORD}\"\n\
+         [[endpoints]]\nsecurity = \"none\"\nanonymous = {none_anonymous}\nusers = [\"{USER}\"]\n",
+        pki_root().join("server")
+    );
+    if secure {
+        text.push_str(&format!(
+            "[[endpoints]]\nsecurity = \"basic256-sha256-sign-and-encrypt\"\nusers = [\"{USER}\"]\n"
+        ));
+    }
+    ServeConfig::from_toml_str(&text, "hil", Path::new(".")).unwrap_or_else(|e| panic!("{e}"))
+}
+
+pub async fn start(config: ServeConfig) -> PlantServer {
+    let _guard = PKI.lock().await;
+    PlantServer::start(config)
+        .await
+        .unwrap_or_else(|e| panic!("server start: {e}"))
+}
+
+/// A credentials file with owner-only permissions.
+pub fn credentials(dir: &Path, user: &str, password: &str) -> PathBuf {
+    let path = dir.join(format!("credentials-{user}-{}.toml", password.len()));
+    std::fs::write(
+        &path,
+        format!("username = \"{user}\"\npassword = \"{password}\"\n"),
+    )
+    .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600))
+            .unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    }
+    path
+}
+
+pub fn field_config(
+    server: &PlantServer,
+    security: Security,
+    credentials_file: Option<PathBuf>,
+) -> FieldConfig {
+    FieldConfig {
+        endpoint_url: server.endpoint_url(),
+        security,
+        credentials_file,
+        pki_dir: pki_root().join("client"),
+        trust_server_certs: true,
+        application_uri: "urn:phagent:daemon".to_string(),
+        read_timeout_s: 5.0,
+        write_timeout_s: 5.0,
+        connect_timeout_s: 10.0,
+        backoff_initial_s: 0.2,
+        backoff_max_s: 1.0,
+        nodes: NodeIds::sim_plant_defaults(server.namespace_index()),
+    }
+}
+
+pub async fn client(config: &FieldConfig) -> OpcUaField {
+    let _guard = PKI.lock().await;
+    OpcUaField::new(config).unwrap_or_else(|e| panic!("client: {e}"))
+}
