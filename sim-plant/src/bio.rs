@@ -193,6 +193,29 @@ impl LocalKinetics {
         do_inhibition_cells(o2_mol_m3, self.do_ratio_per_o2, self.do_exponent, out);
     }
 
+    /// pH cardinal factor f_pH at `ph` (branch-free for the Hermite window, so that the cell
+    /// loop vectorises); the one copy used by [`LocalKinetics::cells`] and the scalar rates.
+    #[inline(always)]
+    fn ph_factor(&self, ph: f64) -> f64 {
+        let (a, b, c) = self.ph;
+        match self.form {
+            CardinalForm::Hermite => {
+                let r = if ph <= b {
+                    (ph - a) * self.inv_left
+                } else {
+                    (c - ph) * self.inv_right
+                };
+                let w = r * r * (3.0 - 2.0 * r);
+                if ph > a && ph < c {
+                    w
+                } else {
+                    0.0
+                }
+            }
+            CardinalForm::Ctmi => cardinal(CardinalForm::Ctmi, ph, a, b, c),
+        }
+    }
+
     /// Photosynthesis P (s⁻¹) and carbon uptake r_C (mol m⁻³ s⁻¹) of many cells from their
     /// ln [H⁺] (mol m⁻³) and DO factors (stale factors are harmless in the dark: P = 0 then).
     /// The same values as [`LocalKinetics::rates_with_do_factor`], branch-free for vectorising.
@@ -203,7 +226,6 @@ impl LocalKinetics {
         photosynthesis: &mut [f64],
         carbon_rate: &mut [f64],
     ) {
-        let (a, b, c) = self.ph;
         let to_ph = 1.0 / std::f64::consts::LN_10;
         let iter = photosynthesis
             .iter_mut()
@@ -211,23 +233,7 @@ impl LocalKinetics {
             .zip(ln_h)
             .zip(f_do);
         for (((p, rc), &x), &f) in iter {
-            let ph = 3.0 - x * to_ph;
-            let f_ph = match self.form {
-                CardinalForm::Hermite => {
-                    let r = if ph <= b {
-                        (ph - a) * self.inv_left
-                    } else {
-                        (c - ph) * self.inv_right
-                    };
-                    let w = r * r * (3.0 - 2.0 * r);
-                    if ph > a && ph < c {
-                        w
-                    } else {
-                        0.0
-                    }
-                }
-                CardinalForm::Ctmi => cardinal(CardinalForm::Ctmi, ph, a, b, c),
-            };
+            let f_ph = self.ph_factor(3.0 - x * to_ph);
             let on = if self.p_uniform_s > 0.0 { 1.0 } else { 0.0 };
             *p = on * self.p_uniform_s * f_ph * f;
             *rc = (*p - self.respiration_s) * self.carbon_per_rate;
@@ -239,23 +245,7 @@ impl LocalKinetics {
     #[inline]
     pub fn rates_with_do_factor(&self, ph: f64, f_do: f64) -> (LocalRates, f64) {
         let photosynthesis = if self.p_uniform_s > 0.0 {
-            let (a, b, c) = self.ph;
-            let f_ph = match self.form {
-                CardinalForm::Hermite => {
-                    if ph > a && ph < c {
-                        let r = if ph <= b {
-                            (ph - a) * self.inv_left
-                        } else {
-                            (c - ph) * self.inv_right
-                        };
-                        r * r * (3.0 - 2.0 * r)
-                    } else {
-                        0.0
-                    }
-                }
-                CardinalForm::Ctmi => cardinal(CardinalForm::Ctmi, ph, a, b, c),
-            };
-            self.p_uniform_s * f_ph * f_do
+            self.p_uniform_s * self.ph_factor(ph) * f_do
         } else {
             0.0
         };
@@ -268,43 +258,17 @@ impl LocalKinetics {
         (rates, photosynthesis)
     }
 
-    /// Rates and gross photosynthesis P (s⁻¹) at local pH and dissolved O₂ (mol m⁻³).
+    /// Rates and gross photosynthesis P (s⁻¹) at local pH and dissolved O₂ (mol m⁻³):
+    /// [`LocalKinetics::rates_with_do_factor`] with the DO factor of `o2_mol_m3`.
     #[inline]
     pub fn rates(&self, ph: f64, o2_mol_m3: f64) -> (LocalRates, f64) {
-        let photosynthesis = if self.p_uniform_s > 0.0 {
-            let (a, b, c) = self.ph;
-            let f_ph = match self.form {
-                CardinalForm::Hermite => {
-                    if ph > a && ph < c {
-                        let r = if ph <= b {
-                            (ph - a) * self.inv_left
-                        } else {
-                            (c - ph) * self.inv_right
-                        };
-                        r * r * (3.0 - 2.0 * r)
-                    } else {
-                        0.0
-                    }
-                }
-                CardinalForm::Ctmi => cardinal(CardinalForm::Ctmi, ph, a, b, c),
-            };
-            let ratio = o2_mol_m3 * self.do_ratio_per_o2;
-            let f_do = if ratio > 0.0 {
-                (1.0 - pow_fast(ratio, self.do_exponent)).max(0.0)
-            } else {
-                1.0
-            };
-            self.p_uniform_s * f_ph * f_do
+        let ratio = o2_mol_m3 * self.do_ratio_per_o2;
+        let f_do = if ratio > 0.0 {
+            (1.0 - pow_fast(ratio, self.do_exponent)).max(0.0)
         } else {
-            0.0
+            1.0
         };
-        let carbon = (photosynthesis - self.respiration_s) * self.carbon_per_rate;
-        let rates = LocalRates {
-            carbon,
-            oxygen: self.quotient * carbon,
-            alkalinity: self.alpha_n * carbon.max(0.0),
-        };
-        (rates, photosynthesis)
+        self.rates_with_do_factor(ph, f_do)
     }
 }
 

@@ -60,9 +60,31 @@ pub fn dst_interval_utc(year: i32) -> Option<(DateTime<Utc>, DateTime<Utc>)> {
     ))
 }
 
+/// Interval of summer time in `year`.
+type DstInterval = Option<(DateTime<Utc>, DateTime<Utc>)>;
+
+thread_local! {
+    /// The last year asked of [`dst_interval_cached`] and its interval: the simulator asks for
+    /// the local time several times a simulated second, always in the same year.
+    static DST_CACHE: std::cell::Cell<Option<(i32, DstInterval)>> =
+        const { std::cell::Cell::new(None) };
+}
+
+/// [`dst_interval_utc`], remembering the last year (a pure function, so exact).
+fn dst_interval_cached(year: i32) -> DstInterval {
+    DST_CACHE.with(|cache| match cache.get() {
+        Some((y, interval)) if y == year => interval,
+        _ => {
+            let interval = dst_interval_utc(year);
+            cache.set(Some((year, interval)));
+            interval
+        }
+    })
+}
+
 /// Offset of Europe/Madrid civil time from UTC at the instant `utc`, in hours.
 pub fn madrid_offset_hours(utc: &DateTime<Utc>) -> i32 {
-    match dst_interval_utc(utc.year()) {
+    match dst_interval_cached(utc.year()) {
         Some((start, end)) if *utc >= start && *utc < end => SUMMER_OFFSET_HOURS,
         _ => STANDARD_OFFSET_HOURS,
     }

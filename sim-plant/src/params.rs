@@ -109,6 +109,11 @@ pub struct TransportParams {
     pub compartments: usize,
     /// Mean channel velocity, m s⁻¹ ([D]-derived 0.29; used by the "geometric" preset).
     pub mean_velocity_m_s: f64,
+    /// Speed approximation (spec §7 allows either): integrate by forward Euler (one derivative
+    /// and one [H⁺] solve per step) instead of Heun (two); inventories stay closed. Default true:
+    /// it moves the pH means of june-21, november-test and the IFAPA replay by < 1e-4 and
+    /// CO₂ use by < 0.02 % (measured against Heun; bounded by a model test). false = Heun.
+    pub forward_euler: bool,
 }
 
 impl Default for TransportParams {
@@ -118,6 +123,7 @@ impl Default for TransportParams {
             sensor_travel_time_s: 180.0,
             compartments: 40,
             mean_velocity_m_s: 0.29,
+            forward_euler: true,
         }
     }
 }
@@ -136,6 +142,13 @@ pub struct ChemParams {
     pub y_co2_atm: f64,
     /// Ionic strength for the Davies correction, mol L⁻¹ ([A]; 0 = off, the default).
     pub ionic_strength_mol_l: f64,
+    /// Speed approximation (spec §7's per-step constant cache, widened): the temperature-dependent
+    /// constants are recomputed only when T_w has moved more than this from the temperature they
+    /// were computed at, °C. 0 = every change (exact, the default). With a positive value the
+    /// [H⁺] of the state is solved once per step, at its end, for all cells (the sensor sites
+    /// read from it), and the start-of-step solve is skipped while the constants are kept.
+    /// In [0, 0.5]. Default 0.01 °C (pH error ≲ 1e-4; bounded by a model test).
+    pub constants_refresh_c: f64,
 }
 
 impl Default for ChemParams {
@@ -146,6 +159,7 @@ impl Default for ChemParams {
             pressure_atm: 1.0,
             y_co2_atm: 4.2e-4,
             ionic_strength_mol_l: 0.0,
+            constants_refresh_c: 0.01,
         }
     }
 }
@@ -547,6 +561,7 @@ impl PlantParams {
         let ch = &self.chem;
         c.range("chem.pressure_atm", ch.pressure_atm, 0.5, 1.5);
         c.range("chem.y_co2_atm", ch.y_co2_atm, 0.0, 0.01);
+        c.range("chem.constants_refresh_c", ch.constants_refresh_c, 0.0, 0.5);
         c.range(
             "chem.ionic_strength_mol_l",
             ch.ionic_strength_mol_l,

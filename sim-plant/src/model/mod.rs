@@ -1,6 +1,6 @@
 //! The raceway plant model (spec §2–§4, §7, §12): N channel compartments plus the sump, lumped
-//! biomass, volume and (option B) culture temperature, integrated by fixed-step Heun with [H⁺]
-//! re-solved after each stage.
+//! biomass, volume and (option B) culture temperature, integrated by fixed-step forward Euler
+//! (`transport.forward_euler`, the default) or Heun, with [H⁺] re-solved after each stage.
 //!
 //! State layout (flat, allocated once): three blocks of N+1 cells, k = 0…N−1 the channel
 //! compartments in flow order from the sump outlet and k = N the sump, holding the *amounts*
@@ -302,7 +302,8 @@ impl Raceway {
         }
     }
 
-    /// One Heun step: k₁ at (y, h(y)); predictor; [H⁺] re-solved; k₂; corrector.
+    /// One Heun step: k₁ at (y, h(y)); predictor; [H⁺] re-solved; k₂; corrector. With
+    /// `transport.forward_euler`, y += dt·k₁ instead.
     fn heun(&mut self, dt: f64, weather: &Weather, inputs: &ModelInputs) {
         let ti = self.setup.temperature_index();
         let t_w = match self.setup.params.thermal.model {
@@ -329,6 +330,18 @@ impl Raceway {
             &mut self.scratch,
             &mut self.k1,
         );
+        if self.setup.params.transport.forward_euler {
+            for (y, k) in self.y.iter_mut().zip(&self.k1) {
+                *y += dt * k;
+            }
+            // The only stage state of Euler is the state itself (its [H⁺] is solved below).
+            self.y_stage.copy_from_slice(&self.y);
+            self.fluxes.add(dt, &f1);
+            self.fluxes.elapsed_s += dt;
+            self.evaporation_m3_s = f1.evaporation_m3_s;
+            self.finish_step();
+            return;
+        }
         for ((s, y), k) in self.y_stage.iter_mut().zip(&self.y).zip(&self.k1) {
             *s = y + dt * k;
         }
@@ -357,15 +370,38 @@ impl Raceway {
         self.fluxes.add(half, &f2);
         self.fluxes.elapsed_s += dt;
         self.evaporation_m3_s = f1.evaporation_m3_s;
-        self.h_current = false;
-        let t_new = self.y[ti];
-        self.ensure_constants(t_new);
-        self.update_sites();
+        self.finish_step();
     }
 
-    /// Recomputes the cached constants when the temperature changed.
+    /// After the state update: constants at the new T_w and [H⁺] at the sensor sites.
+    fn finish_step(&mut self) {
+        self.h_current = false;
+        let t_new = self.y[self.setup.temperature_index()];
+        self.ensure_constants(t_new);
+        if self.setup.params.chem.constants_refresh_c > 0.0 {
+            // One batch solve of the new state serves the sites and, while the constants are
+            // kept, the next step's first stage.
+            self.solve_state();
+            let cells = [0, self.setup.s2, self.setup.n];
+            for (site, &k) in self.site_ln_h.iter_mut().zip(&cells) {
+                *site = self.ln_h[k];
+            }
+        } else {
+            self.update_sites();
+        }
+    }
+
+    /// Recomputes the cached constants when the temperature changed (by more than
+    /// `chem.constants_refresh_c` when that is positive).
     fn ensure_constants(&mut self, t_c: f64) {
-        if t_c != self.consts.temperature_c {
+        let tolerance = self.setup.params.chem.constants_refresh_c;
+        let moved = if tolerance > 0.0 {
+            let moved_by = (t_c - self.consts.temperature_c).abs();
+            moved_by > tolerance || moved_by.is_nan()
+        } else {
+            t_c != self.consts.temperature_c
+        };
+        if moved {
             self.consts = constants_at(&self.setup.params, t_c);
             self.h_current = false;
         }

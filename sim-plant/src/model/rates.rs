@@ -236,21 +236,45 @@ pub(crate) fn derivatives(
     let (out_a, rest) = rest.split_at_mut(n + 1);
     let out_o = &mut rest[..n + 1];
     let (c_in, a_in, o_in) = (d.dic_mol_m3, d.alkalinity_eq_m3, setup.o2_in_mol_m3);
+    // Channel cell i with upstream cell `up` (the same arithmetic for every cell); slices cut
+    // to their lengths first so that the loop below runs without bounds checks.
+    let (dic, alk, o2) = (&sc.dic[..n + 1], &sc.alk[..n + 1], &sc.o2[..n + 1]);
+    let (rates_c, co2) = (&sc.carbon_rate[..n], &sc.co2[..n]);
+    let (out_c, out_a, out_o) = (&mut out_c[..n], &mut out_a[..n], &mut out_o[..n]);
+    let cell = |up: (f64, f64, f64), here: (f64, f64, f64), rc: f64, co2_k: f64| {
+        let (c_up, a_up, o_up) = up;
+        let (c_k, a_k, o_k) = here;
+        let ex_c = v_i * kla_co2 * (ctx.co2_atm - co2_k);
+        let dc = q_l * (c_up - c_k) - v_i * rc + ex_c + qd_cell * c_in - qh_cell * c_k;
+        let da = q_l * (a_up - a_k) + v_i * alpha_n * rc.max(0.0) + qd_cell * a_in - qh_cell * a_k;
+        let do_ = q_l * (o_up - o_k) + v_i * (pq * rc + kla_o2 * (o2_sat - o_k)) + qd_cell * o_in
+            - qh_cell * o_k;
+        (dc, da, do_, ex_c)
+    };
     let mut exch_c = 0.0;
-    for i in 0..n {
-        let up = if i == 0 { n } else { i - 1 };
-        let rc = sc.carbon_rate[i];
-        let ex_c = v_i * kla_co2 * (ctx.co2_atm - sc.co2[i]);
+    {
+        let (dc, da, do_, ex_c) = cell(
+            (dic[n], alk[n], o2[n]),
+            (dic[0], alk[0], o2[0]),
+            rates_c[0],
+            co2[0],
+        );
         exch_c += ex_c;
-        out_c[i] =
-            q_l * (sc.dic[up] - sc.dic[i]) - v_i * rc + ex_c + qd_cell * c_in - qh_cell * sc.dic[i];
-        out_a[i] = q_l * (sc.alk[up] - sc.alk[i]) + v_i * alpha_n * rc.max(0.0) + qd_cell * a_in
-            - qh_cell * sc.alk[i];
-        out_o[i] = q_l * (sc.o2[up] - sc.o2[i])
-            + v_i * (pq * rc + kla_o2 * (o2_sat - sc.o2[i]))
-            + qd_cell * o_in
-            - qh_cell * sc.o2[i];
+        (out_c[0], out_a[0], out_o[0]) = (dc, da, do_);
     }
+    for i in 1..n {
+        let (dc, da, do_, ex_c) = cell(
+            (dic[i - 1], alk[i - 1], o2[i - 1]),
+            (dic[i], alk[i], o2[i]),
+            rates_c[i],
+            co2[i],
+        );
+        exch_c += ex_c;
+        (out_c[i], out_a[i], out_o[i]) = (dc, da, do_);
+    }
+    let (out_c, rest) = out.split_at_mut(n + 1);
+    let (out_a, rest) = rest.split_at_mut(n + 1);
+    let out_o = &mut rest[..n + 1];
     let sum = |v: &[f64]| v[..n].iter().sum::<f64>();
     let uptake_c = sum(&sc.carbon_rate);
     let uptake_a = alpha_n * sc.carbon_rate[..n].iter().map(|r| r.max(0.0)).sum::<f64>();

@@ -459,3 +459,53 @@ fn clear_summer_day_under_pi_holds_ph_and_grows() {
         }
     }
 }
+
+#[test]
+fn speed_approximations_have_a_bounded_effect() {
+    // `chem.constants_refresh_c` (keep the constants while T_w moves less than it) and
+    // `transport.forward_euler` against Heun with the exact refresh on every change, over a June day with T_w swinging 19–32 °C and open-loop
+    // CO₂ pulses (no pH feedback, so that the trajectories can be compared point by point).
+    let run_day = |tolerance: f64, euler: bool| {
+        let mut p = PlantParams::default();
+        p.bio.alpha_n_eq_mol = 0.14;
+        p.chem.constants_refresh_c = tolerance;
+        p.transport.forward_euler = euler;
+        let mut m = model(&p, 20.0);
+        let (c0, a0) = (m.carbon_inventory_mol(), m.charge_inventory_eq());
+        let mut ph = Vec::with_capacity(86_400);
+        for s in 0..86_400 {
+            let t = s as f64;
+            let hour = t / 3600.0;
+            let pulse = (8.0..17.0).contains(&hour) && (t / 60.0) as u64 % 30 < 10;
+            let inputs = ModelInputs {
+                co2_flow_l_min: if pulse { 6.0 } else { 0.0 },
+                ..ModelInputs::default()
+            };
+            m.step(1.0, &june_day(t), &inputs);
+            ph.push(m.ph(Site::S2));
+        }
+        let f = *m.fluxes();
+        let carbon_err = (m.carbon_inventory_mol() - c0 - f.net_carbon_mol()) / c0;
+        let charge_err = (m.charge_inventory_eq() - a0 - f.net_charge_eq()) / a0;
+        assert!(
+            carbon_err.abs() < 1e-9 && charge_err.abs() < 1e-9,
+            "tolerance {tolerance}"
+        );
+        (ph, m.carbon_inventory_mol())
+    };
+    let (exact, c_exact) = run_day(0.0, false);
+    for (tolerance, euler) in [(0.01, false), (0.05, false), (0.01, true), (0.0, true)] {
+        let (approx, c_approx) = run_day(tolerance, euler);
+        let max = exact
+            .iter()
+            .zip(&approx)
+            .map(|(a, b)| (a - b).abs())
+            .fold(0.0, f64::max);
+        let mean = exact.iter().zip(&approx).map(|(a, b)| a - b).sum::<f64>() / exact.len() as f64;
+        let carbon = (c_approx / c_exact - 1.0).abs();
+        eprintln!("refresh {tolerance} °C, Euler {euler}: max |ΔpH| {max:.2e}, mean ΔpH {mean:.2e}, carbon {carbon:.2e}");
+        assert!(max < 5e-3, "max {max}");
+        assert!(mean.abs() < 2e-4, "mean {mean}");
+        assert!(carbon < 1e-3, "carbon {carbon}");
+    }
+}
