@@ -59,42 +59,9 @@ impl Settings {
             }
             None => PlcConfig::default(),
         };
-        let sensors = match table.remove("sensors") {
-            Some(value) => {
-                let sensors: SensorConfig = value
-                    .try_into()
-                    .map_err(|e: toml::de::Error| invalid(format!("sensors: {}", e.message())))?;
-                sensors.validate().map_err(|errors| {
-                    invalid(
-                        errors
-                            .iter()
-                            .map(ToString::to_string)
-                            .collect::<Vec<_>>()
-                            .join("; "),
-                    )
-                })?;
-                sensors
-            }
-            None => SensorConfig::default(),
-        };
-        let actuators = match table.remove("actuators") {
-            Some(value) => {
-                let actuators: ActuatorConfig = value
-                    .try_into()
-                    .map_err(|e: toml::de::Error| invalid(format!("actuators: {}", e.message())))?;
-                actuators.validate().map_err(|errors| {
-                    invalid(
-                        errors
-                            .iter()
-                            .map(ToString::to_string)
-                            .collect::<Vec<_>>()
-                            .join("; "),
-                    )
-                })?;
-                actuators
-            }
-            None => ActuatorConfig::default(),
-        };
+        let sensors = section(&mut table, "sensors", SensorConfig::validate).map_err(invalid)?;
+        let actuators =
+            section(&mut table, "actuators", ActuatorConfig::validate).map_err(invalid)?;
         let rest = toml::to_string(&table).map_err(|e| invalid(e.to_string()))?;
         let params = PlantParams::from_toml_str(&rest).map_err(|e| invalid(e.to_string()))?;
         Ok(Settings {
@@ -114,6 +81,33 @@ impl Settings {
         })?;
         Settings::from_toml_str(&text, &origin)
     }
+}
+
+/// The table `key` of `table` (removed from it) as a `T`, validated; `T::default()` when absent.
+/// The error is the message of every problem, with the table name.
+fn section<T, E>(
+    table: &mut toml::Table,
+    key: &str,
+    validate: impl Fn(&T) -> Result<(), Vec<E>>,
+) -> Result<T, String>
+where
+    T: serde::de::DeserializeOwned + Default,
+    E: std::fmt::Display,
+{
+    let Some(value) = table.remove(key) else {
+        return Ok(T::default());
+    };
+    let section: T = value
+        .try_into()
+        .map_err(|e: toml::de::Error| format!("{key}: {}", e.message()))?;
+    validate(&section).map_err(|errors| {
+        errors
+            .iter()
+            .map(ToString::to_string)
+            .collect::<Vec<_>>()
+            .join("; ")
+    })?;
+    Ok(section)
 }
 
 #[cfg(test)]
@@ -138,6 +132,7 @@ mod tests {
         let cases = [
             ("[plc]\nheartbeat_timeout_s = -2.0\n", "heartbeat_timeout_s"),
             ("[actuators]\nco2_lag_s = -1.0\n", "co2_lag_s"),
+            ("[sensors]\nph_s9 = 1\n", "sensors: unknown field `ph_s9`"),
             ("[transport]\ncompartments = 0\n", "transport.compartments"),
             ("[nonsense]\nx = 1\n", "nonsense"),
             ("this is not toml", "test.toml"),
