@@ -213,6 +213,12 @@ impl<W: Write> TransitionWriter<W> {
         Ok(())
     }
 
+    /// Ends the run of consecutive ticks: the next tick pairs with none before it (a gap in
+    /// the data, so no transition spans it).
+    pub fn start_segment(&mut self) {
+        self.previous = None;
+    }
+
     /// Flushes; returns the number of rows written.
     pub fn finish(mut self) -> Result<usize, DatasetError> {
         self.out.flush()?;

@@ -8,12 +8,16 @@
 //! [`dataset`] is the one transition file format training reads; [`closed_loop`] drives the
 //! `sim-plant` simulation with any controller and computes the performance indices;
 //! [`study`] runs the comparisons and the baseline tuning; [`training`] holds the `train` and
-//! `finetune` commands (transition files → policy artifacts).
+//! `finetune` commands (transition files → policy artifacts); [`historian`] records every tick
+//! in SQLite and exports transitions and CSV; [`policy_store`] keeps every policy version with
+//! the current pointer, promotion, rollback and the fallback past a corrupt version.
 
 pub mod agent;
 pub mod closed_loop;
 pub mod control;
 pub mod dataset;
 pub mod field;
+pub mod historian;
+// pub mod policy_store;
 pub mod study;
 pub mod training;

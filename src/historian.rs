@@ -1,0 +1,452 @@
+//! The historian: one SQLite row per control tick (every sample with its quality and source
+//! time, mode, observation, action, reward, policy version, reasons), the source of the
+//! fine-tuning data and of the operator's CSV export.
+//!
+//! Storage: SQLite (bundled) in WAL mode with `synchronous=NORMAL`. Each [`Historian::record`]
+//! is one committed transaction before it returns, so a SIGKILL of the process loses no
+//! recorded tick (the WAL is in the OS's page cache). A power loss or kernel crash can lose the
+//! ticks committed since the last WAL checkpoint that the disk had not yet synced (with
+//! `NORMAL`, commits do not fsync; checkpoints, every ~1000 pages, do), but never corrupts the
+//! file: it opens at an earlier consistent state.
+//!
+//! Opening ([`Historian::open`]) creates the file or checks it: a file that is not a readable
+//! SQLite database, belongs to another application (`PRAGMA application_id`) or fails
+//! `PRAGMA integrity_check` is renamed aside with its `-wal`/`-shm` files
+//! (`<name>.corrupt-<UTC stamp>`) and a new one is created; the [`OpenReport`] says so. A file
+//! written by a newer schema is refused and left alone. An older one is migrated forward by
+//! [`schema::MIGRATIONS`]. The integrity check reads the whole file: about a second per
+//! hundred thousand rows (see `examples/historian_bench.rs`).
+//!
+//! Readers that must never alter the file (the `export` command, while the daemon writes)
+//! open it with [`Historian::open_read_only`].
+//!
+//! Invariants: one row per tick time (a second record of the same tick time is refused and the
+//! first kept); rows are read back in tick-time order; a record reads back equal to what was
+//! written (NaN as NaN).
+
+mod export;
+mod record;
+pub mod schema;
+
+use std::path::{Path, PathBuf};
+use std::time::Duration;
+
+use chrono::{DateTime, Utc};
+use rusqlite::config::DbConfig;
+use rusqlite::{Connection, OpenFlags};
+
+pub use record::{quality_name, TickRecord};
+use schema::{Found, Unusable};
+
+/// How long a statement waits for a lock held by another connection (a reader's checkpoint),
+/// ms. Bounded: the control loop never waits longer than this on the historian.
+pub const BUSY_TIMEOUT_MS: u64 = 200;
+
+/// Errors of the historian; each names the file or the value concerned.
+#[derive(Debug, thiserror::Error)]
+pub enum HistorianError {
+    /// A file operation failed.
+    #[error("historian {path}: {source}")]
+    Io {
+        /// The file.
+        path: PathBuf,
+        /// The I/O error.
+        source: std::io::Error,
+    },
+    /// SQLite failed.
+    #[error("historian {path}: {source}")]
+    Sqlite {
+        /// The database file.
+        path: PathBuf,
+        /// What SQLite said.
+        source: rusqlite::Error,
+    },
+    /// A migration failed (the file stays at the version before it).
+    #[error("historian {path}: migration to schema version {version} failed: {source}")]
+    Migration {
+        /// The database file.
+        path: PathBuf,
+        /// The version the migration leads to.
+        version: u32,
+        /// What SQLite said.
+        source: rusqlite::Error,
+    },
+    /// The file was written by a newer schema than this build knows; it is left untouched.
+    #[error("historian {path}: schema version {found} is newer than this build's {known}; run a newer phagent or move the file aside")]
+    SchemaTooNew {
+        /// The database file.
+        path: PathBuf,
+        /// Its `user_version`.
+        found: u32,
+        /// [`schema::CURRENT_VERSION`].
+        known: u32,
+    },
+    /// A read-only open found an older schema (only a read-write open migrates).
+    #[error("historian {path}: schema version {found} is older than {current}; the daemon migrates it when it next opens it")]
+    SchemaTooOld {
+        /// The database file.
+        path: PathBuf,
+        /// Its `user_version`.
+        found: u32,
+        /// [`schema::CURRENT_VERSION`].
+        current: u32,
+    },
+    /// A read-only open found a file that is not a historian (it is left untouched).
+    #[error("historian {path}: {reason}")]
+    NotAHistorian {
+        /// The file.
+        path: PathBuf,
+        /// What it is instead.
+        reason: String,
+    },
+    /// The file refused WAL mode.
+    #[error("historian {path}: journal mode is {mode:?}, not wal")]
+    NotWal {
+        /// The database file.
+        path: PathBuf,
+        /// The mode SQLite kept.
+        mode: String,
+    },
+    /// A tick with this time is already recorded (the first one is kept).
+    #[error("historian {path}: a tick at {time} is already recorded")]
+    DuplicateTick {
+        /// The database file.
+        path: PathBuf,
+        /// The tick time.
+        time: DateTime<Utc>,
+    },
+    /// A time outside what nanosecond integers hold.
+    #[error(
+        "historian: {what} {time} is outside the years 1677 to 2262 that the historian stores"
+    )]
+    TimeOutOfRange {
+        /// Which time.
+        what: &'static str,
+        /// The time.
+        time: DateTime<Utc>,
+    },
+    /// A value could not be encoded.
+    #[error("historian: cannot encode {what}: {message}")]
+    Encode {
+        /// Which value.
+        what: &'static str,
+        /// Why.
+        message: String,
+    },
+    /// A stored row holds a value this build cannot read.
+    #[error("historian: row of tick {tick_time}, column {column}: {problem}")]
+    BadRow {
+        /// The row's tick time.
+        tick_time: DateTime<Utc>,
+        /// The column.
+        column: String,
+        /// What is wrong, with the value.
+        problem: String,
+    },
+    /// A file that failed its checks again after being renamed aside and recreated.
+    #[error("historian {path}: unusable even after renaming the old file aside: {reason}")]
+    Unusable {
+        /// The database file.
+        path: PathBuf,
+        /// Why.
+        reason: String,
+    },
+    /// `PRAGMA integrity_check` found problems.
+    #[error("historian {path}: integrity check failed: {}", .problems.join("; "))]
+    Integrity {
+        /// The database file.
+        path: PathBuf,
+        /// SQLite's messages (at most 10).
+        problems: Vec<String>,
+    },
+    /// The tick period given to the transition export is not a positive number.
+    #[error("historian: tick period {value} s is not a positive number")]
+    TickPeriod {
+        /// The value.
+        value: f64,
+    },
+    /// Writing the transition file failed.
+    #[error("historian: {0}")]
+    Transitions(#[from] crate::dataset::DatasetError),
+    /// Writing the CSV export failed.
+    #[error("historian: csv export: {0}")]
+    Csv(#[from] csv::Error),
+}
+
+/// What [`Historian::open`] did.
+#[derive(Clone, Debug, PartialEq)]
+pub struct OpenReport {
+    /// The database file.
+    pub path: PathBuf,
+    /// The schema was laid anew (no file, an empty one, or one renamed aside).
+    pub created: bool,
+    /// The file was migrated from this schema version.
+    pub migrated_from: Option<u32>,
+    /// Where an unusable file was renamed to.
+    pub quarantined: Option<PathBuf>,
+    /// Why it was unusable.
+    pub quarantine_reason: Option<String>,
+}
+
+/// The open historian file.
+pub struct Historian {
+    connection: Connection,
+    path: PathBuf,
+    insert_sql: String,
+    select_sql: String,
+}
+
+impl std::fmt::Debug for Historian {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Historian")
+            .field("path", &self.path)
+            .finish_non_exhaustive()
+    }
+}
+
+fn open_and_check(path: &Path) -> Result<(Connection, Found), Unusable> {
+    let refuse = |source| {
+        Unusable::Refuse(HistorianError::Sqlite {
+            path: path.to_owned(),
+            source,
+        })
+    };
+    let connection = Connection::open(path).map_err(refuse)?;
+    connection
+        .busy_timeout(Duration::from_millis(BUSY_TIMEOUT_MS))
+        .map_err(refuse)?;
+    // Until the file has passed its checks, closing must not checkpoint or delete its WAL:
+    // a file renamed aside keeps what it held.
+    let no_checkpoint_on_close = |on| {
+        connection
+            .set_db_config(DbConfig::SQLITE_DBCONFIG_NO_CKPT_ON_CLOSE, on)
+            .map_err(refuse)
+    };
+    no_checkpoint_on_close(true)?;
+    let found = schema::check(&connection, path)?;
+    no_checkpoint_on_close(false)?;
+    let mode: String = connection
+        .query_row("PRAGMA journal_mode = WAL", [], |r| r.get(0))
+        .map_err(refuse)?;
+    if !mode.eq_ignore_ascii_case("wal") {
+        return Err(Unusable::Refuse(HistorianError::NotWal {
+            path: path.to_owned(),
+            mode,
+        }));
+    }
+    connection
+        .pragma_update(None, "synchronous", "NORMAL")
+        .map_err(refuse)?;
+    Ok((connection, found))
+}
+
+impl Historian {
+    fn with_connection(connection: Connection, path: &Path) -> Historian {
+        let columns = record::columns();
+        let placeholders = vec!["?"; columns.len()].join(", ");
+        let list = columns.join(", ");
+        Historian {
+            connection,
+            path: path.to_owned(),
+            insert_sql: format!("INSERT INTO ticks ({list}) VALUES ({placeholders})"),
+            select_sql: format!("SELECT {list} FROM ticks"),
+        }
+    }
+
+    /// Creates or opens and migrates the historian at `path`. A file that is not a readable
+    /// SQLite database of this application or fails `PRAGMA integrity_check` is renamed aside
+    /// (`<name>.corrupt-<UTC stamp>`, with its -wal/-shm), a new one is created, and the report
+    /// says so. A file of a newer schema is refused and left alone.
+    pub fn open(path: &Path) -> Result<(Historian, OpenReport), HistorianError> {
+        let mut report = OpenReport {
+            path: path.to_owned(),
+            created: false,
+            migrated_from: None,
+            quarantined: None,
+            quarantine_reason: None,
+        };
+        let (mut connection, found) = match open_and_check(path) {
+            Ok(opened) => opened,
+            Err(Unusable::Refuse(e)) => return Err(e),
+            Err(Unusable::Quarantine(reason)) => {
+                report.quarantined = Some(schema::quarantine(path)?);
+                report.quarantine_reason = Some(reason);
+                match open_and_check(path) {
+                    Ok(opened) => opened,
+                    Err(Unusable::Refuse(e)) => return Err(e),
+                    Err(Unusable::Quarantine(reason)) => {
+                        return Err(HistorianError::Unusable {
+                            path: path.to_owned(),
+                            reason,
+                        })
+                    }
+                }
+            }
+        };
+        let from = match found {
+            Found::Empty => {
+                report.created = true;
+                0
+            }
+            Found::Ours(version) => {
+                if version < schema::CURRENT_VERSION {
+                    report.migrated_from = Some(version);
+                }
+                version
+            }
+        };
+        schema::migrate(&mut connection, path, from, schema::CURRENT_VERSION)?;
+        Ok((Historian::with_connection(connection, path), report))
+    }
+
+    /// Opens an existing historian for reading only: never creates, migrates or renames it.
+    /// Refuses a missing file, one that is not a historian, and one of another schema version.
+    pub fn open_read_only(path: &Path) -> Result<Historian, HistorianError> {
+        if !path.is_file() {
+            return Err(HistorianError::Io {
+                path: path.to_owned(),
+                source: std::io::Error::new(std::io::ErrorKind::NotFound, "no such file"),
+            });
+        }
+        let sqlite = |source| HistorianError::Sqlite {
+            path: path.to_owned(),
+            source,
+        };
+        let connection =
+            Connection::open_with_flags(path, OpenFlags::SQLITE_OPEN_READ_ONLY).map_err(sqlite)?;
+        connection
+            .busy_timeout(Duration::from_millis(BUSY_TIMEOUT_MS))
+            .map_err(sqlite)?;
+        let not_ours = |reason| HistorianError::NotAHistorian {
+            path: path.to_owned(),
+            reason,
+        };
+        match schema::check(&connection, path) {
+            Ok(Found::Ours(version)) if version == schema::CURRENT_VERSION => {
+                Ok(Historian::with_connection(connection, path))
+            }
+            Ok(Found::Ours(found)) => Err(HistorianError::SchemaTooOld {
+                path: path.to_owned(),
+                found,
+                current: schema::CURRENT_VERSION,
+            }),
+            Ok(Found::Empty) => Err(not_ours("an empty database, no tick recorded".to_owned())),
+            Err(Unusable::Quarantine(reason)) => Err(not_ours(reason)),
+            Err(Unusable::Refuse(e)) => Err(e),
+        }
+    }
+
+    /// The database file.
+    pub fn path(&self) -> &Path {
+        &self.path
+    }
+
+    fn sqlite(&self) -> impl Fn(rusqlite::Error) -> HistorianError + '_ {
+        |source| HistorianError::Sqlite {
+            path: self.path.clone(),
+            source,
+        }
+    }
+
+    /// Records one tick: one row, committed before returning. A tick time already recorded is
+    /// refused ([`HistorianError::DuplicateTick`]) and the row already there kept.
+    pub fn record(&mut self, tick: &TickRecord) -> Result<(), HistorianError> {
+        let values = record::to_values(tick)?;
+        let mut statement = self
+            .connection
+            .prepare_cached(&self.insert_sql)
+            .map_err(self.sqlite())?;
+        match statement.execute(rusqlite::params_from_iter(values)) {
+            Ok(_) => Ok(()),
+            Err(rusqlite::Error::SqliteFailure(e, _))
+                if e.extended_code == rusqlite::ffi::SQLITE_CONSTRAINT_PRIMARYKEY =>
+            {
+                Err(HistorianError::DuplicateTick {
+                    path: self.path.clone(),
+                    time: tick.time.utc,
+                })
+            }
+            Err(e) => Err(self.sqlite()(e)),
+        }
+    }
+
+    /// Calls `each` with every tick of [from, to) by tick time, in order, reading them one at a
+    /// time; returns how many.
+    fn for_each_tick(
+        &self,
+        from: DateTime<Utc>,
+        to: DateTime<Utc>,
+        mut each: impl FnMut(TickRecord) -> Result<(), HistorianError>,
+    ) -> Result<usize, HistorianError> {
+        let sql = format!(
+            "{} WHERE time_utc_ns >= ?1 AND time_utc_ns < ?2 ORDER BY time_utc_ns",
+            self.select_sql
+        );
+        let mut statement = self
+            .connection
+            .prepare_cached(&sql)
+            .map_err(self.sqlite())?;
+        let mut rows = statement
+            .query([record::nanos_clamped(from), record::nanos_clamped(to)])
+            .map_err(self.sqlite())?;
+        let mut count = 0;
+        while let Some(row) = rows.next().map_err(self.sqlite())? {
+            each(record::from_row(row)?)?;
+            count += 1;
+        }
+        Ok(count)
+    }
+
+    /// The ticks of [from, to) by tick time, oldest first.
+    pub fn ticks(
+        &self,
+        from: DateTime<Utc>,
+        to: DateTime<Utc>,
+    ) -> Result<Vec<TickRecord>, HistorianError> {
+        let mut out = Vec::new();
+        self.for_each_tick(from, to, |t| {
+            out.push(t);
+            Ok(())
+        })?;
+        Ok(out)
+    }
+
+    /// The number of ticks recorded.
+    pub fn count(&self) -> Result<u64, HistorianError> {
+        let n: i64 = self
+            .connection
+            .query_row("SELECT count(*) FROM ticks", [], |r| r.get(0))
+            .map_err(self.sqlite())?;
+        Ok(u64::try_from(n).unwrap_or(0))
+    }
+
+    /// The tick with the latest tick time.
+    pub fn last_tick(&self) -> Result<Option<TickRecord>, HistorianError> {
+        let sql = format!("{} ORDER BY time_utc_ns DESC LIMIT 1", self.select_sql);
+        let mut statement = self
+            .connection
+            .prepare_cached(&sql)
+            .map_err(self.sqlite())?;
+        let mut rows = statement.query([]).map_err(self.sqlite())?;
+        match rows.next().map_err(self.sqlite())? {
+            Some(row) => Ok(Some(record::from_row(row)?)),
+            None => Ok(None),
+        }
+    }
+
+    /// Runs `PRAGMA integrity_check` on the whole file.
+    pub fn integrity_check(&self) -> Result<(), HistorianError> {
+        let problems = schema::integrity_problems(&self.connection).map_err(self.sqlite())?;
+        if problems.is_empty() {
+            Ok(())
+        } else {
+            Err(HistorianError::Integrity {
+                path: self.path.clone(),
+                problems,
+            })
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests;
