@@ -1,7 +1,9 @@
 //! Benchmark of the plant over OPC UA in lockstep: wall time of one simulated day driven tick
 //! by tick through the server (one Read of the 9 measurement/status tags, one Write of
-//! setpoint + heartbeat per 10 s tick), the same day stepped in process for comparison, and
-//! the Read and Write round-trip latencies (p50, p99).
+//! setpoint + heartbeat + the controller's 3 status strings per 10 s tick, as the daemon
+//! writes them), the same day stepped in process for comparison, and the Read and Write
+//! round-trip latencies (p50, p99). Every request crosses the server's TCP front (the relay
+//! where connection faults act) as in `sim-plant serve`.
 //!
 //! `cargo run --release -p sim-plant --example bench_opcua [-- SCENARIO SEED]`
 //!
@@ -99,6 +101,11 @@ async fn main() -> anyhow::Result<()> {
     }
     let setpoint_id = node(Tag::Co2SetpointLMin)?;
     let heartbeat_id = node(Tag::Heartbeat)?;
+    let status_ids = [
+        node(Tag::ControllerMode)?,
+        node(Tag::PolicyVersion)?,
+        node(Tag::LastFallbackReason)?,
+    ];
     let write = |id: &NodeId, value: Variant| WriteValue {
         node_id: id.clone(),
         attribute_id: AttributeId::Value as u32,
@@ -127,10 +134,14 @@ async fn main() -> anyhow::Result<()> {
         let setpoint = (32.0 * (ph - 8.0)).clamp(0.0, 10.0);
         heartbeat += 1;
         let t = Instant::now();
+        let mode = if setpoint > 0.0 { "pid" } else { "idle" };
         let results = session
             .write(&[
                 write(&setpoint_id, Variant::Double(setpoint)),
                 write(&heartbeat_id, Variant::UInt64(heartbeat)),
+                write(&status_ids[0], Variant::String(mode.into())),
+                write(&status_ids[1], Variant::String("bench-proportional".into())),
+                write(&status_ids[2], Variant::String("".into())),
             ])
             .await?;
         write_times.push(t.elapsed());
@@ -151,7 +162,7 @@ async fn main() -> anyhow::Result<()> {
         percentile(&read_times, 0.99)
     );
     println!(
-        "write (2 tags, incl. the 10 s lockstep advance) round trip: p50 {:7.0} us  p99 {:7.0} us",
+        "write (5 tags, incl. the 10 s lockstep advance) round trip: p50 {:7.0} us  p99 {:7.0} us",
         percentile(&write_times, 0.5),
         percentile(&write_times, 0.99)
     );

@@ -213,6 +213,7 @@ pub struct Co2Valve {
     lag: Lag,
     line: Delay,
     last: Co2Flows,
+    stuck_l_min: Option<f64>,
 }
 
 impl Co2Valve {
@@ -225,6 +226,7 @@ impl Co2Valve {
             lag: Lag::new(config.co2_lag_s, dt_s),
             line: Delay::new(config.co2_line_delay_s, dt_s),
             last: Co2Flows::default(),
+            stuck_l_min: None,
         }
     }
 
@@ -243,7 +245,14 @@ impl Co2Valve {
     /// One step with `command_l_min` as setpoint.
     pub fn step(&mut self, command_l_min: f64) -> Co2Flows {
         let applied = self.applied_setpoint(command_l_min);
-        let metered = self.lag.step(applied);
+        let metered = match self.stuck_l_min {
+            // Stuck: the flow holds whatever the setpoint; the lag resumes from it when freed.
+            Some(flow_l_min) => {
+                self.lag.state = flow_l_min;
+                flow_l_min
+            }
+            None => self.lag.step(applied),
+        };
         let delivered = self.line.step(metered);
         self.last = Co2Flows {
             applied_setpoint_l_min: applied,
@@ -256,6 +265,17 @@ impl Co2Valve {
     /// The flows of the last step.
     pub fn last(&self) -> Co2Flows {
         self.last
+    }
+
+    /// Fault hook: the mass-flow controller sticks at `flow_l_min` (its metered flow stays there
+    /// whatever the setpoint) until `None` frees it.
+    pub fn set_stuck_l_min(&mut self, flow_l_min: Option<f64>) {
+        self.stuck_l_min = flow_l_min;
+    }
+
+    /// The flow the controller is stuck at, if it is.
+    pub fn stuck_l_min(&self) -> Option<f64> {
+        self.stuck_l_min
     }
 }
 

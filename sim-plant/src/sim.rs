@@ -386,6 +386,11 @@ impl Simulation {
         self.co2_valve.last()
     }
 
+    /// The CO2 mass-flow controller, for fault injection (a stuck valve).
+    pub fn co2_valve_mut(&mut self) -> &mut Co2Valve {
+        &mut self.co2_valve
+    }
+
     /// Totals since the end of the warm-up.
     pub fn totals(&self) -> &Totals {
         &self.totals

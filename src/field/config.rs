@@ -47,6 +47,15 @@ pub struct NodeIds {
     /// Optional: the PLC's local-control flag (Boolean), read with the measurements.
     #[serde(default)]
     pub plc_local_control: Option<String>,
+    /// Optional: the controller mode (String), written after the heartbeat.
+    #[serde(default)]
+    pub controller_mode: Option<String>,
+    /// Optional: the policy version (String), written after the heartbeat.
+    #[serde(default)]
+    pub policy_version: Option<String>,
+    /// Optional: the last fallback reason (String), written after the heartbeat.
+    #[serde(default)]
+    pub fallback_reason: Option<String>,
 }
 
 impl NodeIds {
@@ -65,7 +74,22 @@ impl NodeIds {
             heartbeat: id("Heartbeat"),
             plant_clock: Some(id("PlantClock")),
             plc_local_control: Some(id("PlcLocalControl")),
+            controller_mode: Some(id("ControllerMode")),
+            policy_version: Some(id("PolicyVersion")),
+            fallback_reason: Some(id("LastFallbackReason")),
         }
+    }
+
+    /// (key, node id text) of the configured status nodes the client writes, in write order.
+    pub fn status_entries(&self) -> Vec<(&'static str, &str)> {
+        [
+            ("controller_mode", &self.controller_mode),
+            ("policy_version", &self.policy_version),
+            ("fallback_reason", &self.fallback_reason),
+        ]
+        .into_iter()
+        .filter_map(|(key, id)| id.as_deref().map(|id| (key, id)))
+        .collect()
     }
 
     /// (key, node id text) of every configured node, measurements first in
@@ -226,7 +250,12 @@ impl FieldConfig {
                 self.backoff_max_s, self.backoff_initial_s
             ));
         }
-        for (key, id) in self.nodes.entries() {
+        for (key, id) in self
+            .nodes
+            .entries()
+            .into_iter()
+            .chain(self.nodes.status_entries())
+        {
             if id.trim().is_empty() {
                 problems.push(format!("field.nodes.{key}: must not be empty"));
             }
@@ -289,6 +318,13 @@ mod tests {
         check(
             &base().replace("ns=2;s=a", ""),
             &["field.nodes.ph: must not be empty"],
+        );
+        check(
+            &format!(
+                "{}controller_mode = \" \"\npolicy_version = \"ns=2;s=v\"\n",
+                base()
+            ),
+            &["field.nodes.controller_mode: must not be empty"],
         );
         check(
             &base().replace("\"none\"", "\"rot13\""),

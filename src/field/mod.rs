@@ -4,7 +4,9 @@
 //! [`Snapshot`] with values, qualities and source timestamps) and one [`FieldIo::write`] (CO2
 //! setpoint and heartbeat in one request). Both are bounded by timeouts; neither panics on field
 //! data. A failed read is an `Err`: the caller turns it into [`Snapshot::all_missing`], which
-//! the control step treats as a fallback cause.
+//! the control step treats as a fallback cause. The Write also carries the controller's status
+//! strings (mode, policy version, last fallback reason) when the command has them and their
+//! node ids are configured, after the setpoint and the heartbeat.
 //!
 //! - [`config`]: endpoint, security, credentials file, node ids, timeouts, backoff;
 //! - [`opcua`]: the OPC UA client (the only file naming OPC UA types): reconnection with
@@ -22,6 +24,7 @@ use crate::control::Snapshot;
 
 pub use config::{Credentials, FieldConfig, NodeIds, Security};
 pub use opcua::OpcUaField;
+pub use opcua::StatusWriteRefusal;
 
 /// Errors of field I/O.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -130,12 +133,25 @@ pub struct FieldReading {
 }
 
 /// What the controller writes each tick.
-#[derive(Clone, Copy, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq)]
 pub struct FieldCommand {
     /// CO2 flow setpoint, L/min.
     pub co2_setpoint_l_min: f64,
     /// Heartbeat: changes every tick so the PLC keeps remote control.
     pub heartbeat: u64,
+    /// The controller's status for the plant's SCADA (`None`: not written this tick).
+    pub status: Option<ControllerStatus>,
+}
+
+/// The controller's status as the plant's SCADA shows it.
+#[derive(Clone, Debug, PartialEq)]
+pub struct ControllerStatus {
+    /// `idle`, `agent`, `pid` or `fallback`.
+    pub mode: String,
+    /// Version of the policy in use.
+    pub policy_version: String,
+    /// The last reason for a fallback (empty: none yet).
+    pub last_fallback_reason: String,
 }
 
 /// The plant as the control loop sees it.
@@ -143,8 +159,11 @@ pub trait FieldIo: Send {
     /// Reads every configured tag in one request (bounded by the read timeout).
     fn read(&mut self) -> impl Future<Output = Result<FieldReading, FieldError>> + Send;
 
-    /// Writes the setpoint and the heartbeat in one request, in that order (bounded by the
-    /// write timeout).
+    /// Writes the setpoint and the heartbeat in one request, in that order, followed in the same
+    /// request by the status strings of `command.status` whose node ids are configured
+    /// (bounded by the write timeout). A refusal of the setpoint or the heartbeat is an error;
+    /// a refusal of a status string is not (the setpoint was applied): the client keeps it
+    /// for inspection ([`OpcUaField::status_refusal`]).
     fn write(
         &mut self,
         command: FieldCommand,

@@ -2,7 +2,11 @@
 //! The only file of the daemon that names OPC UA types.
 //!
 //! Per tick: one Read of every configured node (measurements, then the optional plant clock
-//! and PLC flag) and one Write of (setpoint, heartbeat), each under its own timeout. Status
+//! and PLC flag) and one Write of (setpoint, heartbeat, then the configured status strings of
+//! the command), each under its own timeout. The server applies a Write in request order
+//! (sim-plant does: its lockstep advances on the heartbeat, so the setpoint goes first); the
+//! status strings ride in the same request, so they cost no extra round trip and are never
+//! lost behind a tick. Status
 //! codes map to [`Quality`] (good / uncertain / bad); a value that is missing, not numeric or
 //! has no timestamp is `Bad`. Source timestamps go into the samples unchanged.
 //!
@@ -57,6 +61,17 @@ impl Drop for Link {
     }
 }
 
+/// A status string the server refused in the last Write that carried one.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct StatusWriteRefusal {
+    /// The node id key (`controller_mode`, `policy_version`, `fallback_reason`).
+    pub key: &'static str,
+    /// The value written.
+    pub value: String,
+    /// The status code's name.
+    pub status: String,
+}
+
 /// The OPC UA field client.
 pub struct OpcUaField {
     client: Client,
@@ -69,6 +84,9 @@ pub struct OpcUaField {
     has_plc_flag: bool,
     setpoint_id: NodeId,
     heartbeat_id: NodeId,
+    /// (key, node) of the configured status nodes, in write order.
+    status_ids: Vec<(&'static str, NodeId)>,
+    status_refusal: Option<StatusWriteRefusal>,
     read_timeout: Duration,
     write_timeout: Duration,
     connect_timeout: Duration,
@@ -103,6 +121,13 @@ impl OpcUaField {
         for (key, text) in config.nodes.entries() {
             match parse_node(key, text) {
                 Ok(id) => ids.push(id),
+                Err(p) => problems.push(p),
+            }
+        }
+        let mut status_ids = Vec::new();
+        for (key, text) in config.nodes.status_entries() {
+            match parse_node(key, text) {
+                Ok(id) => status_ids.push((key, id)),
                 Err(p) => problems.push(p),
             }
         }
@@ -163,6 +188,8 @@ impl OpcUaField {
             has_plc_flag: config.nodes.plc_local_control.is_some(),
             setpoint_id,
             heartbeat_id,
+            status_ids,
+            status_refusal: None,
             read_timeout: seconds(config.read_timeout_s),
             write_timeout: seconds(config.write_timeout_s),
             connect_timeout: seconds(config.connect_timeout_s),
@@ -180,6 +207,12 @@ impl OpcUaField {
         self.link
             .as_ref()
             .is_some_and(|l| *l.state.borrow() == LinkState::Connected)
+    }
+
+    /// The status string refused by the last Write that carried status strings (`None`: all
+    /// accepted, or none written yet).
+    pub fn status_refusal(&self) -> Option<&StatusWriteRefusal> {
+        self.status_refusal.as_ref()
     }
 
     /// The last connection failure, if the client is not connected.
@@ -478,13 +511,25 @@ impl FieldIo for OpcUaField {
             return Err(FieldError::NonFiniteSetpoint(command.co2_setpoint_l_min));
         }
         let session = self.session().await?;
-        let values = [
+        let mut values = vec![
             write_value(
                 &self.setpoint_id,
                 Variant::Double(command.co2_setpoint_l_min),
             ),
             write_value(&self.heartbeat_id, Variant::UInt64(command.heartbeat)),
         ];
+        let mut status_written = Vec::new();
+        if let Some(status) = &command.status {
+            for (key, node_id) in &self.status_ids {
+                let text = match *key {
+                    "controller_mode" => &status.mode,
+                    "policy_version" => &status.policy_version,
+                    _ => &status.last_fallback_reason,
+                };
+                values.push(write_value(node_id, Variant::String(text.as_str().into())));
+                status_written.push((*key, text.clone()));
+            }
+        }
         let results = match tokio::time::timeout(self.write_timeout, session.write(&values)).await {
             Err(_) => {
                 let e = FieldError::Timeout {
@@ -519,6 +564,20 @@ impl FieldIo for OpcUaField {
                     status: status_name(status),
                 });
             }
+        }
+        if !status_written.is_empty() {
+            self.status_refusal =
+                status_written
+                    .into_iter()
+                    .enumerate()
+                    .find_map(|(i, (key, value))| {
+                        let status = results.get(2 + i).copied().unwrap_or(StatusCode::BadNoData);
+                        (!status.is_good()).then(|| StatusWriteRefusal {
+                            key,
+                            value,
+                            status: status_name(status),
+                        })
+                    });
         }
         Ok(())
     }

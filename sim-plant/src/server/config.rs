@@ -1,5 +1,6 @@
 //! The `sim-plant serve --config FILE` file: which plant to run, how its clock runs, where the
-//! OPC UA server listens, its endpoints, users, PKI directory and the node id of every tag.
+//! OPC UA server listens, its endpoints, users, PKI directory, the node id of every tag and
+//! the fault schedule (`[[faults]]`, see [`super::faults`]).
 //!
 //! The raw TOML ([`ServeConfigFile`], `deny_unknown_fields`) is validated into a [`ServeConfig`]
 //! with every problem reported at once, each naming its key. `config/sim-plant.toml` documents
@@ -14,6 +15,7 @@ use crate::config_file::Settings;
 use crate::scenario::Scenario;
 use crate::sim::SimConfig;
 
+use super::faults::{validate_schedule, FaultSection, ScheduledFault};
 use super::tags::TagIds;
 
 /// Errors of reading a serve config.
@@ -61,6 +63,8 @@ pub struct ServeConfigFile {
     pub users: Vec<UserSection>,
     /// `[tags]`: string identifiers of the tags in the plant namespace.
     pub tags: TagIds,
+    /// `[[faults]]`: the fault schedule.
+    pub faults: Vec<FaultSection>,
 }
 
 /// `[plant]`.
@@ -255,6 +259,8 @@ pub struct ServeConfig {
     pub users: Vec<(String, String)>,
     /// Identifier of every tag.
     pub tags: TagIds,
+    /// The fault schedule, in file order.
+    pub faults: Vec<ScheduledFault>,
 }
 
 impl ServeConfig {
@@ -408,6 +414,13 @@ impl ServeConfigFile {
             }
         }
         problems.extend(self.tags.validate());
+        let sensors = settings
+            .as_ref()
+            .map_or_else(Default::default, |s| s.sensors);
+        let faults = validate_schedule(&self.faults, &sensors).unwrap_or_else(|p| {
+            problems.extend(p);
+            Vec::new()
+        });
         let pki_dir = base.join(&self.server.pki_dir);
         match (problems.is_empty(), scenario, settings, bind_address) {
             (true, Some(scenario), Some(settings), Some(bind_address)) => {
@@ -446,6 +459,7 @@ impl ServeConfigFile {
                         .map(|u| (u.name, u.password))
                         .collect(),
                     tags: self.tags,
+                    faults,
                 })
             }
             _ => Err(problems),
@@ -520,6 +534,14 @@ mod tests {
             &format!("{MINIMAL}colour = 1\n"),
             &["unknown field `colour`"],
         );
+        check(
+            &format!("{MINIMAL}[time]\nscale = 0.0\nmode = \"scaled\"\n[[faults]]\nat_s = 1\nkind = \"hang\"\n"),
+            &["time.scale: value 0", "faults[0].duration_s: required by kind \"hang\""],
+        );
+        check(
+            &format!("{MINIMAL}[[faults]]\nat_s = 1\nkind = \"flood\"\n"),
+            &["unknown variant `flood`"],
+        );
     }
 
     #[test]
@@ -531,5 +553,6 @@ mod tests {
             config.time,
             TimeMode::Lockstep { tick_period_s: 10 }
         ));
+        assert!(config.faults.is_empty(), "the shipped rig injects no fault");
     }
 }

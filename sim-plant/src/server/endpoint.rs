@@ -3,9 +3,11 @@
 //!
 //! Reads never touch the address space's stored values: every tag has a read callback that
 //! locks the plant and converts its [`TagValue`] (value, status, plant-time source timestamp).
-//! The write callbacks of the setpoint and the heartbeat lock only the plant (never the
-//! address space: they already run under its lock), so lockstep advances finish before the
-//! Write response is sent. Read-only tags lack `CurrentWrite` and are refused by the stack with
+//! The write callbacks of the setpoint, the heartbeat and the controller's status strings lock
+//! only the plant (never the address space: they already run under its lock), so lockstep
+//! advances finish before the Write response is sent. The stack applies the values of one
+//! Write in request order (one node manager, one loop), so (setpoint, heartbeat, status…)
+//! sets the setpoint before the heartbeat advances the plant, and the status after it. Read-only tags lack `CurrentWrite` and are refused by the stack with
 //! `BadNotWritable` before any callback runs.
 
 use std::sync::{Arc, Mutex, MutexGuard};
@@ -39,6 +41,7 @@ fn data_value(value: TagValue) -> DataValue {
         TagData::Boolean(v) => Variant::Boolean(v),
         TagData::UInt64(v) => Variant::UInt64(v),
         TagData::DateTime(t) => Variant::DateTime(Box::new(DateTime::from(t))),
+        TagData::String(s) => Variant::String(s.into()),
     };
     let status = if value.good {
         StatusCode::Good
@@ -65,6 +68,7 @@ fn initial_variant(tag: Tag) -> (Variant, DataTypeId) {
             Variant::DateTime(Box::new(DateTime::null())),
             DataTypeId::DateTime,
         ),
+        TagType::String => (Variant::String("".into()), DataTypeId::String),
     }
 }
 
@@ -201,6 +205,23 @@ fn add_tags(
                         Some(Variant::UInt64(v)) => {
                             lock(&p).write_heartbeat(v);
                             StatusCode::Good
+                        }
+                        _ => StatusCode::BadTypeMismatch,
+                    }
+                });
+            }
+            Tag::ControllerMode | Tag::PolicyVersion | Tag::LastFallbackReason => {
+                let p = plant.clone();
+                inner.add_write_callback(id, move |value, range| {
+                    if range.has_range() {
+                        return StatusCode::BadIndexRangeInvalid;
+                    }
+                    match value.value {
+                        Some(Variant::String(text)) => {
+                            match lock(&p).write_status(tag, text.as_ref()) {
+                                Ok(()) => StatusCode::Good,
+                                Err(_) => StatusCode::BadOutOfRange,
+                            }
                         }
                         _ => StatusCode::BadTypeMismatch,
                     }

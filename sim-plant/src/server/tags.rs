@@ -21,6 +21,8 @@ pub enum TagType {
     UInt64,
     /// OPC UA DateTime (UTC).
     DateTime,
+    /// String.
+    String,
 }
 
 /// Every tag the server serves.
@@ -52,11 +54,17 @@ pub enum Tag {
     PlcLocalControl,
     /// Plant clock (UTC).
     PlantClock,
+    /// The controller's mode, written by the daemon: `idle`, `agent`, `pid` or `fallback`.
+    ControllerMode,
+    /// Version of the policy the controller runs, written by the daemon.
+    PolicyVersion,
+    /// The controller's last reason to fall back, written by the daemon.
+    LastFallbackReason,
 }
 
 impl Tag {
     /// Every tag, in the order of the config and of the address space.
-    pub const ALL: [Tag; 13] = [
+    pub const ALL: [Tag; 16] = [
         Tag::PhS2,
         Tag::PhS1,
         Tag::DissolvedOxygenS2Percent,
@@ -70,7 +78,45 @@ impl Tag {
         Tag::Heartbeat,
         Tag::PlcLocalControl,
         Tag::PlantClock,
+        Tag::ControllerMode,
+        Tag::PolicyVersion,
+        Tag::LastFallbackReason,
     ];
+
+    /// The measurement tags (an instrument reading each): the tags faults act on.
+    pub const MEASUREMENTS: [Tag; 9] = [
+        Tag::PhS2,
+        Tag::PhS1,
+        Tag::DissolvedOxygenS2Percent,
+        Tag::CultureTemperatureC,
+        Tag::IrradianceWM2,
+        Tag::AirFlowLMin,
+        Tag::DilutionFlowLMin,
+        Tag::Co2FlowLMin,
+        Tag::LevelM,
+    ];
+
+    /// The tag whose config key is `key`.
+    pub fn from_key(key: &str) -> Option<Tag> {
+        Tag::ALL.into_iter().find(|t| t.key() == key)
+    }
+
+    /// The instrument behind a measurement tag.
+    pub fn channel(self) -> Option<crate::sensors::Channel> {
+        use crate::sensors::Channel;
+        match self {
+            Tag::PhS2 => Some(Channel::PhS2),
+            Tag::PhS1 => Some(Channel::PhS1),
+            Tag::DissolvedOxygenS2Percent => Some(Channel::DoS2),
+            Tag::CultureTemperatureC => Some(Channel::CultureTemperature),
+            Tag::IrradianceWM2 => Some(Channel::Irradiance),
+            Tag::AirFlowLMin => Some(Channel::AirFlow),
+            Tag::DilutionFlowLMin => Some(Channel::DilutionFlow),
+            Tag::Co2FlowLMin => Some(Channel::Co2Flow),
+            Tag::LevelM => Some(Channel::Depth),
+            _ => None,
+        }
+    }
 
     /// The config key of the tag (`[tags]`).
     pub fn key(self) -> &'static str {
@@ -88,6 +134,9 @@ impl Tag {
             Tag::Heartbeat => "heartbeat",
             Tag::PlcLocalControl => "plc_local_control",
             Tag::PlantClock => "plant_clock",
+            Tag::ControllerMode => "controller_mode",
+            Tag::PolicyVersion => "policy_version",
+            Tag::LastFallbackReason => "last_fallback_reason",
         }
     }
 
@@ -97,13 +146,21 @@ impl Tag {
             Tag::Heartbeat => TagType::UInt64,
             Tag::PlcLocalControl => TagType::Boolean,
             Tag::PlantClock => TagType::DateTime,
+            Tag::ControllerMode | Tag::PolicyVersion | Tag::LastFallbackReason => TagType::String,
             _ => TagType::Double,
         }
     }
 
     /// Whether clients may write it.
     pub fn writable(self) -> bool {
-        matches!(self, Tag::Co2SetpointLMin | Tag::Heartbeat)
+        matches!(
+            self,
+            Tag::Co2SetpointLMin
+                | Tag::Heartbeat
+                | Tag::ControllerMode
+                | Tag::PolicyVersion
+                | Tag::LastFallbackReason
+        )
     }
 
     /// A display name with the unit.
@@ -122,6 +179,9 @@ impl Tag {
             Tag::Heartbeat => "Controller heartbeat",
             Tag::PlcLocalControl => "PLC local control active",
             Tag::PlantClock => "Plant clock (UTC)",
+            Tag::ControllerMode => "Controller mode (idle/agent/pid/fallback)",
+            Tag::PolicyVersion => "Controller policy version",
+            Tag::LastFallbackReason => "Controller's last fallback reason",
         }
     }
 }
@@ -162,6 +222,12 @@ pub struct TagIds {
     pub plc_local_control: String,
     /// [`Tag::PlantClock`].
     pub plant_clock: String,
+    /// [`Tag::ControllerMode`].
+    pub controller_mode: String,
+    /// [`Tag::PolicyVersion`].
+    pub policy_version: String,
+    /// [`Tag::LastFallbackReason`].
+    pub last_fallback_reason: String,
 }
 
 impl Default for TagIds {
@@ -180,6 +246,9 @@ impl Default for TagIds {
             heartbeat: "Raceway.Heartbeat".into(),
             plc_local_control: "Raceway.PlcLocalControl".into(),
             plant_clock: "Raceway.PlantClock".into(),
+            controller_mode: "Raceway.ControllerMode".into(),
+            policy_version: "Raceway.PolicyVersion".into(),
+            last_fallback_reason: "Raceway.LastFallbackReason".into(),
         }
     }
 }
@@ -201,6 +270,9 @@ impl TagIds {
             Tag::Heartbeat => &self.heartbeat,
             Tag::PlcLocalControl => &self.plc_local_control,
             Tag::PlantClock => &self.plant_clock,
+            Tag::ControllerMode => &self.controller_mode,
+            Tag::PolicyVersion => &self.policy_version,
+            Tag::LastFallbackReason => &self.last_fallback_reason,
         }
     }
 
@@ -229,9 +301,27 @@ mod tests {
     use super::*;
 
     #[test]
-    fn only_the_setpoint_and_the_heartbeat_are_writable() {
+    fn only_the_setpoint_the_heartbeat_and_the_controller_status_are_writable() {
         let writable: Vec<Tag> = Tag::ALL.into_iter().filter(|t| t.writable()).collect();
-        assert_eq!(writable, vec![Tag::Co2SetpointLMin, Tag::Heartbeat]);
+        assert_eq!(
+            writable,
+            vec![
+                Tag::Co2SetpointLMin,
+                Tag::Heartbeat,
+                Tag::ControllerMode,
+                Tag::PolicyVersion,
+                Tag::LastFallbackReason
+            ]
+        );
+        for tag in Tag::ALL {
+            assert_eq!(Tag::from_key(tag.key()), Some(tag));
+            assert_eq!(
+                tag.channel().is_some(),
+                Tag::MEASUREMENTS.contains(&tag),
+                "{tag}"
+            );
+        }
+        assert_eq!(Tag::from_key("ph"), None);
     }
 
     #[test]

@@ -85,7 +85,7 @@ fn tag_faults_freeze_degrade_or_force_what_is_served() {
     assert!(!irradiance.good);
     assert_eq!(irradiance.source_time, now);
     let dissolved = plant.read(Tag::DissolvedOxygenS2Percent);
-    assert!(double(dissolved).is_nan() && dissolved.good);
+    assert!(double(dissolved.clone()).is_nan() && dissolved.good);
     plant.clear_faults();
     let live = plant.read(Tag::PhS2);
     assert_eq!(live.source_time, now);
@@ -186,7 +186,7 @@ fn the_scaled_clock_runs_the_plant_by_itself_and_stops_with_the_server() {
         .unwrap();
     runtime.block_on(async {
         let server = PlantServer::start(config).await.unwrap();
-        assert!(server.is_serving());
+        assert!(server.is_serving().await);
         assert_ne!(server.port(), 0);
         let t0 = server.with_plant(|p| p.simulation().time().utc);
         tokio::time::sleep(std::time::Duration::from_millis(500)).await;
@@ -203,4 +203,206 @@ fn the_scaled_clock_runs_the_plant_by_itself_and_stops_with_the_server() {
         assert_eq!(before, after);
         server.shutdown().await.unwrap();
     });
+}
+
+fn schedule(text: &str) -> Vec<ScheduledFault> {
+    let text = format!("[[endpoints]]\nsecurity = \"none\"\nanonymous = true\n{text}");
+    ServeConfig::from_toml_str(&text, "t.toml", Path::new("."))
+        .unwrap_or_else(|e| panic!("{e}"))
+        .faults
+}
+
+#[test]
+fn scheduled_tag_faults_start_and_end_on_plant_time() {
+    let faults = schedule(
+        "[[faults]]\nat_s = 25\nkind = \"freeze\"\ntag = \"ph_s2\"\nduration_s = 20\n\
+         [[faults]]\nat_s = 30\nkind = \"bad_quality\"\ntag = \"irradiance_w_m2\"\n\
+         [[faults]]\nat_s = 30\nkind = \"nan\"\ntag = \"dissolved_oxygen_s2_percent\"\nduration_s = 10\n\
+         [[faults]]\nat_s = 30\nkind = \"out_of_range\"\ntag = \"culture_temperature_c\"\nvalue = 250.0\n",
+    );
+    let mut plant = core(TimeMode::Lockstep { tick_period_s: 10 }).with_schedule(&faults);
+    plant.write_heartbeat(1);
+    plant.write_heartbeat(2);
+    assert_eq!(plant.elapsed_s(), 20);
+    assert!(plant.read(Tag::IrradianceWM2).good, "not yet");
+    plant.write_heartbeat(3);
+    // The freeze started at 25 s (between two 1 s steps of the tick): held since then.
+    let frozen = plant.read(Tag::PhS2);
+    let t0 = plant.simulation().start_time().utc;
+    assert_eq!(frozen.source_time, t0 + chrono::Duration::seconds(25));
+    assert!(!plant.read(Tag::IrradianceWM2).good);
+    assert!(double(plant.read(Tag::DissolvedOxygenS2Percent)).is_nan());
+    let temperature = plant.read(Tag::CultureTemperatureC);
+    assert_eq!(
+        (double(temperature.clone()), temperature.good),
+        (250.0, true)
+    );
+    plant.write_heartbeat(4);
+    assert_eq!(plant.read(Tag::PhS2), frozen, "still frozen at 40 s");
+    assert!(
+        double(plant.read(Tag::DissolvedOxygenS2Percent)).is_finite(),
+        "the NaN lasted 10 s"
+    );
+    plant.write_heartbeat(5);
+    let live = plant.read(Tag::PhS2);
+    assert_eq!(
+        live.source_time,
+        t0 + chrono::Duration::seconds(50),
+        "freeze over at 45 s"
+    );
+    assert!(
+        !plant.read(Tag::IrradianceWM2).good,
+        "no duration: for good"
+    );
+}
+
+#[test]
+fn a_recalibration_step_shifts_the_instrument_reading_not_the_plant() {
+    let faults = schedule(
+        "[[faults]]\nat_s = 30\nkind = \"recalibration\"\ntag = \"ph_s2\"\nvalue = 0.3\nduration_s = 60\n",
+    );
+    let mut with = core(TimeMode::Lockstep { tick_period_s: 10 }).with_schedule(&faults);
+    let mut without = core(TimeMode::Lockstep { tick_period_s: 10 });
+    let mut offsets = Vec::new();
+    for heartbeat in 1..=10 {
+        with.write_heartbeat(heartbeat);
+        without.write_heartbeat(heartbeat);
+        let shown = |p: &PlantCore| p.simulation().readings().ph_s2.value;
+        offsets.push(((shown(&with) - shown(&without)) * 100.0).round() / 100.0);
+        assert_eq!(
+            with.simulation().truth().ph(crate::model::Site::S2),
+            without.simulation().truth().ph(crate::model::Site::S2),
+            "the plant is untouched while the PLC drives nothing"
+        );
+    }
+    // Readings at 10..100 s: offset from the first sample after 30 s to the one at 90 s.
+    assert_eq!(
+        offsets,
+        vec![0.0, 0.0, 0.0, 0.3, 0.3, 0.3, 0.3, 0.3, 0.3, 0.0],
+        "the served value comes from the instrument"
+    );
+    assert!(
+        with.read(Tag::PhS2).good,
+        "a recalibration error looks good"
+    );
+}
+
+#[test]
+fn a_stuck_co2_valve_holds_its_flow_whatever_the_setpoint() {
+    let mut plant = core(TimeMode::Lockstep { tick_period_s: 10 });
+    plant.write_co2_setpoint(4.0).unwrap();
+    for heartbeat in 1..=30 {
+        plant.write_heartbeat(heartbeat);
+    }
+    let flow = plant.simulation().co2_flows().metered_l_min;
+    assert!((flow - 4.0).abs() < 0.05, "flow {flow}");
+    let stuck = PlantFault::StuckCo2Valve { flow_l_min: None };
+    plant.apply_fault(stuck);
+    plant.write_co2_setpoint(0.0).unwrap();
+    for heartbeat in 31..=40 {
+        plant.write_heartbeat(heartbeat);
+    }
+    let flows = plant.simulation().co2_flows();
+    assert_eq!(flows.metered_l_min, flow, "stuck");
+    assert_eq!(flows.applied_setpoint_l_min, 0.0, "the setpoint did arrive");
+    assert!((double(plant.read(Tag::Co2FlowLMin)) - flow).abs() <= 0.05);
+    plant.end_fault(stuck);
+    for heartbeat in 41..=60 {
+        plant.write_heartbeat(heartbeat);
+    }
+    assert!(plant.simulation().co2_flows().metered_l_min < 0.1, "freed");
+    // Scheduled, at a given flow.
+    let faults = schedule("[[faults]]\nat_s = 0\nkind = \"stuck_actuator\"\nvalue = 6.0\n");
+    let mut plant = core(TimeMode::Lockstep { tick_period_s: 10 }).with_schedule(&faults);
+    plant.write_heartbeat(1);
+    assert_eq!(plant.simulation().co2_flows().metered_l_min, 6.0);
+}
+
+#[test]
+fn connection_faults_fall_due_on_plant_time_and_are_signalled() {
+    let faults = schedule(
+        "[[faults]]\nat_s = 15\nkind = \"hang\"\nduration_s = 2.5\n\
+         [[faults]]\nat_s = 15\nkind = \"drop\"\n\
+         [[faults]]\nat_s = 35\nkind = \"restart\"\nduration_s = 1\n",
+    );
+    let mut plant = core(TimeMode::Lockstep { tick_period_s: 10 }).with_schedule(&faults);
+    let signal = plant.connection_fault_signal();
+    plant.write_heartbeat(1);
+    assert!(plant.take_due_connection_faults().is_empty());
+    plant.write_heartbeat(2);
+    assert_eq!(
+        plant.take_due_connection_faults(),
+        vec![
+            ConnectionFault::Hang {
+                duration: std::time::Duration::from_millis(2500)
+            },
+            ConnectionFault::DropConnections
+        ]
+    );
+    let runtime = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    let notified = runtime.block_on(async {
+        tokio::time::timeout(std::time::Duration::from_secs(1), signal.notified())
+            .await
+            .is_ok()
+    });
+    assert!(notified, "a permit waits for the driver");
+    plant.write_heartbeat(3);
+    plant.write_heartbeat(4);
+    assert_eq!(
+        plant.take_due_connection_faults(),
+        vec![ConnectionFault::Restart {
+            down: std::time::Duration::from_secs(1)
+        }]
+    );
+}
+
+#[test]
+fn the_controller_status_is_written_checked_and_served() {
+    let mut plant = core(TimeMode::Lockstep { tick_period_s: 10 });
+    let text = |p: &PlantCore, tag| match p.read(tag).data {
+        TagData::String(s) => s,
+        other => panic!("{other:?}"),
+    };
+    assert_eq!(text(&plant, Tag::ControllerMode), "", "empty until written");
+    for mode in plant::CONTROLLER_MODES {
+        plant.write_status(Tag::ControllerMode, mode).unwrap();
+        assert_eq!(text(&plant, Tag::ControllerMode), mode);
+    }
+    plant
+        .write_status(Tag::PolicyVersion, "rl-ft 2026-12-12")
+        .unwrap();
+    plant
+        .write_status(Tag::LastFallbackReason, "ph: stale (31 s)")
+        .unwrap();
+    assert_eq!(text(&plant, Tag::PolicyVersion), "rl-ft 2026-12-12");
+    assert_eq!(text(&plant, Tag::LastFallbackReason), "ph: stale (31 s)");
+    let refusals = [
+        (
+            Tag::ControllerMode,
+            "PID".to_string(),
+            "tag controller_mode: value \"PID\" is not one of idle, agent, pid, fallback",
+        ),
+        (
+            Tag::PolicyVersion,
+            "v".repeat(300),
+            "is longer than 256 characters",
+        ),
+        (
+            Tag::PhS2,
+            "8".to_string(),
+            "tag ph_s2: not writable with this value",
+        ),
+    ];
+    for (tag, value, message) in refusals {
+        let e = plant.write_status(tag, &value).unwrap_err().to_string();
+        assert!(e.contains(message), "{e}");
+    }
+    assert_eq!(
+        text(&plant, Tag::ControllerMode),
+        "fallback",
+        "refused: unchanged"
+    );
 }

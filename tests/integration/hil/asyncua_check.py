@@ -17,6 +17,7 @@ TAGS = [
     "pH_S2", "pH_S1", "DO_S2_percent", "CultureTemperature_C", "Irradiance_W_m2",
     "AirFlow_L_min", "DilutionFlow_L_min", "CO2Flow_L_min", "Level_m",
     "CO2Setpoint_L_min", "Heartbeat", "PlcLocalControl", "PlantClock",
+    "ControllerMode", "PolicyVersion", "LastFallbackReason",
 ]
 APP_URI = "urn:phagent:asyncua-check"
 

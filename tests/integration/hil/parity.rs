@@ -1,4 +1,6 @@
-//! One simulated day with the nominal PI through OPC UA gives the in-process runner's indices.
+//! One simulated day with the nominal PI through OPC UA gives the in-process runner's indices,
+//! with the controller's status strings written in every tick's Write (after the setpoint and
+//! the heartbeat): they neither delay nor disturb the lockstep.
 //!
 //! Tolerance: none (exact equality). Every value crosses OPC UA as an IEEE double, the plant
 //! clock and source timestamps are whole seconds (exact in OPC UA's 100 ns DateTime), and in
@@ -8,9 +10,10 @@
 
 use phagent::closed_loop::{self, compute_indices, IndexTick, PhInput};
 use phagent::control::{ControlConfig, Controller, Mode, Quality, TickTime, Transition};
-use phagent::field::{FieldCommand, FieldIo, Security};
+use phagent::field::{ControllerStatus, FieldCommand, FieldIo, Security};
 use sim_plant::clock::PlantTime;
 use sim_plant::model::Site;
+use sim_plant::server::{Tag, TagData};
 
 use super::support;
 
@@ -27,9 +30,12 @@ async fn a_day_over_opc_ua_in_lockstep_gives_the_closed_loop_indices() {
     let mut controller = Controller::new(ControlConfig::default()).unwrap();
     let setpoint_ph = controller.config().setpoint_ph;
     let mut heartbeat: u64 = 0;
+    let mut last_mode = Mode::Idle;
     let mut ticks = Vec::new();
     let mut setpoints = Vec::new();
     let mut local_control_ticks = 0usize;
+    let mut last_fallback_reason = String::new();
+    let mut fallback_reasons_written = 0usize;
     loop {
         let (finished, true_ph) = server.with_plant(|p| {
             let sim = p.simulation();
@@ -49,13 +55,24 @@ async fn a_day_over_opc_ua_in_lockstep_gives_the_closed_loop_indices() {
         );
         let decision = controller.step(&reading.snapshot, now);
         heartbeat += 1;
+        if let Some(reason) = &decision.reason {
+            last_fallback_reason = reason.to_string();
+            fallback_reasons_written += 1;
+        }
         field
             .write(FieldCommand {
                 co2_setpoint_l_min: decision.co2_setpoint_l_min,
                 heartbeat,
+                status: Some(ControllerStatus {
+                    mode: decision.mode.name().to_string(),
+                    policy_version: format!("pi-nominal tick {heartbeat}"),
+                    last_fallback_reason: last_fallback_reason.clone(),
+                }),
             })
             .await
             .unwrap();
+        assert_eq!(field.status_refusal(), None, "tick {heartbeat}");
+        last_mode = decision.mode;
         setpoints.push(decision.co2_setpoint_l_min);
         // As `Measurement::usable`: the value only when good and finite.
         let measured = reading.snapshot.ph;
@@ -96,5 +113,19 @@ async fn a_day_over_opc_ua_in_lockstep_gives_the_closed_loop_indices() {
         local_control_ticks <= 1,
         "{local_control_ticks} ticks in local control"
     );
+    // The last tick's status is what the plant's SCADA sees.
+    let served = |tag| {
+        server.with_plant(|p| match p.read(tag).data {
+            TagData::String(s) => s,
+            other => panic!("{tag}: {other:?}"),
+        })
+    };
+    assert_eq!(served(Tag::ControllerMode), last_mode.name());
+    assert_eq!(
+        served(Tag::PolicyVersion),
+        format!("pi-nominal tick {heartbeat}")
+    );
+    assert_eq!(served(Tag::LastFallbackReason), last_fallback_reason);
+    eprintln!("{fallback_reasons_written} ticks with a fallback or idle reason");
     server.shutdown().await.unwrap();
 }

@@ -88,7 +88,7 @@ async fn python_asyncua_reads_every_tag_and_writes_the_setpoint() {
         let report: serde_json::Value = serde_json::from_slice(&out.stdout)
             .unwrap_or_else(|e| panic!("{mode}: {e}: {}", String::from_utf8_lossy(&out.stdout)));
         let tags = &report["tags"];
-        assert_eq!(tags.as_object().map(|m| m.len()), Some(13), "{report}");
+        assert_eq!(tags.as_object().map(|m| m.len()), Some(16), "{report}");
         for (name, tag) in tags.as_object().unwrap() {
             assert_eq!(tag["status"], "Good", "{mode} {name}: {tag}");
         }
@@ -97,6 +97,8 @@ async fn python_asyncua_reads_every_tag_and_writes_the_setpoint() {
         assert_eq!(tags["Heartbeat"]["type"], "UInt64");
         assert_eq!(tags["PlcLocalControl"]["type"], "Boolean");
         assert_eq!(tags["PlantClock"]["type"], "DateTime");
+        assert_eq!(tags["ControllerMode"]["type"], "String");
+        assert_eq!(tags["LastFallbackReason"]["type"], "String");
         let clock = |v: &serde_json::Value| {
             chrono::DateTime::parse_from_rfc3339(v.as_str().unwrap_or_default())
                 .unwrap_or_else(|e| panic!("{mode}: clock {v}: {e}"))

@@ -55,6 +55,7 @@ async fn wrong_credentials_and_anonymous_on_a_secure_only_server_are_refused() {
             .write(FieldCommand {
                 co2_setpoint_l_min: 2.0,
                 heartbeat: 1,
+                status: None,
             })
             .await
             .unwrap_or_else(|e| panic!("{security:?}: {e}"));
@@ -75,6 +76,7 @@ async fn a_write_to_a_read_only_tag_is_refused() {
         .write(FieldCommand {
             co2_setpoint_l_min: 3.0,
             heartbeat: 1,
+            status: None,
         })
         .await
         .unwrap_err();

@@ -19,6 +19,17 @@ pub fn pki_root() -> PathBuf {
 /// A lockstep server config: `scenario`, `seed`, one None endpoint (anonymous + operator) and,
 /// when `secure`, a Basic256Sha256/SignAndEncrypt endpoint for the operator only.
 pub fn server_config(scenario: &str, seed: u64, secure: bool, none_anonymous: bool) -> ServeConfig {
+    server_config_with(scenario, seed, secure, none_anonymous, "")
+}
+
+/// As [`server_config`], with `extra` TOML appended (a `[[faults]]` schedule, …).
+pub fn server_config_with(
+    scenario: &str,
+    seed: u64,
+    secure: bool,
+    none_anonymous: bool,
+    extra: &str,
+) -> ServeConfig {
     let mut text = format!(
         "[plant]\nscenario = \"{scenario}\"\nseed = {seed}\n\
          [time]\nmode = \"lockstep\"\ntick_period_s = 10\n\
@@ -32,6 +43,7 @@ pub fn server_config(scenario: &str, seed: u64, secure: bool, none_anonymous: bo
             "[[endpoints]]\nsecurity = \"basic256-sha256-sign-and-encrypt\"\nusers = [\"{USER}\"]\n"
         ));
     }
+    text.push_str(extra);
     ServeConfig::from_toml_str(&text, "hil", Path::new(".")).unwrap_or_else(|e| panic!("{e}"))
 }
 
