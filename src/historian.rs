@@ -5,17 +5,18 @@
 //! Storage: SQLite (bundled) in WAL mode with `synchronous=NORMAL`. Each [`Historian::record`]
 //! is one committed transaction before it returns, so a SIGKILL of the process loses no
 //! recorded tick (the WAL is in the OS's page cache). A power loss or kernel crash can lose the
-//! ticks committed since the last WAL checkpoint that the disk had not yet synced (with
-//! `NORMAL`, commits do not fsync; checkpoints, every ~1000 pages, do), but never corrupts the
-//! file: it opens at an earlier consistent state.
+//! ticks committed since the last WAL sync (with `NORMAL`, commits do not fsync; checkpoints
+//! do, after every 200 rows or 60 s: up to about half an hour of ticks at a 10 s period), but
+//! never corrupts the file: it opens at an earlier consistent state. Checkpoints run on a
+//! thread of their own ([`checkpoint`]), so no `record` waits for a sync.
 //!
 //! Opening ([`Historian::open`]) creates the file or checks it: a file that is not a readable
 //! SQLite database, belongs to another application (`PRAGMA application_id`) or fails
 //! `PRAGMA integrity_check` is renamed aside with its `-wal`/`-shm` files
 //! (`<name>.corrupt-<UTC stamp>`) and a new one is created; the [`OpenReport`] says so. A file
 //! written by a newer schema is refused and left alone. An older one is migrated forward by
-//! [`schema::MIGRATIONS`]. The integrity check reads the whole file: about a second per
-//! hundred thousand rows (see `examples/historian_bench.rs`).
+//! [`schema::MIGRATIONS`]. The integrity check reads the whole file: about 0.2 s per
+//! hundred thousand rows here (`examples/historian_bench.rs`).
 //!
 //! Readers that must never alter the file (the `export` command, while the daemon writes)
 //! open it with [`Historian::open_read_only`].
@@ -24,6 +25,8 @@
 //! first kept); rows are read back in tick-time order; a record reads back equal to what was
 //! written (NaN as NaN).
 
+mod checkpoint;
+mod error;
 mod export;
 mod record;
 pub mod schema;
@@ -35,143 +38,14 @@ use chrono::{DateTime, Utc};
 use rusqlite::config::DbConfig;
 use rusqlite::{Connection, OpenFlags};
 
+pub use error::HistorianError;
+pub use export::csv_header;
 pub use record::{quality_name, TickRecord};
 use schema::{Found, Unusable};
 
 /// How long a statement waits for a lock held by another connection (a reader's checkpoint),
 /// ms. Bounded: the control loop never waits longer than this on the historian.
 pub const BUSY_TIMEOUT_MS: u64 = 200;
-
-/// Errors of the historian; each names the file or the value concerned.
-#[derive(Debug, thiserror::Error)]
-pub enum HistorianError {
-    /// A file operation failed.
-    #[error("historian {path}: {source}")]
-    Io {
-        /// The file.
-        path: PathBuf,
-        /// The I/O error.
-        source: std::io::Error,
-    },
-    /// SQLite failed.
-    #[error("historian {path}: {source}")]
-    Sqlite {
-        /// The database file.
-        path: PathBuf,
-        /// What SQLite said.
-        source: rusqlite::Error,
-    },
-    /// A migration failed (the file stays at the version before it).
-    #[error("historian {path}: migration to schema version {version} failed: {source}")]
-    Migration {
-        /// The database file.
-        path: PathBuf,
-        /// The version the migration leads to.
-        version: u32,
-        /// What SQLite said.
-        source: rusqlite::Error,
-    },
-    /// The file was written by a newer schema than this build knows; it is left untouched.
-    #[error("historian {path}: schema version {found} is newer than this build's {known}; run a newer phagent or move the file aside")]
-    SchemaTooNew {
-        /// The database file.
-        path: PathBuf,
-        /// Its `user_version`.
-        found: u32,
-        /// [`schema::CURRENT_VERSION`].
-        known: u32,
-    },
-    /// A read-only open found an older schema (only a read-write open migrates).
-    #[error("historian {path}: schema version {found} is older than {current}; the daemon migrates it when it next opens it")]
-    SchemaTooOld {
-        /// The database file.
-        path: PathBuf,
-        /// Its `user_version`.
-        found: u32,
-        /// [`schema::CURRENT_VERSION`].
-        current: u32,
-    },
-    /// A read-only open found a file that is not a historian (it is left untouched).
-    #[error("historian {path}: {reason}")]
-    NotAHistorian {
-        /// The file.
-        path: PathBuf,
-        /// What it is instead.
-        reason: String,
-    },
-    /// The file refused WAL mode.
-    #[error("historian {path}: journal mode is {mode:?}, not wal")]
-    NotWal {
-        /// The database file.
-        path: PathBuf,
-        /// The mode SQLite kept.
-        mode: String,
-    },
-    /// A tick with this time is already recorded (the first one is kept).
-    #[error("historian {path}: a tick at {time} is already recorded")]
-    DuplicateTick {
-        /// The database file.
-        path: PathBuf,
-        /// The tick time.
-        time: DateTime<Utc>,
-    },
-    /// A time outside what nanosecond integers hold.
-    #[error(
-        "historian: {what} {time} is outside the years 1677 to 2262 that the historian stores"
-    )]
-    TimeOutOfRange {
-        /// Which time.
-        what: &'static str,
-        /// The time.
-        time: DateTime<Utc>,
-    },
-    /// A value could not be encoded.
-    #[error("historian: cannot encode {what}: {message}")]
-    Encode {
-        /// Which value.
-        what: &'static str,
-        /// Why.
-        message: String,
-    },
-    /// A stored row holds a value this build cannot read.
-    #[error("historian: row of tick {tick_time}, column {column}: {problem}")]
-    BadRow {
-        /// The row's tick time.
-        tick_time: DateTime<Utc>,
-        /// The column.
-        column: String,
-        /// What is wrong, with the value.
-        problem: String,
-    },
-    /// A file that failed its checks again after being renamed aside and recreated.
-    #[error("historian {path}: unusable even after renaming the old file aside: {reason}")]
-    Unusable {
-        /// The database file.
-        path: PathBuf,
-        /// Why.
-        reason: String,
-    },
-    /// `PRAGMA integrity_check` found problems.
-    #[error("historian {path}: integrity check failed: {}", .problems.join("; "))]
-    Integrity {
-        /// The database file.
-        path: PathBuf,
-        /// SQLite's messages (at most 10).
-        problems: Vec<String>,
-    },
-    /// The tick period given to the transition export is not a positive number.
-    #[error("historian: tick period {value} s is not a positive number")]
-    TickPeriod {
-        /// The value.
-        value: f64,
-    },
-    /// Writing the transition file failed.
-    #[error("historian: {0}")]
-    Transitions(#[from] crate::dataset::DatasetError),
-    /// Writing the CSV export failed.
-    #[error("historian: csv export: {0}")]
-    Csv(#[from] csv::Error),
-}
 
 /// What [`Historian::open`] did.
 #[derive(Clone, Debug, PartialEq)]
@@ -190,6 +64,9 @@ pub struct OpenReport {
 
 /// The open historian file.
 pub struct Historian {
+    // Declared first: dropped (stopped) before the connection, whose close then checkpoints
+    // and removes the WAL as the last connection.
+    checkpointer: Option<checkpoint::Checkpointer>,
     connection: Connection,
     path: PathBuf,
     insert_sql: String,
@@ -208,7 +85,7 @@ fn open_and_check(path: &Path) -> Result<(Connection, Found), Unusable> {
     let refuse = |source| {
         Unusable::Refuse(HistorianError::Sqlite {
             path: path.to_owned(),
-            source,
+            cause: source,
         })
     };
     let connection = Connection::open(path).map_err(refuse)?;
@@ -241,11 +118,16 @@ fn open_and_check(path: &Path) -> Result<(Connection, Found), Unusable> {
 }
 
 impl Historian {
-    fn with_connection(connection: Connection, path: &Path) -> Historian {
+    fn with_connection(
+        connection: Connection,
+        path: &Path,
+        checkpointer: Option<checkpoint::Checkpointer>,
+    ) -> Historian {
         let columns = record::columns();
         let placeholders = vec!["?"; columns.len()].join(", ");
         let list = columns.join(", ");
         Historian {
+            checkpointer,
             connection,
             path: path.to_owned(),
             insert_sql: format!("INSERT INTO ticks ({list}) VALUES ({placeholders})"),
@@ -296,7 +178,23 @@ impl Historian {
             }
         };
         schema::migrate(&mut connection, path, from, schema::CURRENT_VERSION)?;
-        Ok((Historian::with_connection(connection, path), report))
+        let sqlite = |cause| HistorianError::Sqlite {
+            path: path.to_owned(),
+            cause,
+        };
+        connection
+            .pragma_update(None, "wal_autocheckpoint", 0)
+            .map_err(sqlite)?;
+        let checkpointer = checkpoint::Checkpointer::start(path);
+        if checkpointer.is_none() {
+            connection
+                .pragma_update(None, "wal_autocheckpoint", 1000)
+                .map_err(sqlite)?;
+        }
+        Ok((
+            Historian::with_connection(connection, path, checkpointer),
+            report,
+        ))
     }
 
     /// Opens an existing historian for reading only: never creates, migrates or renames it.
@@ -305,12 +203,12 @@ impl Historian {
         if !path.is_file() {
             return Err(HistorianError::Io {
                 path: path.to_owned(),
-                source: std::io::Error::new(std::io::ErrorKind::NotFound, "no such file"),
+                cause: std::io::Error::new(std::io::ErrorKind::NotFound, "no such file"),
             });
         }
         let sqlite = |source| HistorianError::Sqlite {
             path: path.to_owned(),
-            source,
+            cause: source,
         };
         let connection =
             Connection::open_with_flags(path, OpenFlags::SQLITE_OPEN_READ_ONLY).map_err(sqlite)?;
@@ -323,7 +221,7 @@ impl Historian {
         };
         match schema::check(&connection, path) {
             Ok(Found::Ours(version)) if version == schema::CURRENT_VERSION => {
-                Ok(Historian::with_connection(connection, path))
+                Ok(Historian::with_connection(connection, path, None))
             }
             Ok(Found::Ours(found)) => Err(HistorianError::SchemaTooOld {
                 path: path.to_owned(),
@@ -344,7 +242,7 @@ impl Historian {
     fn sqlite(&self) -> impl Fn(rusqlite::Error) -> HistorianError + '_ {
         |source| HistorianError::Sqlite {
             path: self.path.clone(),
-            source,
+            cause: source,
         }
     }
 
@@ -357,7 +255,12 @@ impl Historian {
             .prepare_cached(&self.insert_sql)
             .map_err(self.sqlite())?;
         match statement.execute(rusqlite::params_from_iter(values)) {
-            Ok(_) => Ok(()),
+            Ok(_) => {
+                if let Some(c) = &self.checkpointer {
+                    c.recorded();
+                }
+                Ok(())
+            }
             Err(rusqlite::Error::SqliteFailure(e, _))
                 if e.extended_code == rusqlite::ffi::SQLITE_CONSTRAINT_PRIMARYKEY =>
             {

@@ -18,6 +18,6 @@ pub mod control;
 pub mod dataset;
 pub mod field;
 pub mod historian;
-// pub mod policy_store;
+pub mod policy_store;
 pub mod study;
 pub mod training;

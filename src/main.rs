@@ -6,11 +6,13 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 use anyhow::Context;
-use chrono::NaiveDate;
+use chrono::{DateTime, NaiveDate, NaiveTime, Utc};
 use clap::{Parser, Subcommand};
 use phagent::agent::TrainOutcome;
 use phagent::control::ControlConfig;
 use phagent::dataset::plant_import::{import_plant_csv, PlantImportOptions};
+use phagent::historian::Historian;
+use phagent::policy_store::{self, PolicyStore};
 use phagent::study::learned::{self, Learned, LearnedOptions};
 use phagent::study::{self, Baseline, GridPoint, StudyOptions};
 use phagent::training::{self, TrainOverrides};
@@ -182,7 +184,106 @@ enum Command {
         #[command(flatten)]
         overrides: OverrideArgs,
     },
+    /// The policy store: every version, the current one, promotion and rollback.
+    Policy {
+        /// The store's root directory.
+        #[arg(long)]
+        store: PathBuf,
+        #[command(subcommand)]
+        command: PolicyCommand,
+    },
+    /// Write the historian's ticks of [--from, --to) as CSV (every column, RFC 3339 times).
+    Export {
+        /// The historian database (opened read-only).
+        #[arg(long)]
+        db: PathBuf,
+        /// First tick: RFC 3339 time, or a date (its 00:00 UTC).
+        #[arg(long, value_parser = parse_time_bound)]
+        from: TimeBound,
+        /// End, excluded: RFC 3339 time, or a date (the end of that day, UTC).
+        #[arg(long, value_parser = parse_time_bound)]
+        to: TimeBound,
+        /// Output CSV file, `-` for stdout.
+        #[arg(long)]
+        csv: PathBuf,
+    },
 }
+
+#[derive(Subcommand)]
+enum PolicyCommand {
+    /// Every stored version: version, parent, created, status, problem.
+    List,
+    /// A version's manifest, as pretty JSON.
+    Show {
+        /// The version id.
+        version: String,
+    },
+    /// Make a stored version current (it must load).
+    Promote {
+        /// The version id.
+        version: String,
+        /// Why, for the history.
+        #[arg(long, default_value = "operator")]
+        reason: String,
+    },
+    /// Go back to the version current before the present one.
+    Rollback {
+        /// Why, for the history.
+        #[arg(long, default_value = "operator")]
+        reason: String,
+    },
+    /// Declare a version unfit (it stays stored and is never fallen back to).
+    Reject {
+        /// The version id.
+        version: String,
+        /// Why, for the history.
+        #[arg(long, default_value = "operator")]
+        reason: String,
+    },
+    /// Import a trained artifact directory (verified, then copied into the store).
+    Add {
+        /// The artifact directory (manifest.json and weights).
+        artifact_dir: PathBuf,
+    },
+}
+
+/// A bound of `export`: an instant, or a date whose meaning depends on the side.
+#[derive(Clone, Copy, Debug)]
+enum TimeBound {
+    Instant(DateTime<Utc>),
+    Date(NaiveDate),
+}
+
+fn parse_time_bound(text: &str) -> Result<TimeBound, String> {
+    if let Ok(t) = DateTime::parse_from_rfc3339(text) {
+        return Ok(TimeBound::Instant(t.with_timezone(&Utc)));
+    }
+    NaiveDate::parse_from_str(text, "%Y-%m-%d")
+        .map(TimeBound::Date)
+        .map_err(|_| format!("{text:?} is neither an RFC 3339 time nor a date YYYY-MM-DD"))
+}
+
+impl TimeBound {
+    /// The instant this bound stands for: a date is its start (`end_of_day` false) or its end.
+    fn instant(self, end_of_day: bool) -> DateTime<Utc> {
+        match self {
+            TimeBound::Instant(t) => t,
+            TimeBound::Date(d) => {
+                let day = if end_of_day {
+                    d.succ_opt().unwrap_or(d)
+                } else {
+                    d
+                };
+                day.and_time(NaiveTime::MIN).and_utc()
+            }
+        }
+    }
+}
+
+/// Bad input found after parsing (exit code 2, as clap's own).
+#[derive(Debug, thiserror::Error)]
+#[error("{0}")]
+struct UsageError(String);
 
 #[derive(clap::Args)]
 struct OverrideArgs {
@@ -239,6 +340,57 @@ fn create(path: &Path) -> anyhow::Result<BufWriter<File>> {
     Ok(BufWriter::new(
         File::create(path).with_context(|| format!("create {}", path.display()))?,
     ))
+}
+
+/// `phagent policy …` on the store at `root` (resolved from `--store`).
+fn policy_command(root: &Path, command: PolicyCommand) -> anyhow::Result<()> {
+    if let PolicyCommand::Add { artifact_dir } = &command {
+        let id = PolicyStore::open(root)?.add(artifact_dir)?;
+        println!("version {id} stored from {}", artifact_dir.display());
+        return Ok(());
+    }
+    let store = PolicyStore::open_existing(root)?;
+    match command {
+        PolicyCommand::List => print!("{}", policy_store::format_table(&store.list()?)),
+        PolicyCommand::Show { version } => {
+            let manifest = store.show(&version)?;
+            println!("{}", serde_json::to_string_pretty(&manifest)?);
+        }
+        PolicyCommand::Promote { version, reason } => {
+            store.promote(&version, &reason)?;
+            println!("version {version} is current");
+        }
+        PolicyCommand::Rollback { reason } => {
+            println!("rolled back to version {}", store.rollback(&reason)?);
+        }
+        PolicyCommand::Reject { version, reason } => {
+            store.reject(&version, &reason)?;
+            println!("version {version} rejected");
+        }
+        PolicyCommand::Add { .. } => {}
+    }
+    Ok(())
+}
+
+/// `phagent export`: the ticks of [from, to) of the historian `db` as CSV to `csv` (`-`:
+/// stdout).
+fn export_command(db: &Path, from: TimeBound, to: TimeBound, csv: &Path) -> anyhow::Result<()> {
+    let (from, to) = (from.instant(false), to.instant(true));
+    if from >= to {
+        return Err(UsageError(format!("--from {from} is not before --to {to}")).into());
+    }
+    let historian = Historian::open_read_only(db)?;
+    let rows = if csv == Path::new("-") {
+        historian.export_csv(from, to, std::io::stdout().lock())?
+    } else {
+        historian.export_csv(from, to, create(csv)?)?
+    };
+    eprintln!(
+        "{rows} ticks of [{from}, {to}) from {} written to {}",
+        db.display(),
+        csv.display()
+    );
+    Ok(())
 }
 
 fn run(command: Command) -> anyhow::Result<()> {
@@ -361,6 +513,8 @@ fn run(command: Command) -> anyhow::Result<()> {
             )?;
             print_outcome(&outcome, &out);
         }
+        Command::Policy { store, command } => policy_command(&store, command)?,
+        Command::Export { db, from, to, csv } => export_command(&db, from, to, &csv)?,
     }
     Ok(())
 }
@@ -370,7 +524,11 @@ fn main() -> ExitCode {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
-            ExitCode::FAILURE
+            if e.downcast_ref::<UsageError>().is_some() {
+                ExitCode::from(2)
+            } else {
+                ExitCode::FAILURE
+            }
         }
     }
 }

@@ -108,7 +108,7 @@ fn sqlite_problem(path: &Path, e: rusqlite::Error) -> Unusable {
     } else {
         Unusable::Refuse(HistorianError::Sqlite {
             path: path.to_owned(),
-            source: e,
+            cause: e,
         })
     }
 }
@@ -178,7 +178,7 @@ pub fn migrate(
 ) -> Result<(), HistorianError> {
     let sqlite = |source| HistorianError::Sqlite {
         path: path.to_owned(),
-        source,
+        cause: source,
     };
     for migration in MIGRATIONS
         .iter()
@@ -190,7 +190,7 @@ pub fn migrate(
             .map_err(|source| HistorianError::Migration {
                 path: path.to_owned(),
                 version: migration.version,
-                source,
+                cause: source,
             })?;
         transaction
             .pragma_update(None, "user_version", migration.version)
@@ -219,7 +219,7 @@ pub fn quarantine(path: &Path) -> Result<PathBuf, HistorianError> {
     let rename = |from: &Path, to: &Path| {
         std::fs::rename(from, to).map_err(|source| HistorianError::Io {
             path: from.to_owned(),
-            source,
+            cause: source,
         })
     };
     for side in ["-wal", "-shm"] {

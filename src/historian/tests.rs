@@ -461,3 +461,32 @@ fn a_record_from_a_decision_carries_its_fields_and_dataset_tick() {
     assert_eq!((d.time, d.mode, d.usable), (time, r.mode, false));
     assert_eq!(d.action_co2_l_min, r.co2_setpoint_l_min);
 }
+
+#[test]
+fn checkpoints_run_off_the_recording_connection() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("h.sqlite");
+    let (mut h, _) = open(&path);
+    let autocheckpoint: i64 = h
+        .connection
+        .query_row("PRAGMA wal_autocheckpoint", [], |r| r.get(0))
+        .unwrap();
+    assert_eq!(autocheckpoint, 0, "the writer never checkpoints itself");
+    let main_file_bytes = || std::fs::metadata(&path).unwrap().len();
+    let before = main_file_bytes();
+    for k in 0..i64::from(super::checkpoint::ROWS_PER_CHECKPOINT) + 10 {
+        h.record(&tick(k, Mode::Pid)).unwrap();
+    }
+    // Only a checkpoint moves pages from the WAL into the main file.
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);
+    while main_file_bytes() <= before && std::time::Instant::now() < deadline {
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    assert!(main_file_bytes() > before, "{} bytes", main_file_bytes());
+    drop(h);
+    let wal = dir.path().join("h.sqlite-wal");
+    assert!(
+        !wal.exists(),
+        "the last close checkpoints and removes the WAL"
+    );
+}

@@ -3,3 +3,4 @@
 mod agent;
 mod hil;
 mod libtorch;
+mod store;
