@@ -490,3 +490,11 @@ fn checkpoints_run_off_the_recording_connection() {
         "the last close checkpoints and removes the WAL"
     );
 }
+
+#[test]
+fn the_historian_and_its_errors_can_move_to_another_thread() {
+    fn send<T: Send>() {}
+    send::<Historian>();
+    send::<HistorianError>();
+    send::<TickRecord>();
+}
