@@ -83,15 +83,22 @@ impl Front {
                     continue;
                 };
                 let drops = front.inner.drops.subscribe();
-                tokio::spawn(front.clone().relay(client, upstream, drops));
+                let generation = *drops.borrow();
+                tokio::spawn(front.clone().relay(client, upstream, drops, generation));
             }
         })
     }
 
-    async fn relay(self, client: TcpStream, upstream: SocketAddr, mut drops: watch::Receiver<u64>) {
+    /// Relays one connection accepted at drop `generation` until either side closes or a drop.
+    async fn relay(
+        self,
+        client: TcpStream,
+        upstream: SocketAddr,
+        mut drops: watch::Receiver<u64>,
+        generation: u64,
+    ) {
         self.inner.connections.fetch_add(1, Ordering::Relaxed);
         let _counted = Counted(self.inner.clone());
-        let generation = *drops.borrow_and_update();
         let Ok(server) = TcpStream::connect(upstream).await else {
             return;
         };
