@@ -166,10 +166,8 @@ impl Channel {
 
     /// Stable index (0..13) of the channel; also its sensor stream number.
     pub fn index(self) -> usize {
-        Channel::ALL
-            .iter()
-            .position(|c| *c == self)
-            .unwrap_or_default()
+        // Declaration order is the order of `ALL` (tested).
+        self as usize
     }
 
     /// The TOML key of the channel in [`SensorConfig`].
@@ -546,10 +544,27 @@ impl Sensor {
 /// Rounds `value` to the nearest multiple of `quantum` (no rounding when `quantum` is 0).
 pub fn quantise(value: f64, quantum: f64) -> f64 {
     if quantum > 0.0 && value.is_finite() {
-        (value / quantum).round() * quantum
+        round_half_away(value / quantum) * quantum
     } else {
         value
     }
+}
+
+/// `v.round()` (nearest integer, halves away from zero) without the library call that
+/// `f64::round` compiles to on baseline x86-64: adding and subtracting 2⁵² rounds |v| < 2⁵² to
+/// the nearest integer with ties to even, and a tie rounded down is moved up. Exact: the
+/// same result as `f64::round` for every finite value (tested).
+#[inline]
+fn round_half_away(v: f64) -> f64 {
+    const TWO52: f64 = 4_503_599_627_370_496.0;
+    let a = v.abs();
+    // NaN, infinities and magnitudes from 2⁵² up (already integers) come back unchanged.
+    if a.is_nan() || a >= TWO52 {
+        return v;
+    }
+    let r = (a + TWO52) - TWO52;
+    let r = if a - r == 0.5 { r + 1.0 } else { r };
+    r.copysign(v)
 }
 
 /// All field instruments of the plant.

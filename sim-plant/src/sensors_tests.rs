@@ -310,3 +310,39 @@ fn channel_indices_are_a_permutation() {
         assert_eq!(channel.index(), k);
     }
 }
+
+#[test]
+fn round_half_away_matches_f64_round() {
+    let table = [
+        0.0,
+        -0.0,
+        0.3,
+        -0.3,
+        0.5,
+        -0.5,
+        1.5,
+        2.5,
+        -2.5,
+        802.5,
+        802.4999999999999,
+        1e15 + 0.5,
+        2f64.powi(51) + 0.5,
+        2f64.powi(52) - 0.5,
+        2f64.powi(52),
+        3e300,
+        -7.5e-310,
+    ];
+    for v in table {
+        let (got, want) = (round_half_away(v), v.round());
+        assert!(got.to_bits() == want.to_bits(), "{v}: {got} vs {want}");
+    }
+    // A pseudo-random sweep over the magnitudes the instruments see (value / quantum).
+    let mut x = 0.123_456_789_f64;
+    for _ in 0..100_000 {
+        x = (x * 3.999_9 * (1.0 - x)).clamp(1e-9, 1.0 - 1e-9);
+        for scale in [1.0, 10.0, 1e3, 1e5, -1e4] {
+            let v = x * scale;
+            assert_eq!(round_half_away(v).to_bits(), v.round().to_bits(), "{v}");
+        }
+    }
+}

@@ -148,6 +148,10 @@ pub struct Simulation {
     ph_s2_window: [f64; 10],
     ph_s2_window_len: usize,
     ph_s2_window_next: usize,
+    /// Local civil time of `time` (computed once per step: the summary and the PLC need it).
+    local: chrono::NaiveDateTime,
+    /// Local civil time of the previous step's `time` (the sample the step just closed).
+    previous_local: chrono::NaiveDateTime,
 }
 
 impl Simulation {
@@ -215,6 +219,8 @@ impl Simulation {
             ph_s2_window: [f64::NAN; 10],
             ph_s2_window_len: 0,
             ph_s2_window_next: 0,
+            local: time.local(),
+            previous_local: time.local(),
         };
         while simulation.time < start_time {
             simulation.step();
@@ -238,6 +244,8 @@ impl Simulation {
         };
         self.raceway.step(STEP_S, &self.weather, &self.inputs);
         self.time.advance(STEP_S);
+        self.previous_local = self.local;
+        self.local = self.time.local();
         self.accumulate_totals();
         let truth = TrueSignals {
             ph_s1: self.raceway.ph(Site::S1),
@@ -256,10 +264,9 @@ impl Simulation {
         };
         self.readings = self.sensors.sample(&truth, STEP_S);
         self.push_ph_s2(self.readings.ph_s2);
-        let local = self.time.local();
         let plc_inputs = PlcInputs {
-            local_hour: self.time.local_hour(),
-            day_of_year: chrono::Datelike::ordinal(&local),
+            local_hour: self.local_hour(),
+            day_of_year: chrono::Datelike::ordinal(&self.local),
             remote_co2_setpoint_l_min: self.remote_co2_setpoint_l_min,
             heartbeat: self.heartbeat,
         };
@@ -293,6 +300,24 @@ impl Simulation {
     /// The current plant time.
     pub fn time(&self) -> PlantTime {
         self.time
+    }
+
+    /// Local (Europe/Madrid) civil time now: `time().local()`, kept from the step.
+    pub fn local_time(&self) -> chrono::NaiveDateTime {
+        self.local
+    }
+
+    /// Local hour of day now, in [0, 24): `time().local_hour()`, kept from the step.
+    pub fn local_hour(&self) -> f64 {
+        use chrono::Timelike;
+        f64::from(self.local.num_seconds_from_midnight()) / 3600.0
+            + f64::from(self.local.nanosecond()) * 1e-9 / 3600.0
+    }
+
+    /// Local civil time one step ago (1 s before `time()`): the instant of the sample the last
+    /// step produced began at.
+    pub fn previous_local_time(&self) -> chrono::NaiveDateTime {
+        self.previous_local
     }
 
     /// The scenario start (end of the warm-up).

@@ -352,14 +352,14 @@ pub fn run_simulate(options: &SimulateOptions) -> Result<SimulateSummary, RunErr
     let mut all = PhAccumulator::default();
     let mut do_max = 0.0f64;
     let mut per_day: Vec<DaySummary> = Vec::new();
-    let mut day = DayAccumulator::new(sim.time().local().date());
+    let mut day = DayAccumulator::new(sim.local_time().date());
     let mut step_index: u64 = 0;
     let start = Instant::now();
     while !sim.is_finished() {
         sim.step();
         step_index += 1;
         // The sample at 00:00:00 closes the previous day.
-        let sample_day = sim.time().plus_seconds(-1.0).local().date();
+        let sample_day = sim.previous_local_time().date();
         if sample_day != day.date {
             per_day.push(day.finish());
             day = DayAccumulator::new(sample_day);
@@ -369,7 +369,7 @@ pub fn run_simulate(options: &SimulateOptions) -> Result<SimulateSummary, RunErr
         let inputs = sim.model_inputs();
         day.co2_m3 += inputs.co2_flow_l_min / 60_000.0;
         day.air_m3 += inputs.air_flow_l_min / 60_000.0;
-        let hour = sim.time().local_hour();
+        let hour = sim.local_hour();
         if (11.0..15.0).contains(&hour) {
             day.midday_co2_sum += inputs.co2_flow_l_min;
             day.midday_n += 1.0;

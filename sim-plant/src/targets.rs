@@ -86,7 +86,7 @@ fn simulation(
 }
 
 fn advance_to_local_hour(sim: &mut Simulation, hour: f64) {
-    while sim.time().local_hour() < hour && !sim.is_finished() {
+    while sim.local_hour() < hour && !sim.is_finished() {
         sim.step();
     }
 }
