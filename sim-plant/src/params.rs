@@ -105,7 +105,9 @@ pub struct TransportParams {
     pub circulation_time_s: f64,
     /// Travel time from the sump outlet to the controlled sensor S2, s ([D] 180 s).
     pub sensor_travel_time_s: f64,
-    /// Number N of channel compartments, – ([A] 40; calibrate in 20–100).
+    /// Number N of channel compartments, – ([A] 40; calibrate in 20–100). [A/D-fit] 34: the
+    /// dispersion of the first CO₂ slug at S2 (§13a-2 peak −0.0115 instead of −0.0122 pH/min
+    /// per L/min at 40; CALIBRATION.md), the replay and the June PI run unchanged.
     pub compartments: usize,
     /// Mean channel velocity, m s⁻¹ ([D]-derived 0.29; used by the "geometric" preset).
     pub mean_velocity_m_s: f64,
@@ -121,7 +123,7 @@ impl Default for TransportParams {
         TransportParams {
             circulation_time_s: 280.0,
             sensor_travel_time_s: 180.0,
-            compartments: 40,
+            compartments: 34,
             mean_velocity_m_s: 0.29,
             forward_euler: true,
         }

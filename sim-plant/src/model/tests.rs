@@ -68,10 +68,10 @@ fn initial_state_matches_section_12() {
         "C_T,0 {}",
         cell.dic_mol_m3
     );
-    // S2: 180/280·40 = 25.7 → compartment 26.
-    assert_eq!(m.s2_compartment(), 26);
+    // S2: 180/280·34 = 21.9 → compartment 22.
+    assert_eq!(m.s2_compartment(), 22);
     let geo = model(&PlantParams::preset("geometric").expect("preset"), 21.5);
-    assert_eq!(geo.s2_compartment(), 40);
+    assert_eq!(geo.s2_compartment(), geo.compartments());
 }
 
 #[test]
