@@ -109,8 +109,8 @@ fn external_controller_with_heartbeat_and_watchdog_fallback() {
     }
     assert!((sim.co2_flows().metered_l_min - 3.0).abs() < 1e-6);
     // The controller stops (its last heartbeat change was seen 9 s ago): the PLC takes over
-    // 30 s after that change, bumplessly from 3 L/min.
-    sim.advance(20);
+    // 25 s (the default timeout) after that change, bumplessly from 3 L/min.
+    sim.advance(15);
     assert!(!sim.plc_local_control_active());
     sim.advance(1);
     assert!(sim.plc_local_control_active());

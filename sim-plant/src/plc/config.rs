@@ -261,7 +261,9 @@ pub struct PlcConfig {
     pub ph_setpoint: f64,
     /// Who drives the CO2 valve.
     pub co2_mode: Co2Mode,
-    /// The local PI takes over when the heartbeat input has not changed for this long, s.
+    /// The local PI takes over when the heartbeat input has not changed for this long, s
+    /// (default 25: within three 10 s sampling periods of the loss of the controller, counting
+    /// the PLC's 1 s scan and a loss just after a heartbeat).
     pub heartbeat_timeout_s: f64,
     /// Local PI.
     pub pi: PiConfig,
@@ -282,7 +284,7 @@ impl Default for PlcConfig {
         PlcConfig {
             ph_setpoint: 8.0,
             co2_mode: Co2Mode::Remote,
-            heartbeat_timeout_s: 30.0,
+            heartbeat_timeout_s: 25.0,
             pi: PiConfig::default(),
             activation: ActivationConfig::default(),
             air: AirConfig::default(),

@@ -101,16 +101,17 @@ fn heartbeat_timeout_takeover_and_hand_back() {
         let out = p.scan(&r, &inputs(12.0, 4.0, heartbeat), 1.0);
         history.push(out);
     }
-    // Remote until the heartbeat has been still for 30 s: last change at t = 50.
-    assert!(history[..80]
+    // Remote until the heartbeat has been still for the default 25 s: last change at t = 50.
+    assert_eq!(PlcConfig::default().heartbeat_timeout_s, 25.0);
+    assert!(history[..75]
         .iter()
         .all(|o| !o.local_control && o.co2_setpoint_l_min == 4.0));
     assert!(
-        history[80].local_control,
-        "takes over 30 s after the last change"
+        history[75].local_control,
+        "takes over 25 s after the last change"
     );
     // Bumpless: e = 0, so the local PI holds exactly the valve's setpoint.
-    assert!(history[80..120]
+    assert!(history[75..120]
         .iter()
         .all(|o| o.local_control && (o.co2_setpoint_l_min - 4.0).abs() < 1e-9));
     // Hands back at the first heartbeat change (t = 120).
