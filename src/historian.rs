@@ -246,8 +246,9 @@ impl Historian {
         }
     }
 
-    /// Records one tick: one row, committed before returning. A tick time already recorded is
-    /// refused ([`HistorianError::DuplicateTick`]) and the row already there kept.
+    /// Records one tick: one row, committed before returning. Rows keep the order of the calls
+    /// (a sequence number): a tick time that repeats or goes back, as after a jump of the plant
+    /// clock, is a row like any other.
     pub fn record(&mut self, tick: &TickRecord) -> Result<(), HistorianError> {
         let values = record::to_values(tick)?;
         let mut statement = self
@@ -260,14 +261,6 @@ impl Historian {
                     c.recorded();
                 }
                 Ok(())
-            }
-            Err(rusqlite::Error::SqliteFailure(e, _))
-                if e.extended_code == rusqlite::ffi::SQLITE_CONSTRAINT_PRIMARYKEY =>
-            {
-                Err(HistorianError::DuplicateTick {
-                    path: self.path.clone(),
-                    time: tick.time.utc,
-                })
             }
             Err(e) => Err(self.sqlite()(e)),
         }
@@ -282,7 +275,7 @@ impl Historian {
         mut each: impl FnMut(TickRecord) -> Result<(), HistorianError>,
     ) -> Result<usize, HistorianError> {
         let sql = format!(
-            "{} WHERE time_utc_ns >= ?1 AND time_utc_ns < ?2 ORDER BY time_utc_ns",
+            "{} WHERE time_utc_ns >= ?1 AND time_utc_ns < ?2 ORDER BY seq",
             self.select_sql
         );
         let mut statement = self
@@ -325,7 +318,7 @@ impl Historian {
 
     /// The tick with the latest tick time.
     pub fn last_tick(&self) -> Result<Option<TickRecord>, HistorianError> {
-        let sql = format!("{} ORDER BY time_utc_ns DESC LIMIT 1", self.select_sql);
+        let sql = format!("{} ORDER BY seq DESC LIMIT 1", self.select_sql);
         let mut statement = self
             .connection
             .prepare_cached(&sql)

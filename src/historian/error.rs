@@ -69,14 +69,6 @@ pub enum HistorianError {
         /// The mode SQLite kept.
         mode: String,
     },
-    /// A tick with this time is already recorded (the first one is kept).
-    #[error("historian {path}: a tick at {time} is already recorded")]
-    DuplicateTick {
-        /// The database file.
-        path: PathBuf,
-        /// The tick time.
-        time: DateTime<Utc>,
-    },
     /// A time outside what nanosecond integers hold.
     #[error(
         "historian: {what} {time} is outside the years 1677 to 2262 that the historian stores"

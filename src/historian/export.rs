@@ -63,7 +63,8 @@ fn optional(text: &Option<String>) -> String {
 impl Historian {
     /// Writes the `phagent-transitions v1` file of the ticks of [from, to) to `out`: consecutive
     /// ticks only, a gap longer than 1.5 × `tick_period_s` between two rows starts a new
-    /// segment. Returns the transitions written.
+    /// segment, and so does a tick time that repeats or goes back (a plant clock jump). Returns
+    /// the transitions written.
     pub fn write_transitions<W: Write>(
         &self,
         from: DateTime<Utc>,
@@ -80,7 +81,8 @@ impl Historian {
         let mut writer = TransitionWriter::new(out)?;
         let mut previous: Option<DateTime<Utc>> = None;
         self.for_each_tick(from, to, |tick| {
-            if previous.is_some_and(|p| seconds_between(p, tick.time.utc) > max_gap_s) {
+            let step_s = previous.map(|p| seconds_between(p, tick.time.utc));
+            if step_s.is_some_and(|dt| dt <= 0.0 || dt > max_gap_s) {
                 writer.start_segment();
             }
             previous = Some(tick.time.utc);

@@ -74,10 +74,75 @@ CREATE TABLE ticks (
         summary: "faults column: every invalid channel of the tick, not only the first (the reason)",
         sql: "ALTER TABLE ticks ADD COLUMN faults TEXT;",
     },
+    Migration {
+        version: 3,
+        summary: "ticks keyed by a sequence number, tick time indexed but not unique: a tick whose time repeats or goes back (a plant clock jump) is kept, in the order it happened",
+        sql: "
+CREATE TABLE ticks_v3 (
+    seq INTEGER PRIMARY KEY,
+    time_utc_ns INTEGER NOT NULL,
+    utc_offset_s INTEGER NOT NULL,
+    wall_time_ns INTEGER NOT NULL,
+    ph REAL, ph_quality TEXT NOT NULL, ph_source_time TEXT NOT NULL,
+    irradiance_w_m2 REAL, irradiance_w_m2_quality TEXT NOT NULL, irradiance_w_m2_source_time TEXT NOT NULL,
+    culture_temperature_c REAL, culture_temperature_c_quality TEXT NOT NULL, culture_temperature_c_source_time TEXT NOT NULL,
+    dissolved_oxygen_percent REAL, dissolved_oxygen_percent_quality TEXT NOT NULL, dissolved_oxygen_percent_source_time TEXT NOT NULL,
+    air_flow_l_min REAL, air_flow_l_min_quality TEXT NOT NULL, air_flow_l_min_source_time TEXT NOT NULL,
+    dilution_flow_l_min REAL, dilution_flow_l_min_quality TEXT NOT NULL, dilution_flow_l_min_source_time TEXT NOT NULL,
+    co2_flow_l_min REAL, co2_flow_l_min_quality TEXT NOT NULL, co2_flow_l_min_source_time TEXT NOT NULL,
+    read_error TEXT,
+    mode TEXT NOT NULL,
+    active INTEGER NOT NULL,
+    usable INTEGER NOT NULL,
+    o_culture_temperature_c REAL,
+    o_irradiance_w_m2 REAL,
+    o_dissolved_oxygen_percent REAL,
+    o_dilution_flow_l_min REAL,
+    o_air_flow_l_min REAL,
+    o_co2_flow_l_min REAL,
+    o_time_of_day_sin REAL,
+    o_time_of_day_cos REAL,
+    o_error_ph REAL,
+    o_error_integral_ph_s REAL,
+    co2_setpoint_l_min REAL,
+    reward REAL,
+    policy_version TEXT,
+    reason TEXT,
+    write_error TEXT,
+    faults TEXT
+);
+INSERT INTO ticks_v3 (
+        time_utc_ns, utc_offset_s, wall_time_ns, ph, ph_quality, ph_source_time, irradiance_w_m2,
+        irradiance_w_m2_quality, irradiance_w_m2_source_time, culture_temperature_c, culture_temperature_c_quality,
+        culture_temperature_c_source_time, dissolved_oxygen_percent, dissolved_oxygen_percent_quality,
+        dissolved_oxygen_percent_source_time, air_flow_l_min, air_flow_l_min_quality, air_flow_l_min_source_time,
+        dilution_flow_l_min, dilution_flow_l_min_quality, dilution_flow_l_min_source_time,
+        co2_flow_l_min, co2_flow_l_min_quality, co2_flow_l_min_source_time, read_error, mode,
+        active, usable, o_culture_temperature_c, o_irradiance_w_m2, o_dissolved_oxygen_percent,
+        o_dilution_flow_l_min, o_air_flow_l_min, o_co2_flow_l_min, o_time_of_day_sin, o_time_of_day_cos,
+        o_error_ph, o_error_integral_ph_s, co2_setpoint_l_min, reward, policy_version, reason,
+        write_error, faults
+)
+    SELECT time_utc_ns, utc_offset_s, wall_time_ns, ph, ph_quality, ph_source_time, irradiance_w_m2,
+        irradiance_w_m2_quality, irradiance_w_m2_source_time, culture_temperature_c, culture_temperature_c_quality,
+        culture_temperature_c_source_time, dissolved_oxygen_percent, dissolved_oxygen_percent_quality,
+        dissolved_oxygen_percent_source_time, air_flow_l_min, air_flow_l_min_quality, air_flow_l_min_source_time,
+        dilution_flow_l_min, dilution_flow_l_min_quality, dilution_flow_l_min_source_time,
+        co2_flow_l_min, co2_flow_l_min_quality, co2_flow_l_min_source_time, read_error, mode,
+        active, usable, o_culture_temperature_c, o_irradiance_w_m2, o_dissolved_oxygen_percent,
+        o_dilution_flow_l_min, o_air_flow_l_min, o_co2_flow_l_min, o_time_of_day_sin, o_time_of_day_cos,
+        o_error_ph, o_error_integral_ph_s, co2_setpoint_l_min, reward, policy_version, reason,
+        write_error, faults
+    FROM ticks ORDER BY time_utc_ns;
+DROP TABLE ticks;
+ALTER TABLE ticks_v3 RENAME TO ticks;
+CREATE INDEX ticks_time ON ticks (time_utc_ns);
+",
+    },
 ];
 
 /// The schema version this build writes and the newest it reads.
-pub const CURRENT_VERSION: u32 = 2;
+pub const CURRENT_VERSION: u32 = 3;
 
 /// What the checks found in an existing file.
 pub enum Found {
@@ -257,7 +322,8 @@ mod tests {
             .unwrap()
             .collect::<Result<_, _>>()
             .unwrap();
-        assert_eq!(names, super::super::record::columns());
+        assert_eq!(names[0], "seq");
+        assert_eq!(names[1..], super::super::record::columns());
         assert!(matches!(
             check(&connection, Path::new(":memory:")),
             Ok(Found::Ours(CURRENT_VERSION))

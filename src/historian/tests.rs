@@ -113,8 +113,9 @@ fn ticks_select_the_half_open_range_by_tick_time() {
     let dir = tempfile::tempdir().unwrap();
     let (mut h, _) = open(&dir.path().join("h.sqlite"));
     assert!(h.last_tick().unwrap().is_none());
-    // Recorded out of order: read back in tick-time order.
-    for k in [3, 0, 4, 1, 2] {
+    // Rows come back in the order they were recorded (a_repeated_or_earlier_tick_time_is_kept
+    // covers times that go back).
+    for k in [0, 1, 2, 3, 4] {
         h.record(&tick(k, Mode::Pid)).unwrap();
     }
     let at = |k: i64| start() + Duration::seconds(10 * k);
@@ -140,23 +141,34 @@ fn ticks_select_the_half_open_range_by_tick_time() {
 }
 
 #[test]
-fn a_duplicate_tick_time_is_refused_and_the_first_row_kept() {
+fn a_repeated_or_earlier_tick_time_is_kept_in_call_order() {
     let dir = tempfile::tempdir().unwrap();
     let (mut h, _) = open(&dir.path().join("h.sqlite"));
-    let first = tick(0, Mode::Pid);
+    let first = tick(1, Mode::Pid);
     h.record(&first).unwrap();
-    let mut again = tick(0, Mode::Fallback);
+    // The plant clock stalls, then jumps back one tick.
+    let mut again = tick(1, Mode::Fallback);
     again.co2_setpoint_l_min = 9.0;
-    let e = h.record(&again).unwrap_err();
-    assert!(
-        matches!(&e, HistorianError::DuplicateTick { time, .. } if *time == first.time.utc),
-        "{e}"
-    );
-    assert!(e.to_string().contains("2023-11-15 09:00:00 UTC"), "{e}");
-    assert_eq!(h.count().unwrap(), 1);
-    assert!(same(&h.last_tick().unwrap().unwrap(), &first));
-    h.record(&tick(1, Mode::Pid)).unwrap();
-    assert_eq!(h.count().unwrap(), 2);
+    h.record(&again).unwrap();
+    let earlier = tick(0, Mode::Pid);
+    h.record(&earlier).unwrap();
+    assert_eq!(h.count().unwrap(), 3);
+    let all = h
+        .ticks(DateTime::<Utc>::MIN_UTC, DateTime::<Utc>::MAX_UTC)
+        .unwrap();
+    assert!(same(&all[0], &first) && same(&all[1], &again) && same(&all[2], &earlier));
+    assert!(same(&h.last_tick().unwrap().unwrap(), &earlier));
+    // No transition pairs a tick with a repeated or earlier one.
+    let mut out = Vec::new();
+    let rows = h
+        .write_transitions(
+            DateTime::<Utc>::MIN_UTC,
+            DateTime::<Utc>::MAX_UTC,
+            10.0,
+            &mut out,
+        )
+        .unwrap();
+    assert_eq!(rows, 0);
 }
 
 #[test]
