@@ -213,6 +213,21 @@ impl Controller {
         self.policy = policy;
     }
 
+    /// Who acts when all is well, from the next tick on (the daemon switches to the agent when a
+    /// policy is installed). A change hands over bumplessly: the PI initialises from the
+    /// setpoint last written.
+    pub fn set_primary(&mut self, primary: Primary) {
+        self.config.primary = primary;
+    }
+
+    /// The plant reports its PLC's local PI in control (the heartbeat was silent): the next PI
+    /// tick initialises bumplessly from the measured CO2 flow, the flow the PLC applies, rather
+    /// than from the setpoint this controller wrote last.
+    pub fn note_plc_local_control(&mut self) {
+        self.last_actor = Actor::Plc;
+        self.previous_setpoint_l_min = None;
+    }
+
     /// The PI's integral, pH·s (for logs and tests).
     pub fn pi_integral_ph_s(&self) -> f64 {
         self.pi.integral_ph_s()

@@ -443,3 +443,44 @@ fn with_a_handover_band_the_pi_owns_the_transient_then_the_agent_keeps_the_tick(
         .to_string();
     assert!(e.contains("agent_handover_band_ph: value -0.1"), "{e}");
 }
+
+#[test]
+fn switching_primary_hands_over_between_pi_and_agent_without_a_bump() {
+    let mut c = controller(paper_config());
+    let mut last = 0.0;
+    for k in 0..50 {
+        last = c
+            .step(&snap(k, ph_trace(k), 500.0, 0.0), at(k))
+            .co2_setpoint_l_min;
+    }
+    c.set_policy(Some(Arc::new(Constant(last))));
+    c.set_primary(Primary::Agent);
+    let d = c.step(&snap(50, ph_trace(50), 500.0, last), at(50));
+    assert_eq!(d.mode, Mode::Agent);
+    c.set_primary(Primary::Pi);
+    let d = c.step(&snap(51, ph_trace(51), 500.0, last), at(51));
+    assert_eq!(d.mode, Mode::Pid);
+    // The PI starts from what the agent wrote, plus one tick of its own action.
+    assert!(
+        (d.co2_setpoint_l_min - last).abs() < 0.5,
+        "{} vs {last}",
+        d.co2_setpoint_l_min
+    );
+}
+
+#[test]
+fn after_the_plc_held_the_valve_the_pi_starts_from_the_measured_flow() {
+    let mut c = controller(paper_config());
+    for k in 0..50 {
+        c.step(&snap(k, ph_trace(k), 500.0, 0.0), at(k));
+    }
+    // The link was down; the PLC's local PI has been dosing 7.5 L/min meanwhile.
+    c.note_plc_local_control();
+    let d = c.step(&snap(50, 8.05, 500.0, 7.5), at(50));
+    assert_eq!(d.mode, Mode::Pid);
+    assert!(
+        (d.co2_setpoint_l_min - 7.5).abs() < 0.5,
+        "took over at {}",
+        d.co2_setpoint_l_min
+    );
+}
