@@ -15,7 +15,9 @@
 pub mod agent;
 pub mod closed_loop;
 pub mod control;
+pub mod daemon;
 pub mod dataset;
+pub mod demo;
 pub mod field;
 pub mod historian;
 pub mod policy_store;

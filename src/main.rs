@@ -10,7 +10,9 @@ use chrono::{DateTime, NaiveDate, NaiveTime, Utc};
 use clap::{Parser, Subcommand};
 use phagent::agent::TrainOutcome;
 use phagent::control::ControlConfig;
+use phagent::daemon::{self, DaemonConfig};
 use phagent::dataset::plant_import::{import_plant_csv, PlantImportOptions};
+use phagent::demo;
 use phagent::historian::Historian;
 use phagent::policy_store::{self, PolicyStore};
 use phagent::study::learned::{self, Learned, LearnedOptions};
@@ -133,6 +135,48 @@ enum DatasetCommand {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Run the control daemon (the plant service; systemd runs this).
+    Run {
+        /// The daemon's config file (config/phagent.toml documents every key).
+        #[arg(long)]
+        config: PathBuf,
+        /// Stop after this many ticks (tests; default: run until SIGTERM).
+        #[arg(long)]
+        max_ticks: Option<u64>,
+    },
+    /// Validate a daemon config file: every problem with its key path; exit code 2 if any.
+    CheckConfig {
+        /// The config file.
+        file: PathBuf,
+    },
+    /// The daemon's mode, policy version, last tick and last fallback (from its state directory).
+    Status {
+        /// The daemon's config file (its state directory is read).
+        #[arg(long)]
+        config: PathBuf,
+        /// Print the raw status JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// The main job: sim-plant in process on loopback and the daemon against it over OPC UA
+    /// for N accelerated days (nightly fine-tunes, gate, hot-swaps); indices per day at the end.
+    Demo {
+        /// Simulated days the daemon controls.
+        #[arg(long, default_value_t = 3)]
+        days: u32,
+        /// Results folder (state, logs, summary).
+        #[arg(long, default_value = "results/demo")]
+        out: PathBuf,
+        /// sim-plant scenario of the controlled days.
+        #[arg(long, default_value = "november-test")]
+        scenario: String,
+        /// Plant seed (weather, noise, events).
+        #[arg(long, default_value_t = 1)]
+        seed: u64,
+        /// Wall seconds per 10 s tick (the plant runs in lockstep).
+        #[arg(long, default_value_t = 0.01)]
+        wall_period_s: f64,
+    },
     /// Tune pi-filt and pi-ff on the April training days, then compare the baselines on the
     /// November test days; prints a Markdown table.
     Study {
@@ -395,6 +439,67 @@ fn export_command(db: &Path, from: TimeBound, to: TimeBound, csv: &Path) -> anyh
 
 fn run(command: Command) -> anyhow::Result<()> {
     match command {
+        Command::Run { config, max_ticks } => {
+            let config = DaemonConfig::from_path(&config)?;
+            let log_dir = config
+                .log
+                .audit_file
+                .then_some(config.paths.log_dir.as_path());
+            let _guard = daemon::audit::init(&config.log.level, log_dir, true)?;
+            let report = daemon::run_blocking(config, max_ticks)?;
+            eprintln!(
+                "phagent: stopped after {} ticks ({} late, {} records dropped)",
+                report.ticks, report.late_ticks, report.dropped_records
+            );
+        }
+        Command::CheckConfig { file } => {
+            let config = DaemonConfig::from_path(&file)?;
+            println!(
+                "{}: valid (primary {:?}, tick {} s, nightly at {}, endpoint {})",
+                file.display(),
+                config.control.primary,
+                config.control.tick_period_s,
+                config.nightly.at_local,
+                config.field.endpoint_url
+            );
+        }
+        Command::Status { config, json } => {
+            let config = DaemonConfig::from_path(&config)?;
+            let status = daemon::status::Status::read(&config.paths.state_dir)?;
+            if json {
+                println!("{}", serde_json::to_string_pretty(&status)?);
+            } else {
+                println!("{}", status.render(chrono::Utc::now()));
+            }
+        }
+        Command::Demo {
+            days,
+            out,
+            scenario,
+            seed,
+            wall_period_s,
+        } => {
+            anyhow::ensure!(days >= 1, "--days: value {days} must be at least 1");
+            let options = demo::DemoOptions {
+                days,
+                out: out.clone(),
+                scenario,
+                seed,
+                wall_period_s,
+                trainer_exe: std::env::current_exe().context("the phagent executable")?,
+                progress_every_s: 2.0,
+            };
+            let runtime = tokio::runtime::Builder::new_multi_thread()
+                .worker_threads(2)
+                .enable_all()
+                .build()?;
+            let report = runtime.block_on(demo::run_demo(options))?;
+            print!("{}", demo::render(&report));
+            println!(
+                "\nresults: {} (summary.md, summary.json, state/, log/)",
+                out.display()
+            );
+        }
         Command::Study { controllers, args } => {
             let mut baselines = Vec::new();
             let mut learned = Vec::new();
@@ -519,13 +624,21 @@ fn run(command: Command) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Exit code of a bad configuration (as clap's usage errors).
+const EXIT_BAD_CONFIG: u8 = 2;
+
 fn main() -> ExitCode {
     match run(Cli::parse().command) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("error: {e:#}");
-            if e.downcast_ref::<UsageError>().is_some() {
-                ExitCode::from(2)
+            let bad_config = e.downcast_ref::<phagent::daemon::ConfigError>().is_some()
+                || matches!(
+                    e.downcast_ref::<phagent::daemon::DaemonError>(),
+                    Some(phagent::daemon::DaemonError::Config(_))
+                );
+            if bad_config || e.downcast_ref::<UsageError>().is_some() {
+                ExitCode::from(EXIT_BAD_CONFIG)
             } else {
                 ExitCode::FAILURE
             }

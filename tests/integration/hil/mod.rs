@@ -1,6 +1,8 @@
 //! Hardware-in-the-loop tests: the real sim-plant OPC UA server, in process, on 127.0.0.1 with
 //! a free port, in lockstep; the daemon's OPC UA client and control step against it.
 
+mod daemon;
+mod daemon_faults;
 mod faults;
 mod parity;
 mod python;

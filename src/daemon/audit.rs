@@ -1,0 +1,216 @@
+//! The audit log: every event an auditor or operator needs, as typed `tracing` events with a
+//! stable schema (target `phagent::audit`, field `event` names the kind), written as JSON lines
+//! into a daily-rolled file in the log directory and as readable lines on stderr (journald).
+//!
+//! The loop and the nightly job call these functions only; no other module emits audit events,
+//! so the schema lives here. Per-tick detail is at DEBUG under the daemon's own target.
+
+use std::path::Path;
+
+use tracing_subscriber::layer::SubscriberExt;
+use tracing_subscriber::util::SubscriberInitExt;
+use tracing_subscriber::{EnvFilter, Layer};
+
+use crate::control::Mode;
+
+/// Target of every audit event.
+pub const TARGET: &str = "phagent::audit";
+
+/// Prefix of the daily files (`audit.jsonl.YYYY-MM-DD`).
+pub const FILE_PREFIX: &str = "audit.jsonl";
+
+/// Errors setting the logs up.
+#[derive(Debug, thiserror::Error)]
+pub enum AuditError {
+    /// The log directory cannot be created or written.
+    #[error("log directory {path}: {error}")]
+    Directory {
+        /// The directory.
+        path: String,
+        /// Why.
+        error: String,
+    },
+    /// The filter does not parse.
+    #[error("log filter {filter:?}: {error}")]
+    Filter {
+        /// The filter.
+        filter: String,
+        /// Why.
+        error: String,
+    },
+}
+
+/// Keeps the file writer flushing; drop it last.
+pub struct LogGuard {
+    _file: Option<tracing_appender::non_blocking::WorkerGuard>,
+}
+
+/// Installs the global subscriber: `filter` for stderr; the JSON file (when `log_dir` is given)
+/// gets every audit event and every warning or error. Fails if a subscriber is installed
+/// already only in the sense that the second call is a no-op (tests and the demo call it again).
+pub fn init(filter: &str, log_dir: Option<&Path>, stderr: bool) -> Result<LogGuard, AuditError> {
+    let stderr_filter = EnvFilter::try_new(filter).map_err(|e| AuditError::Filter {
+        filter: filter.to_owned(),
+        error: e.to_string(),
+    })?;
+    let stderr_layer = stderr.then(|| {
+        tracing_subscriber::fmt::layer()
+            .with_writer(std::io::stderr)
+            .with_ansi(false)
+            .with_target(false)
+            .with_filter(stderr_filter)
+    });
+    let (file_layer, guard) = match log_dir {
+        Some(dir) => {
+            std::fs::create_dir_all(dir).map_err(|e| AuditError::Directory {
+                path: dir.display().to_string(),
+                error: e.to_string(),
+            })?;
+            let appender = tracing_appender::rolling::Builder::new()
+                .rotation(tracing_appender::rolling::Rotation::DAILY)
+                .filename_prefix(FILE_PREFIX)
+                .build(dir)
+                .map_err(|e| AuditError::Directory {
+                    path: dir.display().to_string(),
+                    error: e.to_string(),
+                })?;
+            let (writer, guard) = tracing_appender::non_blocking::NonBlockingBuilder::default()
+                .lossy(false)
+                .finish(appender);
+            let file_filter = EnvFilter::new(format!("warn,{TARGET}=info"));
+            let layer = tracing_subscriber::fmt::layer()
+                .json()
+                .flatten_event(true)
+                .with_current_span(false)
+                .with_writer(writer)
+                .with_filter(file_filter);
+            (Some(layer), Some(guard))
+        }
+        None => (None, None),
+    };
+    // A second installation (tests, the demo after a run) keeps the first subscriber.
+    let _ = tracing_subscriber::registry()
+        .with(stderr_layer)
+        .with(file_layer)
+        .try_init();
+    Ok(LogGuard { _file: guard })
+}
+
+/// The configuration was loaded (at start or on SIGHUP).
+pub fn config_loaded(path: &Path, reload: bool) {
+    tracing::info!(target: TARGET, event = "config_loaded", path = %path.display(), reload, "config loaded");
+}
+
+/// A reloaded configuration was refused; the running one stays.
+pub fn config_rejected(path: &Path, error: &str) {
+    tracing::error!(target: TARGET, event = "config_rejected", path = %path.display(), error, "new config refused, the running one stays");
+}
+
+/// A reload changed keys that need a restart; they are ignored until then.
+pub fn config_needs_restart(keys: &str) {
+    tracing::warn!(target: TARGET, event = "config_needs_restart", keys, "changed keys take effect after a restart");
+}
+
+/// The daemon started.
+pub fn started(version: &str, instance: &Path) {
+    tracing::info!(target: TARGET, event = "started", version, state_dir = %instance.display(), "daemon started");
+}
+
+/// The historian was opened (with what happened to the file).
+pub fn historian_opened(path: &Path, rows: u64, note: &str) {
+    tracing::info!(target: TARGET, event = "historian_opened", path = %path.display(), rows, note, "historian opened");
+}
+
+/// The historian was found corrupt and a new one started beside it.
+pub fn historian_quarantined(path: &Path, kept_as: &Path, reason: &str) {
+    tracing::error!(target: TARGET, event = "historian_quarantined", path = %path.display(), kept_as = %kept_as.display(), reason, "historian corrupt: a new one was started, the old file is kept for recovery");
+}
+
+/// A tick could not be recorded.
+pub fn historian_write_failed(plant_time: &str, error: &str, pending: usize) {
+    tracing::error!(target: TARGET, event = "historian_write_failed", plant_time, error, pending, "tick not recorded");
+}
+
+/// The mode changed.
+pub fn mode_changed(plant_time: &str, from: Mode, to: Mode, reason: Option<&str>) {
+    match to {
+        Mode::Fallback => {
+            tracing::warn!(target: TARGET, event = "mode_changed", plant_time, from = %from, to = %to, reason = reason.unwrap_or(""), "mode changed")
+        }
+        _ => {
+            tracing::info!(target: TARGET, event = "mode_changed", plant_time, from = %from, to = %to, reason = reason.unwrap_or(""), "mode changed")
+        }
+    }
+}
+
+/// The fallback reason changed while in fallback.
+pub fn fallback_reason(plant_time: &str, reason: &str) {
+    tracing::warn!(target: TARGET, event = "fallback_reason", plant_time, reason, "fallback cause changed");
+}
+
+/// The first good read after the start (systemd READY).
+pub fn first_good_read(plant_time: &str) {
+    tracing::info!(target: TARGET, event = "first_good_read", plant_time, "first good read: ready");
+}
+
+/// The field connection was lost (reads fail).
+pub fn connection_lost(plant_time: &str, error: &str) {
+    tracing::warn!(target: TARGET, event = "connection_lost", plant_time, error, "field read failed: the PLC's local PI takes over after its heartbeat timeout");
+}
+
+/// The field answers again.
+pub fn connection_restored(plant_time: &str, outage_s: f64, failed_ticks: u64, plc_local: bool) {
+    tracing::info!(target: TARGET, event = "connection_restored", plant_time, outage_s, failed_ticks, plc_local, "field read succeeded again");
+}
+
+/// A write failed (the setpoint may not have reached the plant).
+pub fn write_failed(plant_time: &str, error: &str) {
+    tracing::warn!(target: TARGET, event = "write_failed", plant_time, error, "field write failed");
+}
+
+/// The policy that acts changed (start, swap, rollback).
+pub fn policy_installed(from: Option<&str>, to: Option<&str>, cause: &str) {
+    tracing::info!(target: TARGET, event = "policy_installed", from = from.unwrap_or("pi"), to = to.unwrap_or("pi"), cause, "policy installed");
+}
+
+/// A stored policy did not load.
+pub fn policy_load_failed(version: &str, error: &str) {
+    tracing::error!(target: TARGET, event = "policy_load_failed", version, error, "policy did not load");
+}
+
+/// The nightly job started.
+pub fn nightly_started(plant_time: &str, kind: &str, parent: Option<&str>, recent_rows: usize) {
+    tracing::info!(target: TARGET, event = "nightly_started", plant_time, kind, parent = parent.unwrap_or(""), recent_rows, "nightly job started");
+}
+
+/// The training child finished and wrote a candidate.
+pub fn nightly_trained(version: &str, wall_s: f64, metrics: &str) {
+    tracing::info!(target: TARGET, event = "nightly_trained", version, wall_s, metrics, "candidate trained");
+}
+
+/// The nightly job failed before a candidate existed (the child crashed, hung, ran out of
+/// memory, or the data were missing).
+pub fn nightly_failed(plant_time: &str, reason: &str) {
+    tracing::error!(target: TARGET, event = "nightly_failed", plant_time, reason, "nightly job failed; the current policy stays");
+}
+
+/// A candidate passed the gate.
+pub fn candidate_accepted(version: &str, evidence: &str) {
+    tracing::info!(target: TARGET, event = "candidate_accepted", version, evidence, "candidate accepted");
+}
+
+/// A candidate was rejected by the gate.
+pub fn candidate_rejected(version: &str, reason: &str) {
+    tracing::warn!(target: TARGET, event = "candidate_rejected", version, reason, "candidate rejected; the current policy stays");
+}
+
+/// The daemon stops, with what the loop measured of itself.
+pub fn stopping(
+    reason: &str,
+    ticks: u64,
+    late_ticks: u64,
+    max_lateness_s: f64,
+    dropped_records: u64,
+) {
+    tracing::info!(target: TARGET, event = "stopping", reason, ticks, late_ticks, max_lateness_s, dropped_records, "daemon stopping: the PLC takes control back");
+}

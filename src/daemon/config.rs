@@ -1,0 +1,517 @@
+//! The daemon's configuration file (`config/phagent.toml` documents every key).
+//!
+//! Each top-level table is deserialised on its own through `serde_path_to_error`, so one run
+//! reports an unknown table, the first bad key of every table (with its full key path) and then
+//! every range problem of the tables that parsed: all errors at once, each naming its key.
+//! Relative paths are resolved against the directory of the config file.
+
+use std::path::{Path, PathBuf};
+
+use serde::de::DeserializeOwned;
+use serde::{Deserialize, Serialize};
+
+use crate::agent::gate::GateConfig;
+use crate::control::{ControlConfig, Primary};
+use crate::field::FieldConfig;
+
+/// Every problem found in a config file, one per line, each naming its key.
+#[derive(Debug, thiserror::Error)]
+#[error("config {}: {} problem(s):\n  {}", path.display(), problems.len(), problems.join("\n  "))]
+pub struct ConfigError {
+    /// The file.
+    pub path: PathBuf,
+    /// The problems, each starting with the key path.
+    pub problems: Vec<String>,
+}
+
+/// `[paths]`: where the daemon keeps what it owns.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct PathsConfig {
+    /// State directory: `historian.sqlite`, `policies/`, `status.json`, nightly work files.
+    pub state_dir: PathBuf,
+    /// Log directory: the daily-rolled JSON audit log `audit.jsonl.YYYY-MM-DD`.
+    pub log_dir: PathBuf,
+}
+
+/// Which clock stamps a tick.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum ClockSource {
+    /// The plant clock tag (`field.nodes.plant_clock`); the system clock when it is bad.
+    PlantTag,
+    /// The system clock.
+    System,
+}
+
+/// The plant's civil time zone (for the time of day of the observation and the nightly job).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PlantTimeZone {
+    /// Central European time with the EU summer-time rule (the plant in Almería).
+    EuropeMadrid,
+    /// UTC.
+    Utc,
+}
+
+impl PlantTimeZone {
+    /// Local time − UTC at `utc`, s.
+    pub fn utc_offset_s(self, utc: chrono::DateTime<chrono::Utc>) -> i32 {
+        match self {
+            PlantTimeZone::EuropeMadrid => sim_plant::clock::madrid_offset_hours(&utc) * 3600,
+            PlantTimeZone::Utc => 0,
+        }
+    }
+}
+
+/// `[loop]`: pacing and clocks of the control loop (the period itself is
+/// `control.tick_period_s`).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LoopConfig {
+    /// Wall seconds between ticks; absent: `control.tick_period_s`. Shorter only against a
+    /// simulator in lockstep time, where the plant advances one period per heartbeat.
+    pub wall_period_s: Option<f64>,
+    /// Clock of the tick time.
+    pub clock: ClockSource,
+    /// The plant's time zone.
+    pub time_zone: PlantTimeZone,
+}
+
+impl Default for LoopConfig {
+    fn default() -> Self {
+        LoopConfig {
+            wall_period_s: None,
+            clock: ClockSource::PlantTag,
+            time_zone: PlantTimeZone::EuropeMadrid,
+        }
+    }
+}
+
+/// `[agent]`: the learned controller.
+#[derive(Clone, Debug, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct AgentConfig {
+    /// A trained artifact directory imported into the policy store when the store has no
+    /// current policy (it goes through the validation gate like any candidate).
+    pub initial_policy: Option<PathBuf>,
+    /// Historical transitions (`phagent-transitions v1`): the first filling of the nightly
+    /// replay buffer and its protected share.
+    pub historical_dataset: Option<PathBuf>,
+}
+
+/// `[nightly]`: the nightly fine-tuning job.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct NightlyConfig {
+    /// Whether the job runs.
+    pub enabled: bool,
+    /// Local plant time of the job, `HH:MM`.
+    pub at_local: String,
+    /// Fine-tuning epochs.
+    pub epochs: usize,
+    /// Gradient steps per epoch; absent: the policy's own setting.
+    pub steps_per_epoch: Option<usize>,
+    /// Epochs of the first offline training, when there is no policy yet; absent: the preset's.
+    pub train_epochs: Option<usize>,
+    /// Hyperparameter preset of the first offline training.
+    pub train_preset: String,
+    /// With no policy yet, train the first one from the logged operation.
+    pub train_when_no_policy: bool,
+    /// Days of recent experience read from the historian.
+    pub recent_days: u32,
+    /// Seed of the job's random draws (the night's date is added to it).
+    pub seed: u64,
+    /// Wall-time limit of the training child, s; past it the child is killed.
+    pub time_limit_s: f64,
+    /// Resident-memory limit of the training child, MiB; past it the child is killed.
+    pub memory_limit_mib: u64,
+    /// The gate's thresholds.
+    pub gate: GateConfig,
+    /// The gate's offline cost check: one simulated day of the plant model (a digital twin) per
+    /// policy, cost IAE + `cce_weight`·CCE. Scenario name (`sim-plant scenarios`).
+    pub check_scenario: String,
+    /// Seed of the check day.
+    pub check_seed: u64,
+    /// Weight of CCE in the check's cost.
+    pub check_cce_weight: f64,
+}
+
+impl Default for NightlyConfig {
+    fn default() -> Self {
+        NightlyConfig {
+            enabled: true,
+            at_local: "23:59".to_string(),
+            epochs: 50,
+            steps_per_epoch: None,
+            train_epochs: None,
+            train_preset: "td3-bc".to_string(),
+            train_when_no_policy: true,
+            recent_days: 1,
+            seed: 1,
+            time_limit_s: 1800.0,
+            memory_limit_mib: 4096,
+            gate: GateConfig::default(),
+            check_scenario: "april-15".to_string(),
+            check_seed: 101,
+            check_cce_weight: 1.0,
+        }
+    }
+}
+
+impl NightlyConfig {
+    /// The job's local time as seconds of the day.
+    pub fn at_local_seconds(&self) -> Result<u32, String> {
+        parse_hh_mm(&self.at_local)
+    }
+}
+
+fn parse_hh_mm(text: &str) -> Result<u32, String> {
+    let bad = || format!("value {text:?} is not a time HH:MM");
+    let (h, m) = text.split_once(':').ok_or_else(bad)?;
+    let h: u32 = h.parse().map_err(|_| bad())?;
+    let m: u32 = m.parse().map_err(|_| bad())?;
+    if h > 23 || m > 59 {
+        return Err(bad());
+    }
+    Ok(h * 3600 + m * 60)
+}
+
+/// `[log]`: logging.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LogConfig {
+    /// Filter of the stderr and audit logs (`tracing_subscriber::EnvFilter` syntax).
+    pub level: String,
+    /// Write the JSON audit log into `paths.log_dir`.
+    pub audit_file: bool,
+}
+
+impl Default for LogConfig {
+    fn default() -> Self {
+        LogConfig {
+            level: "info".to_string(),
+            audit_file: true,
+        }
+    }
+}
+
+/// The validated configuration of `phagent run`.
+#[derive(Clone, Debug, PartialEq)]
+pub struct DaemonConfig {
+    /// Where it came from.
+    pub source: PathBuf,
+    /// `[paths]`.
+    pub paths: PathsConfig,
+    /// `[loop]`.
+    pub loop_: LoopConfig,
+    /// `[control]`.
+    pub control: ControlConfig,
+    /// `[agent]`.
+    pub agent: AgentConfig,
+    /// `[nightly]`.
+    pub nightly: NightlyConfig,
+    /// `[field]`.
+    pub field: FieldConfig,
+    /// `[log]`.
+    pub log: LogConfig,
+}
+
+const TABLES: [&str; 7] = [
+    "paths", "loop", "control", "agent", "nightly", "field", "log",
+];
+
+fn section<T: DeserializeOwned>(
+    table: &toml::Table,
+    name: &str,
+    problems: &mut Vec<String>,
+) -> Option<T> {
+    let value = table
+        .get(name)
+        .cloned()
+        .unwrap_or_else(|| toml::Value::Table(toml::Table::new()));
+    match serde_path_to_error::deserialize::<_, T>(value) {
+        Ok(v) => Some(v),
+        Err(e) => {
+            let inner = e.path().to_string();
+            let key = if inner == "." || inner.is_empty() {
+                name.to_string()
+            } else {
+                format!("{name}.{inner}")
+            };
+            problems.push(format!("{key}: {}", e.inner()));
+            None
+        }
+    }
+}
+
+impl DaemonConfig {
+    /// Reads and validates `path`.
+    pub fn from_path(path: &Path) -> Result<DaemonConfig, ConfigError> {
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
+            path: path.to_owned(),
+            problems: vec![format!("cannot be read: {e}")],
+        })?;
+        let base = path.parent().unwrap_or(Path::new("."));
+        DaemonConfig::from_toml_str(&text, path, base)
+    }
+
+    /// Parses and validates `text` (named `source` in errors; relative paths against `base`).
+    pub fn from_toml_str(
+        text: &str,
+        source: &Path,
+        base: &Path,
+    ) -> Result<DaemonConfig, ConfigError> {
+        let fail = |problems| ConfigError {
+            path: source.to_owned(),
+            problems,
+        };
+        let table: toml::Table = toml::from_str(text).map_err(|e| {
+            fail(vec![format!(
+                "not valid TOML: {}",
+                e.to_string().replace('\n', " ")
+            )])
+        })?;
+        let mut problems: Vec<String> = table
+            .keys()
+            .filter(|k| !TABLES.contains(&k.as_str()))
+            .map(|k| format!("{k}: unknown table (known: {})", TABLES.join(", ")))
+            .collect();
+        let paths: Option<PathsConfig> = match table.get("paths") {
+            Some(_) => section(&table, "paths", &mut problems),
+            None => {
+                problems.push("paths: missing table (state_dir, log_dir)".to_string());
+                None
+            }
+        };
+        let loop_: Option<LoopConfig> = section(&table, "loop", &mut problems);
+        let control: Option<ControlConfig> = section(&table, "control", &mut problems);
+        let agent: Option<AgentConfig> = section(&table, "agent", &mut problems);
+        let nightly: Option<NightlyConfig> = section(&table, "nightly", &mut problems);
+        let log: Option<LogConfig> = section(&table, "log", &mut problems);
+        let field: Option<FieldConfig> = match table.get("field") {
+            Some(_) => section(&table, "field", &mut problems),
+            None => {
+                problems.push("field: missing table (endpoint_url, security, nodes, ...)".into());
+                None
+            }
+        };
+        // Range and consistency checks of every table that parsed, even if another did not.
+        if let Some(c) = &control {
+            if let Err(e) = c.validate() {
+                problems.push(format!("control: {e}"));
+            }
+        }
+        if let Some(f) = &field {
+            if let Err(e) = f.validate() {
+                problems.push(e.to_string());
+            }
+        }
+        if let Some(l) = &loop_ {
+            let tick_period_s =
+                control.map_or(ControlConfig::default().tick_period_s, |c| c.tick_period_s);
+            problems.extend(loop_problems(l, tick_period_s, field.as_ref()));
+        }
+        if let Some(n) = &nightly {
+            problems.extend(nightly_problems(n));
+        }
+        if let Some(l) = &log {
+            if let Err(e) = l.level.parse::<tracing_subscriber::EnvFilter>() {
+                problems.push(format!("log.level: value {:?}: {e}", l.level));
+            }
+        }
+        let (
+            Some(paths),
+            Some(loop_),
+            Some(control),
+            Some(agent),
+            Some(nightly),
+            Some(log),
+            Some(field),
+        ) = (paths, loop_, control, agent, nightly, log, field)
+        else {
+            return Err(fail(problems));
+        };
+        let mut config = DaemonConfig {
+            source: source.to_owned(),
+            paths,
+            loop_,
+            control,
+            agent,
+            nightly,
+            field,
+            log,
+        };
+        config.resolve_paths(base);
+        problems.extend(agent_problems(&config.agent));
+        if problems.is_empty() {
+            Ok(config)
+        } else {
+            Err(fail(problems))
+        }
+    }
+
+    fn resolve_paths(&mut self, base: &Path) {
+        let fix = |p: &mut PathBuf| {
+            if p.is_relative() {
+                *p = base.join(&*p);
+            }
+        };
+        fix(&mut self.paths.state_dir);
+        fix(&mut self.paths.log_dir);
+        fix(&mut self.field.pki_dir);
+        if let Some(p) = self.field.credentials_file.as_mut() {
+            fix(p);
+        }
+        if let Some(p) = self.agent.initial_policy.as_mut() {
+            fix(p);
+        }
+        if let Some(p) = self.agent.historical_dataset.as_mut() {
+            fix(p);
+        }
+    }
+
+    /// Whether the learned controller is wanted (`control.primary = "agent"`).
+    pub fn agent_wanted(&self) -> bool {
+        self.control.primary == Primary::Agent
+    }
+
+    /// Wall time between ticks, s.
+    pub fn wall_period_s(&self) -> f64 {
+        self.loop_
+            .wall_period_s
+            .unwrap_or(self.control.tick_period_s)
+    }
+
+    /// What a reload may change while running: the control settings (applied at the next idle
+    /// tick), the nightly settings and the log filter. Anything else needs a restart; this
+    /// names what differs.
+    pub fn restart_needed_for(&self, new: &DaemonConfig) -> Vec<&'static str> {
+        let mut keys = Vec::new();
+        if self.paths != new.paths {
+            keys.push("paths");
+        }
+        if self.field != new.field {
+            keys.push("field");
+        }
+        if self.loop_ != new.loop_ {
+            keys.push("loop");
+        }
+        if self.agent != new.agent {
+            keys.push("agent");
+        }
+        if self.log != new.log {
+            keys.push("log");
+        }
+        if self.control.tick_period_s != new.control.tick_period_s {
+            keys.push("control.tick_period_s");
+        }
+        keys
+    }
+}
+
+fn loop_problems(l: &LoopConfig, tick_period_s: f64, field: Option<&FieldConfig>) -> Vec<String> {
+    let mut p = Vec::new();
+    if let Some(w) = l.wall_period_s {
+        if !(w.is_finite() && w >= 0.0 && w <= tick_period_s) {
+            p.push(format!(
+                "loop.wall_period_s: value {w} must be in [0, control.tick_period_s = {tick_period_s}]"
+            ));
+        }
+    }
+    if l.clock == ClockSource::PlantTag && field.is_some_and(|f| f.nodes.plant_clock.is_none()) {
+        p.push(
+            "loop.clock: value \"plant-tag\" needs field.nodes.plant_clock (or use \"system\")"
+                .to_string(),
+        );
+    }
+    p
+}
+
+fn nightly_problems(n: &NightlyConfig) -> Vec<String> {
+    let mut p = Vec::new();
+    if let Err(e) = n.at_local_seconds() {
+        p.push(format!("nightly.at_local: {e}"));
+    }
+    for (key, value) in [
+        ("epochs", Some(n.epochs)),
+        ("steps_per_epoch", n.steps_per_epoch),
+        ("train_epochs", n.train_epochs),
+    ] {
+        if value == Some(0) {
+            p.push(format!("nightly.{key}: value 0 must be at least 1"));
+        }
+    }
+    if let Err(e) = crate::training::parse_preset(&n.train_preset) {
+        p.push(format!(
+            "nightly.train_preset: value {:?}: {e}",
+            n.train_preset
+        ));
+    }
+    if n.recent_days == 0 || n.recent_days > 60 {
+        p.push(format!(
+            "nightly.recent_days: value {} must be in [1, 60]",
+            n.recent_days
+        ));
+    }
+    if !(n.time_limit_s.is_finite() && n.time_limit_s >= 1.0) {
+        p.push(format!(
+            "nightly.time_limit_s: value {} must be at least 1",
+            n.time_limit_s
+        ));
+    }
+    if n.memory_limit_mib < 64 {
+        p.push(format!(
+            "nightly.memory_limit_mib: value {} must be at least 64",
+            n.memory_limit_mib
+        ));
+    }
+    let g = n.gate;
+    if !(g.max_mean_deviation_l_min.is_finite() && g.max_mean_deviation_l_min > 0.0) {
+        p.push(format!(
+            "nightly.gate.max_mean_deviation_l_min: value {} must be positive",
+            g.max_mean_deviation_l_min
+        ));
+    }
+    if !(g.max_cost_increase_fraction.is_finite() && g.max_cost_increase_fraction >= 0.0) {
+        p.push(format!(
+            "nightly.gate.max_cost_increase_fraction: value {} must be at least 0",
+            g.max_cost_increase_fraction
+        ));
+    }
+    if let Err(e) = sim_plant::scenario::Scenario::by_name(&n.check_scenario) {
+        p.push(format!("nightly.check_scenario: {e}"));
+    }
+    if !(n.check_cce_weight.is_finite() && n.check_cce_weight >= 0.0) {
+        p.push(format!(
+            "nightly.check_cce_weight: value {} must be at least 0",
+            n.check_cce_weight
+        ));
+    }
+    p
+}
+
+fn agent_problems(a: &AgentConfig) -> Vec<String> {
+    let mut p = Vec::new();
+    if let Some(path) = &a.initial_policy {
+        if !path.is_dir() {
+            p.push(format!(
+                "agent.initial_policy: {} is not a directory",
+                path.display()
+            ));
+        }
+    }
+    if let Some(path) = &a.historical_dataset {
+        if !path.is_file() {
+            p.push(format!(
+                "agent.historical_dataset: {} is not a file",
+                path.display()
+            ));
+        }
+    }
+    p
+}
+
+#[cfg(test)]
+#[path = "config_tests.rs"]
+mod tests;

@@ -1,0 +1,615 @@
+//! The control loop's state and one tick: read → decide → write → record, with the audit events
+//! of what changed, the systemd notifications, and the start of the nightly job.
+
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use chrono::{DateTime, Utc};
+use tokio::sync::mpsc;
+
+use super::config::{ClockSource, DaemonConfig};
+use super::nightly::{self, NightlyJob, NightlyOutcome};
+use super::recorder::Recorder;
+use super::status::Status;
+use super::{audit, DaemonError, RunOptions, RunReport};
+use crate::agent::policy::Policy;
+use crate::agent::LearnedPolicy;
+use crate::control::{
+    Channel, ControlConfig, Controller, Decision, Mode, Primary, Snapshot, TickTime,
+};
+use crate::field::{ControllerStatus, FieldCommand, FieldIo, FieldReading, OpcUaField};
+use crate::historian::TickRecord;
+use crate::policy_store::PolicyStore;
+
+/// Directory of the policy store in the state directory.
+pub const POLICIES_DIR: &str = "policies";
+
+/// What the loop reports after each tick (the demo's live progress).
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct TickSummary {
+    /// Ticks so far.
+    pub ticks: u64,
+    /// Time of the tick.
+    pub time: Option<DateTime<Utc>>,
+    /// Local time − UTC, s.
+    pub utc_offset_s: i32,
+    /// Mode.
+    pub mode: Option<Mode>,
+    /// Measured pH (when valid).
+    pub ph: Option<f64>,
+    /// CO2 setpoint written, L/min.
+    pub co2_setpoint_l_min: f64,
+    /// Installed policy.
+    pub policy_version: Option<String>,
+    /// Whether a nightly job is running.
+    pub nightly_running: bool,
+    /// Whether the tick's read succeeded.
+    pub field_connected: bool,
+}
+
+/// The receiving ends the loop selects on.
+pub(super) struct Inbox {
+    pub nightly: mpsc::Receiver<NightlyOutcome>,
+    pub reload: mpsc::Receiver<()>,
+    reload_tx: mpsc::Sender<()>,
+}
+
+impl Inbox {
+    pub fn reload_sender(&self) -> mpsc::Sender<()> {
+        self.reload_tx.clone()
+    }
+}
+
+/// The loop's state.
+pub(super) struct Daemon {
+    config: DaemonConfig,
+    controller: Controller,
+    field: OpcUaField,
+    recorder: Recorder,
+    store: Option<Arc<PolicyStore>>,
+    installed: Option<(String, Arc<LearnedPolicy>)>,
+    nightly_tx: mpsc::Sender<NightlyOutcome>,
+    nightly_task: Option<tokio::task::JoinHandle<()>>,
+    trainer_exe: PathBuf,
+    progress: Option<tokio::sync::watch::Sender<TickSummary>>,
+    started: DateTime<Utc>,
+    heartbeat: u64,
+    ticks: u64,
+    last_tick_start: Option<Instant>,
+    report: RunReport,
+    last_mode: Option<Mode>,
+    last_reason: Option<String>,
+    last_fallback: Option<(String, DateTime<Utc>)>,
+    last_active: bool,
+    connected: Option<bool>,
+    outage: Option<(Instant, u64)>,
+    write_failing: bool,
+    queue_full: bool,
+    ready: bool,
+    watchdog: bool,
+    last_plant: Option<(DateTime<Utc>, Instant)>,
+    previous_local_s: Option<f64>,
+    plc_local_control: Option<bool>,
+    last_nightly: Option<String>,
+    pending_control: Option<ControlConfig>,
+}
+
+fn time_text(t: DateTime<Utc>) -> String {
+    t.to_rfc3339_opts(chrono::SecondsFormat::Secs, true)
+}
+
+impl Daemon {
+    /// Builds the loop state: the controller with the stored policy (or the PI), the field
+    /// client (it connects on the first read), the recorder, the policy store.
+    pub fn start(
+        config: DaemonConfig,
+        options: &RunOptions,
+    ) -> Result<(Daemon, Inbox), DaemonError> {
+        audit::started(env!("CARGO_PKG_VERSION"), &config.paths.state_dir);
+        audit::config_loaded(&config.source, false);
+        let controller = Controller::new(ControlConfig {
+            primary: Primary::Pi,
+            ..config.control
+        })?;
+        let field = OpcUaField::new(&config.field)?;
+        let recorder = Recorder::start(&config.paths.state_dir);
+        let store_root = config.paths.state_dir.join(POLICIES_DIR);
+        let store = match PolicyStore::open(&store_root) {
+            Ok(s) => Some(Arc::new(s)),
+            Err(e) => {
+                audit::policy_load_failed(
+                    "-",
+                    &format!("policy store {}: {e}", store_root.display()),
+                );
+                None
+            }
+        };
+        let (nightly_tx, nightly_rx) = mpsc::channel(4);
+        let (reload_tx, reload_rx) = mpsc::channel(1);
+        let trainer_exe = options
+            .trainer_exe
+            .clone()
+            .or_else(|| std::env::current_exe().ok())
+            .unwrap_or_else(|| PathBuf::from("phagent"));
+        let mut daemon = Daemon {
+            config,
+            controller,
+            field,
+            recorder,
+            store,
+            installed: None,
+            nightly_tx,
+            nightly_task: None,
+            trainer_exe,
+            progress: options.progress.clone(),
+            started: Utc::now(),
+            heartbeat: 0,
+            ticks: 0,
+            last_tick_start: None,
+            report: RunReport::default(),
+            last_mode: None,
+            last_reason: None,
+            last_fallback: None,
+            last_active: false,
+            connected: None,
+            outage: None,
+            write_failing: false,
+            queue_full: false,
+            ready: false,
+            watchdog: sd_notify::watchdog_enabled().is_some(),
+            last_plant: None,
+            previous_local_s: None,
+            plc_local_control: None,
+            last_nightly: None,
+            pending_control: None,
+        };
+        daemon.load_stored_policy();
+        let inbox = Inbox {
+            nightly: nightly_rx,
+            reload: reload_rx,
+            reload_tx,
+        };
+        Ok((daemon, inbox))
+    }
+
+    /// Installs the store's current policy, or starts importing `agent.initial_policy`.
+    fn load_stored_policy(&mut self) {
+        let Some(store) = self.store.clone() else {
+            return;
+        };
+        match store.load_current() {
+            Ok(Some(current)) => {
+                for (version, why) in &current.skipped {
+                    audit::policy_load_failed(version, why);
+                }
+                match LearnedPolicy::from_artifact(&current.artifact) {
+                    Ok(p) => self.install(current.version_id, Arc::new(p), "stored current policy"),
+                    Err(e) => audit::policy_load_failed(&current.version_id, &e.to_string()),
+                }
+            }
+            Ok(None) => {
+                if let (Some(dir), true) = (
+                    self.config.agent.initial_policy.clone(),
+                    self.config.agent_wanted(),
+                ) {
+                    let job = nightly::InitialImport {
+                        config: self.config.nightly.clone(),
+                        control: self.config.control,
+                        store,
+                        artifact_dir: dir,
+                        historical: self.config.agent.historical_dataset.clone(),
+                    };
+                    let tx = self.nightly_tx.clone();
+                    self.nightly_task = Some(tokio::spawn(async move {
+                        let _ = tx.send(nightly::import_initial(job).await).await;
+                    }));
+                }
+            }
+            Err(e) => audit::policy_load_failed("current", &e.to_string()),
+        }
+    }
+
+    fn install(&mut self, version: String, policy: Arc<LearnedPolicy>, cause: &str) {
+        let from = self.installed.as_ref().map(|(v, _)| v.clone());
+        if self.config.agent_wanted() {
+            self.controller
+                .set_policy(Some(policy.clone() as Arc<dyn Policy>));
+            self.controller.set_primary(Primary::Agent);
+        }
+        audit::policy_installed(from.as_deref(), Some(&version), cause);
+        self.report.swaps.push(version.clone());
+        self.installed = Some((version, policy));
+    }
+
+    /// Wall seconds between ticks.
+    pub fn wall_period_s(&self) -> f64 {
+        self.config.wall_period_s()
+    }
+
+    /// Ticks run.
+    pub fn ticks(&self) -> u64 {
+        self.ticks
+    }
+
+    fn policy_version(&self) -> Option<String> {
+        self.installed.as_ref().map(|(v, _)| v.clone())
+    }
+
+    /// The tick time: the plant clock when configured and good, else an estimate from the
+    /// last plant time (plant clock) or the system clock.
+    fn tick_time(&mut self, reading: Option<&FieldReading>, system_now: DateTime<Utc>) -> TickTime {
+        let utc = match self.config.loop_.clock {
+            ClockSource::System => system_now,
+            ClockSource::PlantTag => match reading.and_then(|r| r.plant_time) {
+                Some(t) => {
+                    self.last_plant = Some((t, Instant::now()));
+                    t
+                }
+                None => match self.last_plant {
+                    Some((t, at)) => {
+                        t + chrono::Duration::from_std(at.elapsed()).unwrap_or_default()
+                    }
+                    None => system_now,
+                },
+            },
+        };
+        TickTime::new(utc, self.config.loop_.time_zone.utc_offset_s(utc))
+    }
+
+    /// One tick.
+    pub async fn tick(&mut self, period: Duration) {
+        let tick_start = Instant::now();
+        if let Some(previous) = self.last_tick_start.replace(tick_start) {
+            let lateness = tick_start.duration_since(previous).saturating_sub(period);
+            self.report.max_lateness_s = self.report.max_lateness_s.max(lateness.as_secs_f64());
+            if lateness > period {
+                self.report.late_ticks += 1;
+            }
+        }
+        let read = self.field.read().await;
+        let system_now = Utc::now();
+        let (reading, read_error) = match read {
+            Ok(r) => (Some(r), None),
+            Err(e) => (None, Some(e.to_string())),
+        };
+        let time = self.tick_time(reading.as_ref(), system_now);
+        let plant_time = time_text(time.utc);
+        let snapshot = reading
+            .as_ref()
+            .map(|r| r.snapshot)
+            .unwrap_or_else(|| Snapshot::all_missing(time.utc));
+        self.note_connection(reading.as_ref(), read_error.as_deref(), &plant_time);
+        if let Some(r) = &reading {
+            self.plc_local_control = r.plc_local_control;
+            if r.plc_local_control == Some(true) {
+                self.controller.note_plc_local_control();
+            }
+        }
+        self.apply_pending_control();
+
+        let decision = self.controller.step(&snapshot, time);
+        self.last_active = decision.active;
+        self.note_mode(&decision, &plant_time, time.utc);
+
+        let write_error = if read_error.is_some() {
+            // Blind: no heartbeat, so that the PLC's local PI takes over.
+            Some("not written: the read failed".to_string())
+        } else {
+            self.write(&decision, &plant_time).await
+        };
+
+        let mut record = TickRecord::new(
+            &snapshot,
+            &decision,
+            time,
+            system_now,
+            self.policy_version().as_deref(),
+        );
+        record.read_error = read_error.clone();
+        record.write_error = write_error;
+        let status = self.status(&decision, &snapshot, time.utc, read_error.is_none());
+        match self.recorder.record(record, status) {
+            Ok(()) => self.queue_full = false,
+            Err(e) => {
+                if !self.queue_full {
+                    audit::historian_write_failed(&plant_time, &e.to_string(), 0);
+                }
+                self.queue_full = true;
+            }
+        }
+        self.ticks += 1;
+        if let Some(p) = &self.progress {
+            p.send_replace(TickSummary {
+                ticks: self.ticks,
+                time: Some(time.utc),
+                utc_offset_s: time.utc_offset_s,
+                mode: Some(decision.mode),
+                ph: measured_ph(&snapshot, &decision),
+                co2_setpoint_l_min: decision.co2_setpoint_l_min,
+                policy_version: self.policy_version(),
+                nightly_running: self.nightly_running(),
+                field_connected: read_error.is_none(),
+            });
+        }
+        if self.watchdog {
+            let _ = sd_notify::notify(&[sd_notify::NotifyState::Watchdog]);
+        }
+        self.maybe_start_nightly(time);
+    }
+
+    fn note_connection(
+        &mut self,
+        reading: Option<&FieldReading>,
+        error: Option<&str>,
+        plant_time: &str,
+    ) {
+        match (reading, error) {
+            (Some(r), _) => {
+                if self.connected == Some(false) {
+                    let (since, failed) = self.outage.take().unwrap_or((Instant::now(), 0));
+                    audit::connection_restored(
+                        plant_time,
+                        since.elapsed().as_secs_f64(),
+                        failed,
+                        r.plc_local_control == Some(true),
+                    );
+                }
+                self.connected = Some(true);
+                if !self.ready {
+                    self.ready = true;
+                    audit::first_good_read(plant_time);
+                    let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
+                }
+            }
+            (None, error) => {
+                if self.connected != Some(false) {
+                    audit::connection_lost(plant_time, error.unwrap_or("read failed"));
+                    self.outage = Some((Instant::now(), 0));
+                }
+                if let Some((_, failed)) = self.outage.as_mut() {
+                    *failed += 1;
+                }
+                self.connected = Some(false);
+            }
+        }
+    }
+
+    fn note_mode(&mut self, decision: &Decision, plant_time: &str, utc: DateTime<Utc>) {
+        let reason = decision.reason.as_ref().map(|r| r.to_string());
+        if decision.mode == Mode::Fallback {
+            if let Some(r) = &reason {
+                self.last_fallback = Some((r.clone(), utc));
+            }
+        }
+        if self.last_mode != Some(decision.mode) {
+            audit::mode_changed(
+                plant_time,
+                self.last_mode.unwrap_or(Mode::Idle),
+                decision.mode,
+                reason.as_deref(),
+            );
+        } else if decision.mode == Mode::Fallback && reason != self.last_reason {
+            if let Some(r) = &reason {
+                audit::fallback_reason(plant_time, r);
+            }
+        }
+        self.last_mode = Some(decision.mode);
+        self.last_reason = reason;
+    }
+
+    async fn write(&mut self, decision: &Decision, plant_time: &str) -> Option<String> {
+        self.heartbeat = self.heartbeat.wrapping_add(1);
+        let command = FieldCommand {
+            co2_setpoint_l_min: decision.co2_setpoint_l_min,
+            heartbeat: self.heartbeat,
+            status: Some(ControllerStatus {
+                mode: decision.mode.name().to_string(),
+                policy_version: self.policy_version().unwrap_or_else(|| "pi".to_string()),
+                last_fallback_reason: self
+                    .last_fallback
+                    .as_ref()
+                    .map(|(r, _)| r.clone())
+                    .unwrap_or_default(),
+            }),
+        };
+        match self.field.write(command).await {
+            Ok(()) => {
+                self.write_failing = false;
+                None
+            }
+            Err(e) => {
+                let text = e.to_string();
+                if !self.write_failing {
+                    audit::write_failed(plant_time, &text);
+                }
+                self.write_failing = true;
+                Some(text)
+            }
+        }
+    }
+
+    fn status(
+        &self,
+        decision: &Decision,
+        snapshot: &Snapshot,
+        utc: DateTime<Utc>,
+        connected: bool,
+    ) -> Status {
+        Status {
+            pid: std::process::id(),
+            version: env!("CARGO_PKG_VERSION").to_string(),
+            started: self.started,
+            updated: Utc::now(),
+            ticks: self.ticks + 1,
+            last_tick: Some(utc),
+            mode: decision.mode.name().to_string(),
+            active: decision.active,
+            ph: measured_ph(snapshot, decision),
+            co2_setpoint_l_min: decision.co2_setpoint_l_min,
+            policy_version: self.policy_version(),
+            last_fallback_reason: self.last_fallback.as_ref().map(|(r, _)| r.clone()),
+            last_fallback_time: self.last_fallback.as_ref().map(|(_, t)| *t),
+            field_connected: connected,
+            plc_local_control: self.plc_local_control,
+            last_nightly: self.last_nightly.clone(),
+            stopped: false,
+        }
+    }
+
+    fn nightly_running(&self) -> bool {
+        self.nightly_task.as_ref().is_some_and(|t| !t.is_finished())
+    }
+
+    /// Starts the nightly job at the first tick at or after `nightly.at_local` (local plant
+    /// time) of each day, when none is running.
+    fn maybe_start_nightly(&mut self, time: TickTime) {
+        let local_s = time.local_seconds_of_day();
+        let previous = self.previous_local_s.replace(local_s);
+        let n = &self.config.nightly;
+        let Ok(at) = n.at_local_seconds() else {
+            return;
+        };
+        let at = f64::from(at);
+        let crossed = previous.is_some_and(|p| p < at && (local_s >= at || local_s < p));
+        if !(n.enabled && crossed) {
+            return;
+        }
+        let plant_time = time_text(time.utc);
+        if self.nightly_running() {
+            audit::nightly_failed(&plant_time, "the previous night's job is still running");
+            return;
+        }
+        let (Some(store), Some(exporter)) = (self.store.clone(), self.recorder.exporter()) else {
+            audit::nightly_failed(&plant_time, "no policy store or no historian");
+            return;
+        };
+        let job = NightlyJob {
+            config: n.clone(),
+            control: self.config.control,
+            store,
+            current: self.policy_version(),
+            historical: self.config.agent.historical_dataset.clone(),
+            exporter,
+            work_dir: self
+                .config
+                .paths
+                .state_dir
+                .join("nightly")
+                .join(time.utc.format("%Y%m%dT%H%M%SZ").to_string()),
+            started_at: time.utc,
+            trainer_exe: self.trainer_exe.clone(),
+        };
+        let tx = self.nightly_tx.clone();
+        self.nightly_task = Some(tokio::spawn(async move {
+            let _ = tx.send(nightly::run_job(job).await).await;
+        }));
+    }
+
+    /// A nightly (or initial-import) outcome, between two ticks.
+    pub fn on_nightly_outcome(&mut self, outcome: NightlyOutcome) {
+        let summary = outcome.summary();
+        match outcome {
+            NightlyOutcome::Accepted {
+                version,
+                policy,
+                evidence,
+            } => {
+                audit::candidate_accepted(&version, &evidence);
+                self.install(version, policy, "nightly job");
+            }
+            NightlyOutcome::Rejected { version, reason } => {
+                audit::candidate_rejected(&version, &reason)
+            }
+            NightlyOutcome::Failed { reason } => audit::nightly_failed("-", &reason),
+        }
+        self.report.nightly.push(summary.clone());
+        self.last_nightly = Some(summary);
+    }
+
+    /// SIGHUP: re-reads the config file; a bad one is refused and the running one stays.
+    pub fn reload(&mut self) {
+        let path = self.config.source.clone();
+        match DaemonConfig::from_path(&path) {
+            Err(e) => audit::config_rejected(&path, &e.to_string()),
+            Ok(new) => {
+                let restart = self.config.restart_needed_for(&new);
+                if !restart.is_empty() {
+                    audit::config_needs_restart(&restart.join(", "));
+                }
+                self.config.nightly = new.nightly;
+                if new.control != self.config.control {
+                    self.pending_control = Some(new.control);
+                }
+                audit::config_loaded(&path, true);
+            }
+        }
+    }
+
+    /// A reloaded control config takes effect at an inactive tick (no bump mid-transient).
+    fn apply_pending_control(&mut self) {
+        if self.last_active {
+            return;
+        }
+        let Some(control) = self.pending_control.take() else {
+            return;
+        };
+        let primary = if self.installed.is_some() && control.primary == Primary::Agent {
+            Primary::Agent
+        } else {
+            Primary::Pi
+        };
+        match Controller::new(ControlConfig { primary, ..control }) {
+            Ok(mut c) => {
+                if primary == Primary::Agent {
+                    c.set_policy(
+                        self.installed
+                            .as_ref()
+                            .map(|(_, p)| p.clone() as Arc<dyn Policy>),
+                    );
+                }
+                self.controller = c;
+                self.config.control = control;
+                tracing::info!(target: audit::TARGET, event = "control_reconfigured", "control settings of the reloaded config applied");
+            }
+            Err(e) => audit::config_rejected(&self.config.source, &e.to_string()),
+        }
+    }
+
+    /// Stops: kills a running job, records the final state, lets the PLC take over (no more
+    /// heartbeats), flushes the recorder.
+    pub async fn stop(mut self, reason: &str) -> RunReport {
+        let _ = sd_notify::notify(&[sd_notify::NotifyState::Stopping]);
+        if let Some(task) = self.nightly_task.take() {
+            task.abort();
+            let _ = task.await;
+        }
+        audit::stopping(
+            reason,
+            self.ticks,
+            self.report.late_ticks,
+            self.report.max_lateness_s,
+            self.recorder.dropped,
+        );
+        let report = RunReport {
+            ticks: self.ticks,
+            dropped_records: self.recorder.dropped,
+            ..self.report.clone()
+        };
+        let recorder = self.recorder;
+        tokio::task::spawn_blocking(move || recorder.finish())
+            .await
+            .ok();
+        if let Ok(mut status) = Status::read(&self.config.paths.state_dir) {
+            status.stopped = true;
+            status.updated = Utc::now();
+            let _ = status.write(&self.config.paths.state_dir);
+        }
+        report
+    }
+}
+
+fn measured_ph(snapshot: &Snapshot, decision: &Decision) -> Option<f64> {
+    let valid = decision.faults.iter().all(|f| f.channel != Channel::Ph);
+    valid.then_some(snapshot.ph.value)
+}

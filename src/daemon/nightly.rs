@@ -1,0 +1,480 @@
+//! The nightly job: export the recent experience from the historian, train a candidate in a
+//! child process (`phagent finetune`, or `phagent train` when there is no policy yet) under a
+//! wall-time and a resident-memory limit, put it in the policy store, and validate it through
+//! the gate: finite weights, in-bound actions close to the applied ones on the recent data, and
+//! an offline cost check on one simulated day of the plant model (a digital twin of the plant)
+//! that must not be worse than the current policy's (or the PI's, with no policy yet).
+//!
+//! Nothing here runs on the control loop: the loop spawns [`run_job`] and gets a
+//! [`NightlyOutcome`] back through a channel; a crash, hang or out-of-memory of the child is a
+//! `Failed` outcome and the current policy stays.
+
+use std::path::{Path, PathBuf};
+use std::process::Stdio;
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+
+use chrono::{DateTime, Utc};
+
+use super::config::NightlyConfig;
+use super::recorder::{ExportRequest, Exporter};
+use crate::agent::gate::{check_actions, check_cost, CostEstimate};
+use crate::agent::{LearnedPolicy, PolicyArtifact};
+use crate::closed_loop::{self, PhInput};
+use crate::control::{ControlConfig, Controller, Primary};
+use crate::policy_store::{PolicyStore, VersionStatus};
+
+/// Everything one night's job needs (owned: it runs on its own task).
+pub struct NightlyJob {
+    /// The job's settings.
+    pub config: NightlyConfig,
+    /// The daemon's control settings (the cost check runs them).
+    pub control: ControlConfig,
+    /// The policy store.
+    pub store: Arc<PolicyStore>,
+    /// Version id of the installed policy (absent: the PI acts).
+    pub current: Option<String>,
+    /// Historical transitions for the replay buffer.
+    pub historical: Option<PathBuf>,
+    /// Asks the recorder for the recent transitions.
+    pub exporter: Exporter,
+    /// Work directory of this night (recent data, child logs).
+    pub work_dir: PathBuf,
+    /// Time of the tick that started the job.
+    pub started_at: DateTime<Utc>,
+    /// The `phagent` executable that trains.
+    pub trainer_exe: PathBuf,
+}
+
+/// How a night ended.
+pub enum NightlyOutcome {
+    /// The candidate passed the gate and was promoted in the store; the loop installs it.
+    Accepted {
+        /// Its version id.
+        version: String,
+        /// The policy to install.
+        policy: Arc<LearnedPolicy>,
+        /// What the gate measured.
+        evidence: String,
+    },
+    /// The candidate failed the gate (recorded in the store).
+    Rejected {
+        /// Its version id.
+        version: String,
+        /// The gate's reason.
+        reason: String,
+    },
+    /// No candidate: the job failed before (data, child crash, limits).
+    Failed {
+        /// Why.
+        reason: String,
+    },
+}
+
+impl NightlyOutcome {
+    /// One line for logs and the status file.
+    pub fn summary(&self) -> String {
+        match self {
+            NightlyOutcome::Accepted {
+                version, evidence, ..
+            } => format!("accepted {version} ({evidence})"),
+            NightlyOutcome::Rejected { version, reason } => format!("rejected {version}: {reason}"),
+            NightlyOutcome::Failed { reason } => format!("failed: {reason}"),
+        }
+    }
+}
+
+/// Runs one night's job to its outcome.
+pub async fn run_job(job: NightlyJob) -> NightlyOutcome {
+    match job_steps(&job).await {
+        Ok(outcome) => outcome,
+        Err(reason) => NightlyOutcome::Failed { reason },
+    }
+}
+
+async fn job_steps(job: &NightlyJob) -> Result<NightlyOutcome, String> {
+    std::fs::create_dir_all(&job.work_dir)
+        .map_err(|e| format!("work directory {}: {e}", job.work_dir.display()))?;
+    let recent = job.work_dir.join("recent.csv");
+    let from = job.started_at - chrono::Duration::days(i64::from(job.config.recent_days));
+    let (reply, rows) = tokio::sync::oneshot::channel();
+    job.exporter
+        .export(ExportRequest {
+            from,
+            to: job.started_at + chrono::Duration::seconds(1),
+            tick_period_s: job.control.tick_period_s,
+            path: recent.clone(),
+            reply,
+        })
+        .map_err(|e| format!("recent experience: {e}"))?;
+    let rows = rows
+        .await
+        .map_err(|_| "recent experience: the recorder stopped".to_string())?
+        .map_err(|e| format!("recent experience: {e}"))?;
+    let parent_dir = match &job.current {
+        Some(version) => Some(version_dir(&job.store, version)?),
+        None => None,
+    };
+    super::audit::nightly_started(
+        &job.started_at.to_rfc3339(),
+        if parent_dir.is_some() {
+            "finetune"
+        } else {
+            "train"
+        },
+        job.current.as_deref(),
+        rows,
+    );
+    let usable = crate::training::read_training_file(&recent)
+        .map_err(|e| format!("recent experience: {e}"))?;
+    let staging = job
+        .store
+        .staging_dir(&job.started_at.format("%Y%m%dT%H%M%SZ").to_string())
+        .map_err(|e| e.to_string())?;
+    let candidate_dir = staging.join("candidate");
+    let args = match &parent_dir {
+        Some(parent) => finetune_args(job, parent, &recent, &candidate_dir),
+        None => {
+            if !job.config.train_when_no_policy {
+                return Err(
+                    "no policy to fine-tune and nightly.train_when_no_policy is false".into(),
+                );
+            }
+            let dataset = training_dataset_file(job, &recent)?;
+            train_args(job, &dataset, &candidate_dir)
+        }
+    };
+    let started = Instant::now();
+    run_child(job, &args).await?;
+    let version = job.store.add(&candidate_dir).map_err(|e| e.to_string())?;
+    let _ = std::fs::remove_dir_all(&staging);
+    let candidate = PolicyArtifact::load(&version_dir(&job.store, &version)?)
+        .map_err(|e| format!("candidate {version}: {e}"))?;
+    super::audit::nightly_trained(
+        &version,
+        started.elapsed().as_secs_f64(),
+        &serde_json::to_string(&candidate.manifest.training).unwrap_or_default(),
+    );
+    let current = match &parent_dir {
+        Some(dir) => Some(PolicyArtifact::load(dir).map_err(|e| format!("current policy: {e}"))?),
+        None => None,
+    };
+    let gate = {
+        let config = job.config.clone();
+        let control = job.control;
+        let version = version.clone();
+        tokio::task::spawn_blocking(move || {
+            gate(
+                &config,
+                control,
+                &version,
+                &candidate,
+                current.as_ref(),
+                Some(&usable),
+            )
+        })
+        .await
+        .map_err(|e| format!("gate: {e}"))?
+    };
+    match gate {
+        Ok((policy, evidence)) => {
+            job.store
+                .promote(&version, &format!("nightly gate: {evidence}"))
+                .map_err(|e| e.to_string())?;
+            Ok(NightlyOutcome::Accepted {
+                version,
+                policy: Arc::new(policy),
+                evidence,
+            })
+        }
+        Err(reason) => {
+            if let Err(e) = job.store.reject(&version, &reason) {
+                tracing::warn!(error = %e, "rejection not recorded in the store");
+            }
+            Ok(NightlyOutcome::Rejected { version, reason })
+        }
+    }
+}
+
+/// The directory of `version` in the store.
+pub fn version_dir(store: &PolicyStore, version: &str) -> Result<PathBuf, String> {
+    store
+        .list()
+        .map_err(|e| e.to_string())?
+        .into_iter()
+        .find(|v| v.version_id == version)
+        .map(|v| v.dir)
+        .ok_or_else(|| format!("policy store: no version {version:?}"))
+}
+
+/// The version marked current in the store's listing, if any.
+pub fn current_version(store: &PolicyStore) -> Option<String> {
+    store
+        .list()
+        .ok()?
+        .into_iter()
+        .find(|v| v.status == VersionStatus::Current)
+        .map(|v| v.version_id)
+}
+
+fn seed(job: &NightlyJob) -> u64 {
+    job.config
+        .seed
+        .wrapping_add(job.started_at.timestamp().div_euclid(86_400) as u64)
+}
+
+fn finetune_args(job: &NightlyJob, parent: &Path, recent: &Path, out: &Path) -> Vec<String> {
+    let mut args = vec![
+        "finetune".to_string(),
+        "--policy".into(),
+        parent.display().to_string(),
+        "--recent".into(),
+        recent.display().to_string(),
+        "--out".into(),
+        out.display().to_string(),
+        "--epochs".into(),
+        job.config.epochs.to_string(),
+        "--seed".into(),
+        seed(job).to_string(),
+    ];
+    if let Some(h) = &job.historical {
+        args.extend(["--historical".into(), h.display().to_string()]);
+    }
+    if let Some(s) = job.config.steps_per_epoch {
+        args.extend(["--steps-per-epoch".into(), s.to_string()]);
+    }
+    args
+}
+
+fn train_args(job: &NightlyJob, dataset: &Path, out: &Path) -> Vec<String> {
+    let mut args = vec![
+        "train".to_string(),
+        "--dataset".into(),
+        dataset.display().to_string(),
+        "--out".into(),
+        out.display().to_string(),
+        "--preset".into(),
+        job.config.train_preset.clone(),
+        "--seed".into(),
+        seed(job).to_string(),
+    ];
+    if let Some(e) = job.config.train_epochs {
+        args.extend(["--epochs".into(), e.to_string()]);
+    }
+    if let Some(s) = job.config.steps_per_epoch {
+        args.extend(["--steps-per-epoch".into(), s.to_string()]);
+    }
+    args
+}
+
+/// The first training's data: the historical transitions (when configured) followed by the
+/// recent ones, in one v1 file (same header; the recent file's two header lines dropped).
+fn training_dataset_file(job: &NightlyJob, recent: &Path) -> Result<PathBuf, String> {
+    let Some(historical) = &job.historical else {
+        return Ok(recent.to_owned());
+    };
+    let out = job.work_dir.join("training.csv");
+    let mut text = std::fs::read_to_string(historical)
+        .map_err(|e| format!("historical dataset {}: {e}", historical.display()))?;
+    if !text.ends_with('\n') {
+        text.push('\n');
+    }
+    let recent_text =
+        std::fs::read_to_string(recent).map_err(|e| format!("{}: {e}", recent.display()))?;
+    for line in recent_text.lines().skip(2) {
+        text.push_str(line);
+        text.push('\n');
+    }
+    std::fs::write(&out, text).map_err(|e| format!("{}: {e}", out.display()))?;
+    Ok(out)
+}
+
+/// Resident memory of `pid`, MiB (Linux `/proc`), if readable.
+fn resident_mib(pid: u32) -> Option<u64> {
+    let text = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    let line = text.lines().find(|l| l.starts_with("VmRSS:"))?;
+    let kib: u64 = line.split_whitespace().nth(1)?.parse().ok()?;
+    Some(kib / 1024)
+}
+
+async fn run_child(job: &NightlyJob, args: &[String]) -> Result<(), String> {
+    let log_path = job.work_dir.join(format!("{}.log", args[0]));
+    let log = std::fs::File::create(&log_path)
+        .map_err(|e| format!("child log {}: {e}", log_path.display()))?;
+    let log_err = log
+        .try_clone()
+        .map_err(|e| format!("child log {}: {e}", log_path.display()))?;
+    let mut child = tokio::process::Command::new(&job.trainer_exe)
+        .args(args)
+        .env("OMP_NUM_THREADS", "1")
+        .stdin(Stdio::null())
+        .stdout(Stdio::from(log))
+        .stderr(Stdio::from(log_err))
+        .kill_on_drop(true)
+        .spawn()
+        .map_err(|e| format!("cannot start {}: {e}", job.trainer_exe.display()))?;
+    let pid = child.id().unwrap_or(0);
+    let limit = Duration::from_secs_f64(job.config.time_limit_s);
+    let started = Instant::now();
+    let mut peak_mib = 0;
+    loop {
+        tokio::select! {
+            status = child.wait() => {
+                let status = status.map_err(|e| format!("child {}: {e}", args[0]))?;
+                if status.success() {
+                    return Ok(());
+                }
+                let tail = std::fs::read_to_string(&log_path).unwrap_or_default();
+                let last = tail.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or("");
+                return Err(format!("child `phagent {}` failed ({status}): {last}", args[0]));
+            }
+            _ = tokio::time::sleep(Duration::from_millis(250)) => {
+                if let Some(mib) = resident_mib(pid) {
+                    peak_mib = peak_mib.max(mib);
+                    if mib > job.config.memory_limit_mib {
+                        let _ = child.kill().await;
+                        return Err(format!(
+                            "child `phagent {}` killed: resident memory {mib} MiB over nightly.memory_limit_mib = {}",
+                            args[0], job.config.memory_limit_mib
+                        ));
+                    }
+                }
+                if started.elapsed() > limit {
+                    let _ = child.kill().await;
+                    return Err(format!(
+                        "child `phagent {}` killed: still running after nightly.time_limit_s = {} s (peak {peak_mib} MiB)",
+                        args[0], job.config.time_limit_s
+                    ));
+                }
+            }
+        }
+    }
+}
+
+/// The cost IAE + w·CCE of one simulated check day with `policy` (absent: the PI).
+pub fn check_cost_of(
+    config: &NightlyConfig,
+    control: ControlConfig,
+    policy: Option<Arc<LearnedPolicy>>,
+) -> Result<f64, String> {
+    let primary = if policy.is_some() {
+        Primary::Agent
+    } else {
+        Primary::Pi
+    };
+    let mut controller =
+        Controller::new(ControlConfig { primary, ..control }).map_err(|e| e.to_string())?;
+    controller.set_policy(policy.map(|p| p as Arc<dyn crate::agent::policy::Policy>));
+    let sim = crate::study::sim_config(&config.check_scenario, "default", config.check_seed)
+        .map_err(|e| e.to_string())?;
+    let out =
+        closed_loop::run(sim, &mut controller, PhInput::LastSample).map_err(|e| e.to_string())?;
+    Ok(out.indices.iae_ph_s + config.check_cce_weight * out.indices.cce_l_min)
+}
+
+fn gate(
+    config: &NightlyConfig,
+    control: ControlConfig,
+    version: &str,
+    candidate: &PolicyArtifact,
+    current: Option<&PolicyArtifact>,
+    recent: Option<&crate::agent::Dataset>,
+) -> Result<(LearnedPolicy, String), String> {
+    let actions = match recent {
+        Some(recent) => {
+            let (n, deviation) =
+                check_actions(candidate, recent, &config.gate).map_err(|e| e.to_string())?;
+            format!("{n} recent observations, mean deviation {deviation:.3} L/min")
+        }
+        None => match candidate.weights.first_non_finite() {
+            Some((tensor, index, value)) => {
+                return Err(format!(
+                    "gate: candidate {version}: weight {tensor}[{index}] is {value}"
+                ))
+            }
+            None => "no recent observations to compare actions on".to_string(),
+        },
+    };
+    let policy = LearnedPolicy::from_artifact(candidate).map_err(|e| e.to_string())?;
+    let current_policy = match current {
+        Some(a) => Some(Arc::new(
+            LearnedPolicy::from_artifact(a).map_err(|e| e.to_string())?,
+        )),
+        None => None,
+    };
+    let cost = CostEstimate {
+        candidate: check_cost_of(config, control, Some(Arc::new(policy.clone())))?,
+        current: check_cost_of(config, control, current_policy)?,
+    };
+    check_cost(version, cost, &config.gate).map_err(|e| e.to_string())?;
+    Ok((
+        policy,
+        format!(
+            "{actions}, check cost {:.1} vs {:.1} ({})",
+            cost.candidate,
+            cost.current,
+            current.map(|_| "current policy").unwrap_or("the PI")
+        ),
+    ))
+}
+
+/// The import of `agent.initial_policy` into an empty store, through the same gate (its
+/// actions are compared on the historical dataset when there is one).
+pub struct InitialImport {
+    /// The gate's settings.
+    pub config: NightlyConfig,
+    /// The daemon's control settings.
+    pub control: ControlConfig,
+    /// The policy store.
+    pub store: Arc<PolicyStore>,
+    /// The artifact to import.
+    pub artifact_dir: PathBuf,
+    /// Historical transitions.
+    pub historical: Option<PathBuf>,
+}
+
+/// Imports, gates against the PI and promotes (or rejects) the initial policy.
+pub async fn import_initial(job: InitialImport) -> NightlyOutcome {
+    let steps = async {
+        let version = job
+            .store
+            .add(&job.artifact_dir)
+            .map_err(|e| e.to_string())?;
+        let artifact = PolicyArtifact::load(&version_dir(&job.store, &version)?)
+            .map_err(|e| format!("initial policy {version}: {e}"))?;
+        let recent = match &job.historical {
+            Some(p) => Some(
+                crate::training::read_training_file(p)
+                    .map_err(|e| format!("historical dataset: {e}"))?,
+            ),
+            None => None,
+        };
+        let config = job.config.clone();
+        let control = job.control;
+        let v = version.clone();
+        let gated = tokio::task::spawn_blocking(move || {
+            gate(&config, control, &v, &artifact, None, recent.as_ref())
+        })
+        .await
+        .map_err(|e| format!("gate: {e}"))?;
+        Ok::<_, String>(match gated {
+            Ok((policy, evidence)) => {
+                job.store
+                    .promote(&version, &format!("initial policy: {evidence}"))
+                    .map_err(|e| e.to_string())?;
+                NightlyOutcome::Accepted {
+                    version,
+                    policy: Arc::new(policy),
+                    evidence,
+                }
+            }
+            Err(reason) => {
+                let _ = job.store.reject(&version, &reason);
+                NightlyOutcome::Rejected { version, reason }
+            }
+        })
+    };
+    steps
+        .await
+        .unwrap_or_else(|reason| NightlyOutcome::Failed { reason })
+}

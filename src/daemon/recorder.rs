@@ -1,0 +1,195 @@
+//! The recorder thread: the only owner of the historian connection. The loop hands it one
+//! message per tick through a bounded channel (`try_send`: the loop never waits on the disk);
+//! it commits each tick row, rewrites `status.json`, and serves the nightly job's exports
+//! between rows. A historian that cannot be opened or written costs the records, never the
+//! control: the failure is in the audit log and the loop goes on.
+
+use std::path::{Path, PathBuf};
+use std::sync::mpsc::{sync_channel, Receiver, SyncSender, TrySendError};
+use std::thread::JoinHandle;
+
+use chrono::{DateTime, Utc};
+
+use super::audit;
+use super::status::Status;
+use crate::historian::{Historian, TickRecord};
+
+/// File name of the historian in the state directory.
+pub const HISTORIAN_FILE: &str = "historian.sqlite";
+
+/// Rows the channel holds before the loop starts dropping them (a day of 10 s ticks).
+const CAPACITY: usize = 8640;
+
+/// A transitions export for the nightly job.
+pub struct ExportRequest {
+    /// First tick time, inclusive.
+    pub from: DateTime<Utc>,
+    /// Last tick time, exclusive.
+    pub to: DateTime<Utc>,
+    /// Tick period, s (pairs consecutive ticks only).
+    pub tick_period_s: f64,
+    /// Output file.
+    pub path: PathBuf,
+    /// Rows written, or why not.
+    pub reply: tokio::sync::oneshot::Sender<Result<usize, String>>,
+}
+
+enum Message {
+    Tick(Box<TickRecord>, Box<Status>),
+    Export(ExportRequest),
+}
+
+/// The loop's handle on the recorder thread.
+pub struct Recorder {
+    sender: Option<SyncSender<Message>>,
+    thread: Option<JoinHandle<()>>,
+    /// Rows dropped because the channel was full.
+    pub dropped: u64,
+}
+
+/// Why a message could not be handed over.
+#[derive(Debug, thiserror::Error)]
+pub enum RecorderError {
+    /// The channel is full (the disk is slower than the loop).
+    #[error("recorder queue full ({CAPACITY} rows): tick dropped")]
+    Full,
+    /// The thread is gone.
+    #[error("recorder thread has stopped")]
+    Gone,
+}
+
+impl Recorder {
+    /// Opens the historian in `state_dir` on a new thread and starts serving.
+    pub fn start(state_dir: &Path) -> Recorder {
+        let (sender, receiver) = sync_channel(CAPACITY);
+        let dir = state_dir.to_owned();
+        let thread = std::thread::Builder::new()
+            .name("phagent-recorder".into())
+            .spawn(move || serve(&dir, receiver))
+            .ok();
+        if thread.is_none() {
+            audit::historian_write_failed("-", "recorder thread could not be started", 0);
+        }
+        Recorder {
+            sender: thread.as_ref().map(|_| sender),
+            thread,
+            dropped: 0,
+        }
+    }
+
+    /// Hands one tick over without waiting.
+    pub fn record(&mut self, tick: TickRecord, status: Status) -> Result<(), RecorderError> {
+        let Some(sender) = &self.sender else {
+            return Err(RecorderError::Gone);
+        };
+        match sender.try_send(Message::Tick(Box::new(tick), Box::new(status))) {
+            Ok(()) => Ok(()),
+            Err(TrySendError::Full(_)) => {
+                self.dropped += 1;
+                Err(RecorderError::Full)
+            }
+            Err(TrySendError::Disconnected(_)) => Err(RecorderError::Gone),
+        }
+    }
+
+    /// A sender for export requests (the nightly job holds it).
+    pub fn exporter(&self) -> Option<Exporter> {
+        self.sender.clone().map(Exporter)
+    }
+
+    /// Lets the thread commit what is queued and joins it.
+    pub fn finish(mut self) {
+        self.sender = None;
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// Asks the recorder for transitions exports.
+#[derive(Clone)]
+pub struct Exporter(SyncSender<Message>);
+
+impl Exporter {
+    /// Queues `request` (behind the ticks already queued).
+    pub fn export(&self, request: ExportRequest) -> Result<(), RecorderError> {
+        self.0
+            .send(Message::Export(request))
+            .map_err(|_| RecorderError::Gone)
+    }
+}
+
+fn open(dir: &Path) -> Option<Historian> {
+    let path = dir.join(HISTORIAN_FILE);
+    match Historian::open(&path) {
+        Ok((historian, report)) => {
+            if let (Some(kept), Some(reason)) = (&report.quarantined, &report.quarantine_reason) {
+                audit::historian_quarantined(&path, kept, reason);
+            }
+            let note = if report.created {
+                "created".to_string()
+            } else if let Some(v) = report.migrated_from {
+                format!("migrated from schema {v}")
+            } else {
+                "opened".to_string()
+            };
+            let rows = historian.count().unwrap_or(0);
+            audit::historian_opened(&path, rows, &note);
+            Some(historian)
+        }
+        Err(e) => {
+            audit::historian_write_failed("-", &format!("cannot open {}: {e}", path.display()), 0);
+            None
+        }
+    }
+}
+
+fn serve(dir: &Path, receiver: Receiver<Message>) {
+    let mut historian = open(dir);
+    let mut failing = false;
+    while let Ok(message) = receiver.recv() {
+        match message {
+            Message::Tick(tick, status) => {
+                if let Some(h) = historian.as_mut() {
+                    match h.record(&tick) {
+                        Ok(()) => failing = false,
+                        Err(e) => {
+                            // One event per burst of failures, not one per tick.
+                            if !failing {
+                                audit::historian_write_failed(
+                                    &tick.time.utc.to_rfc3339(),
+                                    &e.to_string(),
+                                    0,
+                                );
+                            }
+                            failing = true;
+                        }
+                    }
+                }
+                if let Err(e) = status.write(dir) {
+                    tracing::debug!(error = %e, "status file not written");
+                }
+            }
+            Message::Export(request) => {
+                let result = match historian.as_ref() {
+                    None => Err("no historian".to_string()),
+                    Some(h) => export(h, &request),
+                };
+                let _ = request.reply.send(result);
+            }
+        }
+    }
+}
+
+fn export(historian: &Historian, request: &ExportRequest) -> Result<usize, String> {
+    let file = std::fs::File::create(&request.path)
+        .map_err(|e| format!("{}: {e}", request.path.display()))?;
+    historian
+        .write_transitions(
+            request.from,
+            request.to,
+            request.tick_period_s,
+            std::io::BufWriter::new(file),
+        )
+        .map_err(|e| e.to_string())
+}

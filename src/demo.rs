@@ -1,0 +1,518 @@
+//! `phagent demo`, the main job from a fresh clone: the paper's pipeline end to end on the
+//! real parts. sim-plant's OPC UA server runs in process on loopback (lockstep time, Basic256Sha256
+//! SignAndEncrypt with a user), PI-controlled April days make the historical dataset (Step 1),
+//! an initial policy is trained offline on them (Step 2), and the daemon — the same
+//! [`crate::daemon::run`] as `phagent run` — controls the plant over OPC UA for N days, with
+//! the nightly fine-tune in a child process, the gate and the hot-swap (Step 3). It ends with
+//! the indices per day next to the PI's on the same days (same seed, in process), written to
+//! the results folder with the daemon's whole state (historian, policy store, audit log).
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use chrono::{DateTime, NaiveDate, Utc};
+use serde::Serialize;
+
+use crate::agent::train;
+use crate::closed_loop::{self, PhInput};
+use crate::control::{ControlConfig, Controller, Mode};
+use crate::daemon::{self, DaemonConfig, RunOptions, TickSummary};
+use crate::historian::Historian;
+use crate::study::learned::LearnedOptions;
+use sim_plant::server::{PlantServer, ServeConfig};
+
+/// Errors of the demo (each names the step).
+#[derive(Debug, thiserror::Error)]
+#[error("demo: {step}: {message}")]
+pub struct DemoError {
+    /// The step that failed.
+    pub step: &'static str,
+    /// Why.
+    pub message: String,
+}
+
+fn err<E: std::fmt::Display>(step: &'static str) -> impl Fn(E) -> DemoError {
+    move |e| DemoError {
+        step,
+        message: e.to_string(),
+    }
+}
+
+/// Settings of one demo run.
+#[derive(Clone, Debug)]
+pub struct DemoOptions {
+    /// Simulated days the daemon controls.
+    pub days: u32,
+    /// Results folder (its `state/` and `log/` are replaced on each run).
+    pub out: PathBuf,
+    /// sim-plant scenario of the controlled days.
+    pub scenario: String,
+    /// Seed of the plant (weather, noise, events).
+    pub seed: u64,
+    /// Wall seconds per 10 s tick (lockstep).
+    pub wall_period_s: f64,
+    /// The `phagent` executable of the nightly child.
+    pub trainer_exe: PathBuf,
+    /// Print a progress line every this many wall seconds (0: never).
+    pub progress_every_s: f64,
+}
+
+/// The measured-pH indices of one day (what an operator computes from the historian).
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct DayIndices {
+    /// Local date.
+    pub date: String,
+    /// Σ|e|·Ts over active ticks, measured pH, pH·s.
+    pub iae_ph_s: f64,
+    /// Σ|Δu| over consecutive active ticks, L/min.
+    pub cce_l_min: f64,
+    /// Largest |e| over active ticks, pH.
+    pub max_abs_error_ph: f64,
+    /// Share of active ticks with |e| ≤ 0.1.
+    pub within_0_1_fraction: f64,
+    /// Ticks per mode: idle, agent, pid, fallback.
+    pub mode_ticks: [u32; 4],
+}
+
+/// One tick as the indices need it.
+struct IndexInput {
+    date: NaiveDate,
+    active: bool,
+    error_ph: f64,
+    setpoint_l_min: f64,
+    mode: Mode,
+}
+
+fn mode_index(mode: Mode) -> usize {
+    match mode {
+        Mode::Idle => 0,
+        Mode::Agent => 1,
+        Mode::Pid => 2,
+        Mode::Fallback => 3,
+    }
+}
+
+fn per_day(ticks: &[IndexInput], tick_period_s: f64) -> Vec<DayIndices> {
+    let mut days: Vec<(DayIndices, u32, u32)> = Vec::new();
+    let mut previous: Option<&IndexInput> = None;
+    for t in ticks {
+        let date = t.date.to_string();
+        if days.last().is_none_or(|(d, _, _)| d.date != date) {
+            days.push((
+                DayIndices {
+                    date,
+                    ..DayIndices::default()
+                },
+                0,
+                0,
+            ));
+        }
+        let Some((day, active, within)) = days.last_mut() else {
+            continue;
+        };
+        day.mode_ticks[mode_index(t.mode)] += 1;
+        if t.active && t.error_ph.is_finite() {
+            *active += 1;
+            let e = t.error_ph.abs();
+            day.iae_ph_s += e * tick_period_s;
+            day.max_abs_error_ph = day.max_abs_error_ph.max(e);
+            if e <= 0.1 {
+                *within += 1;
+            }
+            if let Some(p) = previous.filter(|p| p.active && p.date == t.date) {
+                day.cce_l_min += (t.setpoint_l_min - p.setpoint_l_min).abs();
+            }
+        }
+        previous = Some(t);
+    }
+    days.into_iter()
+        .map(|(mut d, active, within)| {
+            d.within_0_1_fraction = if active > 0 {
+                f64::from(within) / f64::from(active)
+            } else {
+                0.0
+            };
+            d
+        })
+        .collect()
+}
+
+/// What the demo did.
+#[derive(Clone, Debug, Serialize)]
+pub struct DemoReport {
+    /// Days the daemon controlled.
+    pub days: u32,
+    /// Ticks the daemon ran.
+    pub ticks: u64,
+    /// Rows in the historian.
+    pub historian_rows: u64,
+    /// Wall time of the daemon run, s.
+    pub wall_s: f64,
+    /// The daemon's indices per day.
+    pub daemon: Vec<DayIndices>,
+    /// The nominal PI's on the same plant days (in process).
+    pub pi: Vec<DayIndices>,
+    /// Nightly outcomes in order (and the initial policy's import).
+    pub nightly: Vec<String>,
+    /// Policy versions installed, in order.
+    pub swaps: Vec<String>,
+    /// CO2 used by the plant under the daemon, m³.
+    pub co2_used_m3: f64,
+}
+
+const USER: &str = "operator";
+const PASSWORD: &str = "raceway-operator";
+
+fn serve_config(options: &DemoOptions) -> Result<ServeConfig, DemoError> {
+    let text = format!(
+        "[plant]\nscenario = {:?}\nseed = {}\ndays = {}\nwarm_up_days = 1\n\
+         [time]\nmode = \"lockstep\"\ntick_period_s = 10\n\
+         [server]\nport = 0\npki_dir = \"pki/server\"\ntrust_client_certs = true\n\
+         [[users]]\nname = \"{USER}\"\npassword = \"{PASSWORD}\"\n\
+         [[endpoints]]\nsecurity = \"basic256-sha256-sign-and-encrypt\"\nusers = [\"{USER}\"]\n",
+        options.scenario, options.seed, options.days
+    );
+    ServeConfig::from_toml_str(&text, "demo", &options.out).map_err(err("plant server config"))
+}
+
+fn daemon_config_text(
+    options: &DemoOptions,
+    server: &PlantServer,
+    nightly: &LearnedOptions,
+) -> String {
+    let ns = server.namespace_index();
+    let node = |s: &str| format!("\"ns={ns};s=Raceway.{s}\"");
+    format!(
+        r#"# Written by `phagent demo`: the daemon's config for the in-process simulated plant.
+[paths]
+state_dir = "state"
+log_dir = "log"
+[loop]
+wall_period_s = {wall}
+clock = "plant-tag"
+time_zone = "europe-madrid"
+[control]
+primary = "agent"
+[agent]
+initial_policy = "initial-policy"
+historical_dataset = "historical.csv"
+[nightly]
+epochs = {epochs}
+steps_per_epoch = {steps}
+recent_days = 1
+time_limit_s = 600.0
+memory_limit_mib = 4096
+check_scenario = {check:?}
+check_seed = {check_seed}
+[nightly.gate]
+max_mean_deviation_l_min = {dev}
+max_cost_increase_fraction = {frac}
+[log]
+level = "info"
+[field]
+endpoint_url = "{url}"
+security = "basic256-sha256-sign-and-encrypt"
+credentials_file = "credentials.toml"
+pki_dir = "pki/client"
+trust_server_certs = true
+[field.nodes]
+ph = {ph}
+irradiance_w_m2 = {irr}
+culture_temperature_c = {temp}
+dissolved_oxygen_percent = {dox}
+air_flow_l_min = {air}
+dilution_flow_l_min = {dil}
+co2_flow_l_min = {co2}
+co2_setpoint_l_min = {sp}
+heartbeat = {hb}
+plant_clock = {clock}
+plc_local_control = {plc}
+"#,
+        wall = options.wall_period_s,
+        epochs = nightly.fine_tune_epochs,
+        steps = nightly.fine_tune_steps_per_epoch,
+        check = nightly.validation_scenario,
+        check_seed = nightly.validation_seed,
+        dev = nightly.gate.max_mean_deviation_l_min,
+        frac = nightly.gate.max_cost_increase_fraction,
+        url = server.endpoint_url(),
+        ph = node("pH_S2"),
+        irr = node("Irradiance_W_m2"),
+        temp = node("CultureTemperature_C"),
+        dox = node("DO_S2_percent"),
+        air = node("AirFlow_L_min"),
+        dil = node("DilutionFlow_L_min"),
+        co2 = node("CO2Flow_L_min"),
+        sp = node("CO2Setpoint_L_min"),
+        hb = node("Heartbeat"),
+        clock = node("PlantClock"),
+        plc = node("PlcLocalControl"),
+    )
+}
+
+fn write_credentials(path: &Path) -> Result<(), DemoError> {
+    std::fs::write(
+        path,
+        format!("username = \"{USER}\"\npassword = \"{PASSWORD}\"\n"),
+    )
+    .map_err(err("credentials file"))?;
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::PermissionsExt;
+        std::fs::set_permissions(path, std::fs::Permissions::from_mode(0o600))
+            .map_err(err("credentials file"))?;
+    }
+    Ok(())
+}
+
+/// Steps 1 and 2: the PI's April days and the offline-trained initial policy (the study's
+/// quick settings).
+fn prepare_agent(out: &Path, learned: &LearnedOptions) -> Result<(), DemoError> {
+    let historical = out.join("historical.csv");
+    let file = std::fs::File::create(&historical).map_err(err("historical dataset"))?;
+    let (rows, _) = crate::study::generate_dataset(
+        "april-training",
+        "default",
+        learned.data_seeds.first().copied().unwrap_or(11),
+        ControlConfig::default(),
+        std::io::BufWriter::new(file),
+    )
+    .map_err(err("historical dataset"))?;
+    eprintln!(
+        "demo: step 1: {rows} transitions of the PI on two April days -> {}",
+        historical.display()
+    );
+    let dataset =
+        crate::training::read_training_file(&historical).map_err(err("historical dataset"))?;
+    let started = Instant::now();
+    let outcome = train(&dataset, &learned.train).map_err(err("initial training"))?;
+    let dir = out.join("initial-policy");
+    if dir.exists() {
+        std::fs::remove_dir_all(&dir).map_err(err("initial policy"))?;
+    }
+    outcome.artifact.save(&dir).map_err(err("initial policy"))?;
+    eprintln!(
+        "demo: step 2: initial policy {} trained offline in {:.1} s ({} gradient steps)",
+        outcome.artifact.manifest.version_id,
+        started.elapsed().as_secs_f64(),
+        outcome.artifact.manifest.training.gradient_steps
+    );
+    Ok(())
+}
+
+fn progress_line(s: &TickSummary) -> String {
+    let local = s
+        .time
+        .map(|t| {
+            (t + chrono::Duration::seconds(i64::from(s.utc_offset_s)))
+                .format("%Y-%m-%d %H:%M")
+                .to_string()
+        })
+        .unwrap_or_else(|| "-".into());
+    format!(
+        "demo: plant {local} | {:<8} | pH {} | CO2 {:>5.2} L/min | policy {}{}",
+        s.mode.map(|m| m.name()).unwrap_or("-"),
+        s.ph.map(|p| format!("{p:.3}"))
+            .unwrap_or_else(|| "  -  ".into()),
+        s.co2_setpoint_l_min,
+        s.policy_version.as_deref().unwrap_or("none (PI)"),
+        if s.nightly_running {
+            " | nightly job running"
+        } else {
+            ""
+        }
+    )
+}
+
+/// Runs the demo.
+pub async fn run_demo(options: DemoOptions) -> Result<DemoReport, DemoError> {
+    let out = &options.out;
+    std::fs::create_dir_all(out).map_err(err("results folder"))?;
+    for sub in ["state", "log"] {
+        let p = out.join(sub);
+        if p.exists() {
+            std::fs::remove_dir_all(&p).map_err(err("results folder"))?;
+        }
+    }
+    let learned = LearnedOptions::new(true);
+    let setup = {
+        let out = out.clone();
+        let learned = learned.clone();
+        tokio::task::spawn_blocking(move || prepare_agent(&out, &learned))
+    };
+    setup.await.map_err(err("set-up"))??;
+
+    let serve = serve_config(&options)?;
+    let sim_config = serve.sim.clone();
+    let server = PlantServer::start(serve)
+        .await
+        .map_err(err("plant server"))?;
+    eprintln!(
+        "demo: sim-plant serves {} (lockstep, SignAndEncrypt)",
+        server.endpoint_url()
+    );
+    write_credentials(&out.join("credentials.toml"))?;
+    let config_path = out.join("phagent-demo.toml");
+    std::fs::write(
+        &config_path,
+        daemon_config_text(&options, &server, &learned),
+    )
+    .map_err(err("daemon config"))?;
+    let config = DaemonConfig::from_path(&config_path).map_err(err("daemon config"))?;
+    let tick_period_s = config.control.tick_period_s;
+    let state_dir = config.paths.state_dir.clone();
+    let _log = daemon::audit::init(
+        "warn,phagent::audit=info",
+        Some(&config.paths.log_dir),
+        true,
+    )
+    .map_err(err("logs"))?;
+
+    let (progress_tx, progress_rx) = tokio::sync::watch::channel(TickSummary::default());
+    let shutdown = tokio_util::sync::CancellationToken::new();
+    let printer = (options.progress_every_s > 0.0).then(|| {
+        let every = Duration::from_secs_f64(options.progress_every_s);
+        let stop = shutdown.clone();
+        tokio::spawn(async move {
+            loop {
+                tokio::select! {
+                    _ = stop.cancelled() => break,
+                    _ = tokio::time::sleep(every) => eprintln!("{}", progress_line(&progress_rx.borrow())),
+                }
+            }
+        })
+    });
+    let ctrl_c = {
+        let stop = shutdown.clone();
+        tokio::spawn(async move {
+            if tokio::signal::ctrl_c().await.is_ok() {
+                stop.cancel();
+            }
+        })
+    };
+    // N days from the scenario start, ending at 23:58 of the last one (before its nightly job).
+    let ticks = u64::from(options.days) * (86_400 / tick_period_s as u64) - 12;
+    let started = Instant::now();
+    let run = daemon::run(
+        config,
+        RunOptions {
+            max_ticks: Some(ticks),
+            trainer_exe: Some(options.trainer_exe.clone()),
+            shutdown: shutdown.clone(),
+            signals: false,
+            progress: Some(progress_tx),
+        },
+    )
+    .await
+    .map_err(err("daemon"));
+    let wall_s = started.elapsed().as_secs_f64();
+    shutdown.cancel();
+    ctrl_c.abort();
+    if let Some(p) = printer {
+        let _ = p.await;
+    }
+    let report = run?;
+    let co2_used_m3 = server.with_plant(|p| p.simulation().totals().co2_m3);
+    server.stop().await.map_err(err("plant server"))?;
+
+    let (historian, _) = Historian::open(&state_dir.join(daemon::recorder::HISTORIAN_FILE))
+        .map_err(err("historian"))?;
+    let historian_rows = historian.count().map_err(err("historian"))?;
+    let far = DateTime::<Utc>::MAX_UTC;
+    let rows = historian
+        .ticks(DateTime::<Utc>::MIN_UTC, far)
+        .map_err(err("historian"))?;
+    let setpoint = ControlConfig::default().setpoint_ph;
+    let daemon_inputs: Vec<IndexInput> = rows
+        .iter()
+        .map(|r| IndexInput {
+            date: local_date(r.time.utc, r.time.utc_offset_s),
+            active: r.active,
+            error_ph: setpoint - r.samples[0].value,
+            setpoint_l_min: r.co2_setpoint_l_min,
+            mode: r.mode,
+        })
+        .collect();
+    let pi = {
+        let sim_config = sim_config.clone();
+        tokio::task::spawn_blocking(move || -> Result<Vec<IndexInput>, DemoError> {
+            let mut controller =
+                Controller::new(ControlConfig::default()).map_err(err("PI reference"))?;
+            let run = closed_loop::run(sim_config, &mut controller, PhInput::LastSample)
+                .map_err(err("PI reference"))?;
+            Ok(run
+                .ticks
+                .iter()
+                .map(|t| IndexInput {
+                    date: local_date(t.time.utc, t.time.utc_offset_s),
+                    active: t.decision.active,
+                    error_ph: setpoint - t.measured_ph,
+                    setpoint_l_min: t.decision.co2_setpoint_l_min,
+                    mode: t.decision.mode,
+                })
+                .collect())
+        })
+        .await
+        .map_err(err("PI reference"))??
+    };
+    let report = DemoReport {
+        days: options.days,
+        ticks: report.ticks,
+        historian_rows,
+        wall_s,
+        daemon: per_day(&daemon_inputs, tick_period_s),
+        pi: per_day(&pi, tick_period_s),
+        nightly: report.nightly,
+        swaps: report.swaps,
+        co2_used_m3,
+    };
+    let json = serde_json::to_string_pretty(&report).map_err(err("summary"))?;
+    std::fs::write(out.join("summary.json"), json).map_err(err("summary"))?;
+    std::fs::write(out.join("summary.md"), render(&report)).map_err(err("summary"))?;
+    Ok(report)
+}
+
+fn local_date(utc: DateTime<Utc>, offset_s: i32) -> NaiveDate {
+    (utc + chrono::Duration::seconds(i64::from(offset_s))).date_naive()
+}
+
+/// The report as Markdown: per day, the daemon's indices next to the PI's.
+pub fn render(report: &DemoReport) -> String {
+    let mut s = format!(
+        "# phagent demo: {} simulated days over OPC UA\n\n{} ticks, {} historian rows, {:.0} s wall, CO2 {:.2} m³.\n\n",
+        report.days, report.ticks, report.historian_rows, report.wall_s, report.co2_used_m3
+    );
+    s.push_str("| day | controller | IAE (pH·s) | CCE (L/min) | max \\|e\\| | within ±0.1 | ticks agent / pid / fallback |\n|---|---|---:|---:|---:|---:|---|\n");
+    for d in &report.daemon {
+        let row = |name: &str, x: &DayIndices| {
+            format!(
+                "| {} | {name} | {:.0} | {:.0} | {:.3} | {:.1} % | {} / {} / {} |\n",
+                x.date,
+                x.iae_ph_s,
+                x.cce_l_min,
+                x.max_abs_error_ph,
+                100.0 * x.within_0_1_fraction,
+                x.mode_ticks[1],
+                x.mode_ticks[2],
+                x.mode_ticks[3]
+            )
+        };
+        s.push_str(&row("daemon", d));
+        if let Some(p) = report.pi.iter().find(|p| p.date == d.date) {
+            s.push_str(&row("PI alone", p));
+        }
+    }
+    s.push_str("\nIndices of the measured pH at S2 over the active periods; the PI row runs the nominal PI in process on the same plant days (same seed).\n\nNightly jobs and imports:\n\n");
+    for n in &report.nightly {
+        s.push_str(&format!("- {n}\n"));
+    }
+    s.push_str(&format!(
+        "\nPolicies installed, in order: {}\n",
+        if report.swaps.is_empty() {
+            "none (the PI acted throughout)".to_string()
+        } else {
+            report.swaps.join(", ")
+        }
+    ));
+    s
+}

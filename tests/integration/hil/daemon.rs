@@ -1,0 +1,252 @@
+//! `phagent run` as a process against the real sim-plant server in lockstep: three simulated
+//! days with two nightly jobs (train, then fine-tune or train again), the gate's verdicts in
+//! the audit log, one historian row per tick, ten plant seconds apart (no tick lost while the
+//! training child runs), and `phagent status` / `check-config` on the result.
+
+use std::path::{Path, PathBuf};
+use std::process::Stdio;
+
+use phagent::historian::Historian;
+
+use super::support;
+
+const TICKS_PER_DAY: u64 = 8640;
+
+fn daemon_config(dir: &Path, endpoint_url: &str, ns: u16) -> String {
+    let node = |s: &str| format!("\"ns={ns};s=Raceway.{s}\"");
+    format!(
+        r#"[paths]
+state_dir = "state"
+log_dir = "log"
+[loop]
+wall_period_s = 0.003
+clock = "plant-tag"
+[control]
+primary = "agent"
+[nightly]
+epochs = 1
+steps_per_epoch = 20
+train_epochs = 1
+train_preset = "td3-bc"
+time_limit_s = 300.0
+[log]
+level = "info"
+[field]
+endpoint_url = "{endpoint_url}"
+security = "none"
+pki_dir = {pki:?}
+trust_server_certs = true
+read_timeout_s = 5.0
+write_timeout_s = 5.0
+[field.nodes]
+ph = {ph}
+irradiance_w_m2 = {irr}
+culture_temperature_c = {temp}
+dissolved_oxygen_percent = {dox}
+air_flow_l_min = {air}
+dilution_flow_l_min = {dil}
+co2_flow_l_min = {co2}
+co2_setpoint_l_min = {sp}
+heartbeat = {hb}
+plant_clock = {clock}
+plc_local_control = {plc}
+"#,
+        pki = support::pki_root().join("client").display().to_string(),
+        ph = node("pH_S2"),
+        irr = node("Irradiance_W_m2"),
+        temp = node("CultureTemperature_C"),
+        dox = node("DO_S2_percent"),
+        air = node("AirFlow_L_min"),
+        dil = node("DilutionFlow_L_min"),
+        co2 = node("CO2Flow_L_min"),
+        sp = node("CO2Setpoint_L_min"),
+        hb = node("Heartbeat"),
+        clock = node("PlantClock"),
+        plc = node("PlcLocalControl"),
+    )
+    .replace(
+        "\"state\"",
+        &format!("{:?}", dir.join("state").display().to_string()),
+    )
+    .replace(
+        "\"log\"",
+        &format!("{:?}", dir.join("log").display().to_string()),
+    )
+}
+
+/// Every JSON line of the audit files in `log_dir`.
+fn audit_events(log_dir: &Path) -> Vec<serde_json::Value> {
+    let mut events = Vec::new();
+    for entry in std::fs::read_dir(log_dir).expect("log directory") {
+        let path = entry.expect("log directory entry").path();
+        if path
+            .file_name()
+            .is_some_and(|n| n.to_string_lossy().starts_with("audit.jsonl"))
+        {
+            for line in std::fs::read_to_string(&path).expect("audit file").lines() {
+                events.push(serde_json::from_str(line).unwrap_or_else(|e| panic!("{line}: {e}")));
+            }
+        }
+    }
+    events
+}
+
+fn of_kind<'a>(events: &'a [serde_json::Value], kind: &str) -> Vec<&'a serde_json::Value> {
+    events.iter().filter(|e| e["event"] == kind).collect()
+}
+
+fn phagent() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_phagent"))
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn three_days_of_the_daemon_with_two_nightly_jobs_and_a_row_per_tick() {
+    let server = support::start(support::server_config("november-test", 7, false, true)).await;
+    let dir = tempfile::tempdir().unwrap();
+    let config_path = dir.path().join("phagent.toml");
+    std::fs::write(
+        &config_path,
+        daemon_config(dir.path(), &server.endpoint_url(), server.namespace_index()),
+    )
+    .unwrap();
+    let ticks = 3 * TICKS_PER_DAY - 12;
+    let output = tokio::process::Command::new(phagent())
+        .args(["run", "--config"])
+        .arg(&config_path)
+        .args(["--max-ticks", &ticks.to_string()])
+        .env("OMP_NUM_THREADS", "1")
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .output()
+        .await
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "phagent run failed:\n{stderr}");
+
+    let events = audit_events(&dir.path().join("log"));
+    let started = of_kind(&events, "nightly_started");
+    assert_eq!(started.len(), 2, "two nights, two jobs:\n{stderr}");
+    assert_eq!(
+        started[0]["kind"], "train",
+        "no policy yet: the first night trains"
+    );
+    assert!(of_kind(&events, "nightly_failed").is_empty(), "{stderr}");
+    let verdicts: Vec<_> = events
+        .iter()
+        .filter(|e| e["event"] == "candidate_accepted" || e["event"] == "candidate_rejected")
+        .collect();
+    assert_eq!(verdicts.len(), 2, "{stderr}");
+    for v in &verdicts {
+        let version = v["version"].as_str().unwrap_or_default();
+        assert!(!version.is_empty(), "{v}");
+        // An acceptance says what the gate measured, a rejection which check failed.
+        if v["event"] == "candidate_accepted" {
+            assert!(
+                v["evidence"]
+                    .as_str()
+                    .is_some_and(|s| s.contains("check cost")),
+                "{v}"
+            );
+        } else {
+            let reason = v["reason"].as_str().unwrap_or_default();
+            assert!(
+                reason.starts_with(&format!("gate: candidate {version}: ")),
+                "{v}"
+            );
+        }
+    }
+    let accepted = of_kind(&events, "candidate_accepted").len();
+    assert_eq!(
+        of_kind(&events, "policy_installed").len(),
+        accepted,
+        "every accepted candidate is installed"
+    );
+    let stopping = of_kind(&events, "stopping");
+    assert_eq!(stopping.len(), 1);
+    assert_eq!(stopping[0]["ticks"], ticks);
+    // The loop is never held up by the nightly job: no tick started a second late.
+    let lateness = stopping[0]["max_lateness_s"].as_f64().unwrap();
+    assert!(lateness < 1.0, "a tick started {lateness} s late");
+
+    let (historian, report) = Historian::open(&dir.path().join("state/historian.sqlite")).unwrap();
+    assert!(report.quarantined.is_none());
+    assert_eq!(historian.count().unwrap(), ticks, "one row per tick");
+    let rows = historian
+        .ticks(
+            chrono::DateTime::<chrono::Utc>::MIN_UTC,
+            chrono::DateTime::<chrono::Utc>::MAX_UTC,
+        )
+        .unwrap();
+    for pair in rows.windows(2) {
+        let gap = (pair[1].time.utc - pair[0].time.utc).num_seconds();
+        assert_eq!(
+            gap, 10,
+            "consecutive rows at {} and {}",
+            pair[0].time.utc, pair[1].time.utc
+        );
+    }
+    assert!(
+        rows.iter().any(|r| r.active),
+        "the controller was active by day"
+    );
+    assert!(rows
+        .iter()
+        .all(|r| r.read_error.is_none() && r.write_error.is_none()));
+
+    // Both candidates are kept in the store, whatever the verdict.
+    let store =
+        phagent::policy_store::PolicyStore::open(&dir.path().join("state/policies")).unwrap();
+    assert_eq!(store.list().unwrap().len(), 2);
+
+    let status = std::process::Command::new(phagent())
+        .args(["status", "--config"])
+        .arg(&config_path)
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&status.stdout);
+    assert!(
+        status.status.success(),
+        "{}",
+        String::from_utf8_lossy(&status.stderr)
+    );
+    assert!(text.contains("daemon:         stopped"), "{text}");
+    assert!(text.contains(&format!("(tick {ticks})")), "{text}");
+}
+
+#[test]
+fn check_config_names_every_bad_key_and_exits_2() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("bad.toml");
+    let text = daemon_config(dir.path(), "opc.tcp://localhost:4840/", 2)
+        .replace("epochs = 1\n", "epochs = 0\n")
+        .replace("clock = \"plant-tag\"", "clock = \"sundial\"");
+    std::fs::write(&path, text).unwrap();
+    let out = std::process::Command::new(phagent())
+        .arg("check-config")
+        .arg(&path)
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        stderr.contains("loop.clock") && stderr.contains("sundial"),
+        "{stderr}"
+    );
+    let good = dir.path().join("good.toml");
+    std::fs::write(
+        &good,
+        daemon_config(dir.path(), "opc.tcp://localhost:4840/", 2),
+    )
+    .unwrap();
+    let out = std::process::Command::new(phagent())
+        .arg("check-config")
+        .arg(&good)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(String::from_utf8_lossy(&out.stdout).contains("valid"));
+}

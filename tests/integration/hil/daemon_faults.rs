@@ -1,0 +1,198 @@
+//! The daemon (in process, `daemon::run`) against the real server in scaled time (×20: one
+//! 10 s tick every 0.5 s of wall time) while the server goes away: the PLC's local PI takes the
+//! valve within three sampling periods and holds the pH, the daemon reconnects within 5 s of
+//! the server's return and takes the valve back from the flow the PLC applied, and every tick
+//! has its historian row.
+
+use std::time::{Duration, Instant};
+
+use chrono::Timelike;
+use phagent::control::{Channel, Mode};
+use phagent::daemon::{self, DaemonConfig, RunOptions, TickSummary};
+use phagent::historian::Historian;
+use sim_plant::model::Site;
+use sim_plant::server::ServeConfig;
+
+use super::support;
+
+const SCALE: f64 = 20.0;
+
+fn scaled_server_config() -> ServeConfig {
+    let text = format!(
+        "[plant]\nscenario = \"november-15\"\nseed = 3\n\
+         [time]\nmode = \"scaled\"\nscale = {SCALE}\n\
+         [server]\nport = 0\npki_dir = {:?}\ntrust_client_certs = true\n\
+         [[endpoints]]\nsecurity = \"none\"\nanonymous = true\n",
+        support::pki_root().join("server")
+    );
+    ServeConfig::from_toml_str(&text, "faults", std::path::Path::new("."))
+        .unwrap_or_else(|e| panic!("{e}"))
+}
+
+fn config(dir: &std::path::Path, endpoint_url: &str, ns: u16) -> DaemonConfig {
+    let node = |s: &str| format!("\"ns={ns};s=Raceway.{s}\"");
+    let text = format!(
+        "[paths]\nstate_dir = \"state\"\nlog_dir = \"log\"\n\
+         [loop]\nwall_period_s = {wall}\nclock = \"plant-tag\"\n\
+         [nightly]\nenabled = false\n\
+         [field]\nendpoint_url = \"{endpoint_url}\"\nsecurity = \"none\"\npki_dir = {pki:?}\n\
+         trust_server_certs = true\nread_timeout_s = 0.3\nwrite_timeout_s = 0.3\n\
+         connect_timeout_s = 1.0\nbackoff_initial_s = 0.1\nbackoff_max_s = 0.5\n\
+         [field.nodes]\nph = {}\nirradiance_w_m2 = {}\nculture_temperature_c = {}\n\
+         dissolved_oxygen_percent = {}\nair_flow_l_min = {}\ndilution_flow_l_min = {}\n\
+         co2_flow_l_min = {}\nco2_setpoint_l_min = {}\nheartbeat = {}\nplant_clock = {}\n\
+         plc_local_control = {}\n",
+        node("pH_S2"),
+        node("Irradiance_W_m2"),
+        node("CultureTemperature_C"),
+        node("DO_S2_percent"),
+        node("AirFlow_L_min"),
+        node("DilutionFlow_L_min"),
+        node("CO2Flow_L_min"),
+        node("CO2Setpoint_L_min"),
+        node("Heartbeat"),
+        node("PlantClock"),
+        node("PlcLocalControl"),
+        wall = 10.0 / SCALE,
+        pki = support::pki_root().join("client").display().to_string(),
+    );
+    DaemonConfig::from_toml_str(&text, &dir.join("phagent.toml"), dir)
+        .unwrap_or_else(|e| panic!("{e}"))
+}
+
+async fn wait_for(
+    progress: &mut tokio::sync::watch::Receiver<TickSummary>,
+    what: &str,
+    limit: Duration,
+    done: impl Fn(&TickSummary) -> bool,
+) -> TickSummary {
+    let deadline = Instant::now() + limit;
+    loop {
+        if let Some(s) = Some(progress.borrow().clone()).filter(|s| done(s)) {
+            return s;
+        }
+        let left = deadline.saturating_duration_since(Instant::now());
+        assert!(!left.is_zero(), "{what}: not within {limit:?}");
+        let _ = tokio::time::timeout(left, progress.changed()).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_five_minute_outage_goes_to_the_plc_and_back_without_a_bump() {
+    let server = support::start(scaled_server_config()).await;
+    // Fast-forward the plant (its PLC's local PI in control) to late morning.
+    server.with_plant(|p| {
+        while p.simulation().time().local().hour() < 11 {
+            p.advance(600);
+        }
+    });
+    let dir = tempfile::tempdir().unwrap();
+    let config = config(dir.path(), &server.endpoint_url(), server.namespace_index());
+    let (progress_tx, mut progress) = tokio::sync::watch::channel(TickSummary::default());
+    let shutdown = tokio_util::sync::CancellationToken::new();
+    let run = tokio::spawn(daemon::run(
+        config,
+        RunOptions {
+            progress: Some(progress_tx),
+            shutdown: shutdown.clone(),
+            trainer_exe: Some(env!("CARGO_BIN_EXE_phagent").into()),
+            ..RunOptions::default()
+        },
+    ));
+    // The daemon takes over and controls for a while.
+    let before = wait_for(
+        &mut progress,
+        "daemon in control",
+        Duration::from_secs(30),
+        |s| s.ticks >= 20 && s.mode == Some(Mode::Pid),
+    )
+    .await;
+    assert!(before.field_connected);
+    let plc_local = |server: &sim_plant::server::PlantServer| {
+        server.with_plant(|p| p.simulation().plc_local_control_active())
+    };
+    assert!(!plc_local(&server), "the daemon holds the valve");
+
+    // Five plant minutes without a server.
+    server.stop().await.unwrap();
+    let lost_at = server.with_plant(|p| p.simulation().time().utc);
+    let outage = Duration::from_secs_f64(300.0 / SCALE);
+    let outage_end = Instant::now() + outage;
+    let mut takeover_after_s = None;
+    let mut worst_error_ph: f64 = 0.0;
+    while Instant::now() < outage_end {
+        let (local, t, ph) = server.with_plant(|p| {
+            let sim = p.simulation();
+            (
+                sim.plc_local_control_active(),
+                sim.time().utc,
+                sim.truth().ph(Site::S2),
+            )
+        });
+        if local && takeover_after_s.is_none() {
+            takeover_after_s = Some((t - lost_at).num_seconds());
+        }
+        worst_error_ph = worst_error_ph.max((ph - 8.0).abs());
+        tokio::time::sleep(Duration::from_millis(50)).await;
+    }
+    let takeover_after_s = takeover_after_s.expect("the PLC's local PI took over");
+    // The heartbeat's last change is at most one period before the loss: 3 periods = 30 s.
+    assert!(
+        takeover_after_s <= 30,
+        "PLC took over {takeover_after_s} s after the loss"
+    );
+    assert!(
+        worst_error_ph <= 0.3,
+        "pH left the ±0.3 band by {worst_error_ph}"
+    );
+
+    server.restart().await.unwrap();
+    let back = Instant::now();
+    let after = wait_for(&mut progress, "reconnected", Duration::from_secs(10), |s| {
+        s.field_connected && s.mode == Some(Mode::Pid)
+    })
+    .await;
+    let reconnect = back.elapsed();
+    assert!(
+        reconnect <= Duration::from_secs(5),
+        "reconnected after {reconnect:?}"
+    );
+    wait_for(&mut progress, "valve back", Duration::from_secs(10), |s| {
+        s.ticks >= after.ticks + 5
+    })
+    .await;
+    assert!(!plc_local(&server), "the daemon took the valve back");
+    shutdown.cancel();
+    let report = run.await.unwrap().unwrap();
+
+    let historian = Historian::open_read_only(&dir.path().join("state/historian.sqlite")).unwrap();
+    assert_eq!(
+        historian.count().unwrap(),
+        report.ticks,
+        "a row for every tick"
+    );
+    let rows = historian
+        .ticks(
+            chrono::DateTime::<chrono::Utc>::MIN_UTC,
+            chrono::DateTime::<chrono::Utc>::MAX_UTC,
+        )
+        .unwrap();
+    let failed = rows.iter().filter(|r| r.read_error.is_some()).count();
+    assert!(
+        failed >= 10,
+        "reads failed during the outage ({failed} ticks)"
+    );
+    // The first good tick after the outage starts from the flow the PLC was applying.
+    let first_back = rows
+        .iter()
+        .skip_while(|r| r.read_error.is_none())
+        .find(|r| r.read_error.is_none() && r.active)
+        .expect("a good active tick after the outage");
+    let measured = first_back.samples[Channel::Co2Flow.index()].value;
+    assert!(
+        (first_back.co2_setpoint_l_min - measured).abs() <= 0.5,
+        "bump at reconnection: setpoint {} vs applied {measured}",
+        first_back.co2_setpoint_l_min
+    );
+    server.shutdown().await.unwrap();
+}
