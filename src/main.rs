@@ -46,20 +46,70 @@ struct StudyArgs {
     /// Training seeds of `rl` / `rl-ft` (comma-separated); default 0,1 (quick) or 0,1,2,3,4.
     #[arg(long, value_delimiter = ',')]
     train_seeds: Option<Vec<u64>>,
-    /// Hyperparameter preset of `rl` / `rl-ft` (paper, td3-bc, behaviour-cloning); the study's
-    /// learning rates, width and step counts are kept.
-    #[arg(long)]
+    /// Hyperparameter preset of `rl` / `rl-ft` (paper, td3-bc, behaviour-cloning). `paper`
+    /// takes every setting the paper states (DDPG, 256 units, Adam 1e−5 / 1e−4, γ 0.9, τ 0.01,
+    /// batch 64, the raw observation); the others keep the study's width, rates and budget.
+    #[arg(long = "preset", alias = "rl-preset")]
     rl_preset: Option<String>,
     /// Discount factor γ of `rl` / `rl-ft`.
     #[arg(long)]
     rl_gamma: Option<f64>,
-    /// Offline training epochs (of 500 gradient steps) of `rl` / `rl-ft`.
+    /// Offline training epochs of `rl` / `rl-ft`.
     #[arg(long)]
     rl_epochs: Option<usize>,
+    /// Gradient steps per epoch of the offline training.
+    #[arg(long)]
+    rl_steps_per_epoch: Option<usize>,
+    /// TD3+BC's α of `rl` / `rl-ft` (0: pure behaviour cloning).
+    #[arg(long)]
+    rl_alpha: Option<f64>,
+    /// Weight of the BC term.
+    #[arg(long)]
+    rl_bc_weight: Option<f64>,
+    /// Adam learning rate of actor and critics.
+    #[arg(long)]
+    rl_learning_rate: Option<f64>,
+    /// Units per hidden layer.
+    #[arg(long)]
+    rl_hidden_units: Option<usize>,
+    /// Divide the BC MSE by the data's action variance (true/false).
+    #[arg(long)]
+    rl_bc_relative: Option<bool>,
+    /// Critic-only gradient steps before the actor's first update.
+    #[arg(long)]
+    rl_critic_pretraining: Option<usize>,
+    /// Observation entries the networks never see (comma-separated names), `none` for none.
+    #[arg(long, value_delimiter = ',')]
+    rl_mask: Option<Vec<String>>,
+    /// Weather seeds of the PI runs that make the training data (comma-separated).
+    #[arg(long, value_delimiter = ',')]
+    rl_data_seeds: Option<Vec<u64>>,
+    /// Factors on the PI's Kp of the data runs (comma-separated; one run per seed and factor).
+    #[arg(long, value_delimiter = ',')]
+    rl_data_gains: Option<Vec<f64>>,
     /// `rl` / `rl-ft`: the PI owns each activation transient until |e| first falls inside
-    /// this band, pH (0 = the agent acts from the activation on).
-    #[arg(long, default_value_t = 0.0)]
-    rl_handover_band: f64,
+    /// this band, pH (0 = the agent acts from the activation on); default the study's.
+    #[arg(long)]
+    rl_handover_band: Option<f64>,
+    /// Fine-tuning epochs per night of `rl-ft`.
+    #[arg(long)]
+    ft_epochs: Option<usize>,
+    /// Gradient steps per fine-tuning epoch.
+    #[arg(long)]
+    ft_steps_per_epoch: Option<usize>,
+    /// Share of each fine-tuning batch drawn from the historical data.
+    #[arg(long)]
+    ft_protected: Option<f64>,
+    /// BC weight factor per fine-tuning epoch.
+    #[arg(long)]
+    ft_bc_decay: Option<f64>,
+    /// Floor of the decaying BC weight.
+    #[arg(long)]
+    ft_bc_floor: Option<f64>,
+    /// Write PNG plots of the first test day (pH, CO2 flows, irradiance and dilution, reward)
+    /// into this directory.
+    #[arg(long)]
+    plots: Option<PathBuf>,
 }
 
 impl StudyArgs {
@@ -71,13 +121,63 @@ impl StudyArgs {
         if let Some(name) = &self.rl_preset {
             options = options.with_preset(training::parse_preset(name)?);
         }
+        let t = &mut options.train;
         if let Some(g) = self.rl_gamma {
-            options.train.discount_gamma = g;
+            t.discount_gamma = g;
         }
         if let Some(e) = self.rl_epochs {
-            options.train.epochs = e;
+            t.epochs = e;
         }
-        options.handover_band_ph = self.rl_handover_band;
+        if let Some(s) = self.rl_steps_per_epoch {
+            t.gradient_steps_per_epoch = s;
+        }
+        if let Some(a) = self.rl_alpha {
+            t.td3_bc_alpha = a;
+        }
+        if let Some(w) = self.rl_bc_weight {
+            t.bc_weight = w;
+            t.fine_tune.bc_weight_floor = t.fine_tune.bc_weight_floor.min(w);
+        }
+        if let Some(lr) = self.rl_learning_rate {
+            t.actor_learning_rate = lr;
+            t.critic_learning_rate = lr;
+        }
+        if let Some(h) = self.rl_hidden_units {
+            t.hidden_units = h;
+        }
+        if let Some(r) = self.rl_bc_relative {
+            t.bc_relative_to_action_variance = r;
+        }
+        if let Some(c) = self.rl_critic_pretraining {
+            t.critic_pretraining_steps = c;
+        }
+        if let Some(m) = &self.rl_mask {
+            t.masked_observations = m.iter().filter(|n| *n != "none").cloned().collect();
+        }
+        if let Some(p) = self.ft_protected {
+            t.fine_tune.protected_historical_fraction = p;
+        }
+        if let Some(d) = self.ft_bc_decay {
+            t.fine_tune.bc_weight_decay_per_epoch = d;
+        }
+        if let Some(f) = self.ft_bc_floor {
+            t.fine_tune.bc_weight_floor = f;
+        }
+        if let Some(s) = &self.rl_data_seeds {
+            options.data_seeds.clone_from(s);
+        }
+        if let Some(g) = &self.rl_data_gains {
+            options.data_pi_gain_factors.clone_from(g);
+        }
+        if let Some(b) = self.rl_handover_band {
+            options.handover_band_ph = b;
+        }
+        if let Some(e) = self.ft_epochs {
+            options.fine_tune_epochs = e;
+        }
+        if let Some(s) = self.ft_steps_per_epoch {
+            options.fine_tune_steps_per_epoch = s;
+        }
         options.train.validate()?;
         Ok(options)
     }
@@ -135,7 +235,11 @@ enum Command {
     /// November test days; prints a Markdown table.
     Study {
         /// Comma-separated controllers: pid, pi-filt, pi-ff, rl, rl-ft.
-        #[arg(long, value_delimiter = ',', default_value = "pid,pi-filt,pi-ff")]
+        #[arg(
+            long,
+            value_delimiter = ',',
+            default_value = "pid,pi-filt,pi-ff,rl,rl-ft"
+        )]
         controllers: Vec<String>,
         #[command(flatten)]
         args: StudyArgs,
@@ -268,6 +372,18 @@ fn run(command: Command) -> anyhow::Result<()> {
                 "{}",
                 learned::comparison_table(&report.results, &learned_results)
             );
+            let plots_dir = args.plots.clone().or_else(|| {
+                args.json
+                    .as_ref()
+                    .map(|j| j.parent().unwrap_or(Path::new(".")).join("plots"))
+            });
+            if let Some(dir) = plots_dir {
+                let mut traces = study::baseline_first_day_traces(&options, &report.results)?;
+                traces.extend(learned_results.iter().filter_map(|l| l.first_day.clone()));
+                for path in study::plots::write_day_plots(&dir, &traces)? {
+                    eprintln!("plot written: {}", path.display());
+                }
+            }
             if let Some(path) = &args.json {
                 let document = serde_json::json!({
                     "baselines": report,

@@ -17,6 +17,7 @@
 //! every weather seed and averages the indices (`closed_loop`). Same seeds → same numbers.
 
 pub mod learned;
+pub mod plots;
 
 use serde::Serialize;
 use sim_plant::params::PlantParams;
@@ -50,6 +51,9 @@ pub enum StudyError {
     /// Writing a dataset failed.
     #[error(transparent)]
     Dataset(#[from] DatasetError),
+    /// Writing the plots failed.
+    #[error(transparent)]
+    Plot(#[from] plots::PlotError),
     /// Training or fine-tuning a learned controller failed.
     #[error(transparent)]
     Train(#[from] crate::agent::TrainError),
@@ -468,6 +472,37 @@ pub fn run_study(
         tuning,
         results,
     })
+}
+
+/// The first test day of each baseline in `results` on the first weather seed, for plots.
+pub fn baseline_first_day_traces(
+    options: &StudyOptions,
+    results: &[ControllerResult],
+) -> Result<Vec<plots::ControllerTrace>, StudyError> {
+    let Some(seed) = options.weather_seeds.first() else {
+        return Ok(Vec::new());
+    };
+    let base = options.base_config();
+    let mut traces = Vec::new();
+    for r in results {
+        let tuning = Tuning {
+            ph_filter_time_constant_s: r.ph_filter_time_constant_s,
+            feedforward_l_min_per_w_m2: r.feedforward_l_min_per_w_m2,
+        };
+        let config = Baseline::parse(r.controller)?.config(&base, &tuning);
+        let mut controller = Controller::new(config)?;
+        let run = closed_loop::run(
+            sim_config(&options.test_scenario, &options.params_preset, *seed)?,
+            &mut controller,
+            PhInput::LastSample,
+        )?;
+        traces.push(plots::trace_of_first_day(
+            r.controller,
+            &run.ticks,
+            config.setpoint_ph,
+        ));
+    }
+    Ok(traces)
 }
 
 #[cfg(test)]

@@ -13,6 +13,10 @@
 use std::fmt;
 use std::str::FromStr;
 
+/// The floor of the action variance that divides the BC MSE (normalised units; a standard
+/// deviation of 0.05 L/min on the 0–10 L/min range).
+pub const MIN_BC_ACTION_VARIANCE: f64 = 1e-4;
+
 /// The actor objective.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(rename_all = "snake_case")]
@@ -136,6 +140,15 @@ pub struct TrainConfig {
     pub td3_bc_alpha: f64,
     /// Weight of the BC term, MSE between actor and dataset action in [−1, 1] units.
     pub bc_weight: f64,
+    /// Divide the BC MSE by the variance of the data's actions (normalised units, floored at
+    /// [`MIN_BC_ACTION_VARIANCE`]), so that `bc_weight` and α mean the same whatever the spread
+    /// of the logged actions: a PI that holds the valve in a narrow band otherwise gives a BC
+    /// term too weak to hold the actor near the data.
+    pub bc_relative_to_action_variance: bool,
+    /// Observation entries (by name) that actor and critics never see: their normalisation
+    /// maps them to 0 ([`crate::agent::normalise::ObservationNormaliser::mask`]). Empty: all
+    /// are seen (the paper).
+    pub masked_observations: Vec<String>,
     /// The fine-tuning schedule.
     pub fine_tune: FineTuneConfig,
     /// Seed of every random draw of a run.
@@ -192,6 +205,8 @@ impl TrainConfig {
             normalise_observations: true,
             td3_bc_alpha: 2.5,
             bc_weight: 1.0,
+            bc_relative_to_action_variance: true,
+            masked_observations: Vec::new(),
             fine_tune: FineTuneConfig::default(),
             seed: 0,
             print_epochs: false,
@@ -208,6 +223,7 @@ impl TrainConfig {
                 normalise_observations: false,
                 td3_bc_alpha: 0.0,
                 bc_weight: 0.0,
+                bc_relative_to_action_variance: false,
                 ..td3_bc
             },
             Preset::BehaviourCloning => Self {

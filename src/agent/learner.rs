@@ -51,6 +51,8 @@ pub(crate) struct Learner {
     critic_optimiser: nn::Optimizer,
     noise: TrainingRng,
     critic_steps: usize,
+    /// Factor on the BC MSE (1 / action variance, or 1).
+    bc_scale: f64,
 }
 
 fn column(values: &[f32]) -> Result<Tensor, NetworkError> {
@@ -110,6 +112,7 @@ impl Learner {
             critic_optimiser,
             noise: TrainingRng::new(config.seed, Stream::SmoothingNoise),
             critic_steps: 0,
+            bc_scale: 1.0,
         })
     }
 
@@ -209,7 +212,7 @@ impl Learner {
                 -lambda * q.mean(Kind::Float)
             }
         };
-        let actor_loss = q_term + self.config.bc_weight * &bc;
+        let actor_loss = q_term + (self.config.bc_weight * self.bc_scale) * &bc;
         self.actor_optimiser.backward_step(&actor_loss);
         for tensor in self.critics[0].tensors() {
             let _ = tensor.set_requires_grad(true);
@@ -236,6 +239,28 @@ impl Learner {
                 let _ = target.shallow_clone().lerp_(online, tau);
             }
         });
+    }
+
+    /// With `bc_relative_to_action_variance`, divides the BC MSE by the variance of
+    /// `actions_l_min` in normalised units (floored); otherwise leaves it unscaled.
+    pub(crate) fn scale_bc_by_actions(&mut self, actions_l_min: impl Iterator<Item = f32>) {
+        if !self.config.bc_relative_to_action_variance {
+            self.bc_scale = 1.0;
+            return;
+        }
+        let (mut count, mut sum, mut squares) = (0.0_f64, 0.0_f64, 0.0_f64);
+        for a in actions_l_min {
+            let x = f64::from(self.bounds.to_normalised(a));
+            count += 1.0;
+            sum += x;
+            squares += x * x;
+        }
+        let variance = if count > 0.0 {
+            (squares / count - (sum / count).powi(2)).max(0.0)
+        } else {
+            1.0
+        };
+        self.bc_scale = 1.0 / variance.max(crate::agent::config::MIN_BC_ACTION_VARIANCE);
     }
 
     /// Sets the BC weight for the following steps.

@@ -13,6 +13,10 @@ use crate::agent::replay::Transition;
 /// Below this standard deviation a component counts as constant and is not scaled.
 pub const MIN_STD: f32 = 1e-6;
 
+/// The standard deviation of a masked component: any plant value divided by it is 0 in f32
+/// (|x| < 1e−15 for |x| < 1e15), so the networks never see the component.
+pub const MASKED_STD: f32 = 1e30;
+
 /// Per-component affine normalisation of observations.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields)]
@@ -69,6 +73,19 @@ impl ObservationNormaliser {
         }
     }
 
+    /// The same statistics with the components at `indices` masked (mean 0, std
+    /// [`MASKED_STD`]): they normalise to 0 whatever their value. Indices past the end are
+    /// ignored.
+    pub fn mask(mut self, indices: &[usize]) -> Self {
+        for &i in indices {
+            if let (Some(m), Some(s)) = (self.mean.get_mut(i), self.std.get_mut(i)) {
+                *m = 0.0;
+                *s = MASKED_STD;
+            }
+        }
+        self
+    }
+
     /// Number of components.
     pub fn len(&self) -> usize {
         self.mean.len()
@@ -123,6 +140,11 @@ mod tests {
         let mut out = [0.0; 2];
         normaliser.apply_into(&[3.0, 8.0], &mut out);
         assert_eq!(out, [1.0, 1.0]);
+        let masked = normaliser.clone().mask(&[1, 5]);
+        masked.apply_into(&[3.0, 1.0e6], &mut out);
+        assert_eq!(out[0], 1.0);
+        assert!(out[1].abs() < 1e-20, "{}", out[1]);
+        assert!(masked.is_valid());
         let bad = ObservationNormaliser {
             mean: vec![0.0],
             std: vec![0.0],

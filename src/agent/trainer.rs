@@ -103,6 +103,14 @@ pub enum TrainError {
         /// Its value.
         value: f64,
     },
+    /// `masked_observations` names an entry the dataset does not have.
+    #[error("train config masked_observations: {name:?} is not an observation (known: {known:?})")]
+    UnknownObservation {
+        /// The name asked for.
+        name: String,
+        /// The dataset's observation names.
+        known: Vec<String>,
+    },
     /// The fine-tuning data does not fit the parent policy.
     #[error("fine-tuning parent {parent}: {what}")]
     ParentMismatch {
@@ -131,10 +139,24 @@ pub fn train(dataset: &Dataset, config: &TrainConfig) -> Result<TrainOutcome, Tr
     } else {
         ObservationNormaliser::identity(n)
     };
+    let mut masked = Vec::new();
+    for name in &config.masked_observations {
+        match dataset.observation_names.iter().position(|n| n == name) {
+            Some(i) => masked.push(i),
+            None => {
+                return Err(TrainError::UnknownObservation {
+                    name: name.clone(),
+                    known: dataset.observation_names.clone(),
+                })
+            }
+        }
+    }
+    let normaliser = normaliser.mask(&masked);
     let mut buffer = ReplayBuffer::new(dataset.transitions.len(), n, config.seed)?;
     buffer.extend(&dataset.transitions)?;
     let initial = architecture.initial_weights(config.seed);
     let mut learner = Learner::new(config, architecture, bounds, &normaliser, &initial)?;
+    learner.scale_bc_by_actions(dataset.transitions.iter().map(|t| t.action_l_min));
     let started = Instant::now();
     let log = run(&mut learner, &mut buffer, config, config.epochs, None)?;
     let record = DatasetRecord {
@@ -206,6 +228,12 @@ pub fn fine_tune(
     }
     let normaliser = manifest.observation.normalisation.clone();
     let mut learner = Learner::new(config, architecture, bounds, &normaliser, &parent.weights)?;
+    learner.scale_bc_by_actions(
+        historical
+            .iter()
+            .chain(&recent.transitions)
+            .map(|t| t.action_l_min),
+    );
     let started = Instant::now();
     let schedule = BcSchedule {
         decay_per_epoch: tune.bc_weight_decay_per_epoch,

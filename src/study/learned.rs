@@ -23,11 +23,13 @@ use serde::Serialize;
 
 use crate::agent::gate::{check_actions, check_cost, CostEstimate, GateConfig};
 use crate::agent::{
-    fine_tune, train, Dataset, LearnedPolicy, PolicyArtifact, Preset, TrainConfig, Transition,
+    fine_tune, train, Dataset, FineTuneConfig, LearnedPolicy, PolicyArtifact, Preset, TrainConfig,
+    Transition,
 };
 use crate::closed_loop::{self, Indices, PhInput, TickRecord};
 use crate::control::{ControlConfig, Controller, Primary};
 use crate::dataset::{read_transitions, training_dataset, DatasetTick, TransitionWriter};
+use crate::study::plots::{trace_of_first_day, ControllerTrace};
 use crate::study::{generate_dataset, mean_indices, sim_config, StudyError, StudyOptions};
 
 /// A learned controller of the study.
@@ -66,6 +68,9 @@ pub struct LearnedOptions {
     pub train_seeds: Vec<u64>,
     /// Weather seeds of the PI runs on the training scenario that make the dataset.
     pub data_seeds: Vec<u64>,
+    /// Factors on the PI's Kp of the runs that make the dataset, one run per data seed and
+    /// factor (`[1.0]`: the nominal PI only; other factors widen the actions the data covers).
+    pub data_pi_gain_factors: Vec<f64>,
     /// The training config (its seed is replaced by each training seed).
     pub train: TrainConfig,
     /// Fine-tuning epochs per night.
@@ -98,6 +103,7 @@ impl LearnedOptions {
         LearnedOptions {
             train_seeds,
             data_seeds,
+            data_pi_gain_factors: vec![1.0],
             train: TrainConfig {
                 hidden_units: 64,
                 actor_learning_rate: 3e-4,
@@ -118,11 +124,26 @@ impl LearnedOptions {
 }
 
 impl LearnedOptions {
-    /// These options with the algorithm settings of `preset` (algorithm, critics, target noise,
-    /// policy delay, normalisation, α, BC weight); width, learning rates, discount, step counts
-    /// and seeds stay.
+    /// These options with the settings of `preset`. `paper`: every setting the paper states
+    /// (plain DDPG, one critic, 256 units, Adam 1e−5 / 1e−4, γ 0.9, τ 0.01, batch 64, no
+    /// normalisation, no mask, the agent acting from each activation); only the step budget
+    /// and the seeds stay. The others: their algorithm settings (algorithm, critics, target
+    /// noise, policy delay, normalisation, α, BC weight); width, rates, discount, budget stay.
     pub fn with_preset(mut self, preset: Preset) -> LearnedOptions {
         let p = TrainConfig::preset(preset);
+        if preset == Preset::Paper {
+            self.train = TrainConfig {
+                epochs: self.train.epochs,
+                gradient_steps_per_epoch: self.train.gradient_steps_per_epoch,
+                seed: self.train.seed,
+                progress_bar: self.train.progress_bar,
+                fine_tune: FineTuneConfig::default(),
+                ..p
+            };
+            self.handover_band_ph = 0.0;
+            self.data_pi_gain_factors = vec![1.0];
+            return self;
+        }
         let t = &mut self.train;
         t.algorithm = p.algorithm;
         t.twin_critics = p.twin_critics;
@@ -181,6 +202,9 @@ pub struct LearnedResult {
     pub cce_sd_l_min: f64,
     /// Nights of `rl-ft` (empty for `rl`).
     pub nights: Vec<NightRecord>,
+    /// The first test day of the first run, for plots (not serialised).
+    #[serde(skip)]
+    pub first_day: Option<ControllerTrace>,
 }
 
 /// Sample standard deviation (0 for fewer than two values).
@@ -211,15 +235,19 @@ pub fn training_data(
 ) -> Result<Dataset, StudyError> {
     let mut rows = Vec::new();
     for seed in &learned.data_seeds {
-        let mut buffer = Vec::new();
-        generate_dataset(
-            &options.training_scenario,
-            &options.params_preset,
-            *seed,
-            options.base_config(),
-            &mut buffer,
-        )?;
-        rows.extend(read_transitions(buffer.as_slice())?);
+        for factor in &learned.data_pi_gain_factors {
+            let mut config = options.base_config();
+            config.pi.gains.kp_l_min_per_ph *= factor;
+            let mut buffer = Vec::new();
+            generate_dataset(
+                &options.training_scenario,
+                &options.params_preset,
+                *seed,
+                config,
+                &mut buffer,
+            )?;
+            rows.extend(read_transitions(buffer.as_slice())?);
+        }
     }
     Ok(training_dataset(&rows)?)
 }
@@ -374,6 +402,8 @@ pub fn evaluate_learned(
     for kind in which {
         let mut runs = Vec::new();
         let mut nights = Vec::new();
+        let mut first_day = None;
+        let setpoint_ph = options.base_config().setpoint_ph;
         for (train_seed, artifact) in &policies {
             for weather_seed in &options.weather_seeds {
                 let sim = sim_config(
@@ -382,10 +412,8 @@ pub fn evaluate_learned(
                     *weather_seed,
                 )?;
                 let mut controller = agent_controller(options, learned, artifact)?;
-                let indices = match kind {
-                    Learned::Rl => {
-                        closed_loop::run(sim, &mut controller, PhInput::LastSample)?.indices
-                    }
+                let output = match kind {
+                    Learned::Rl => closed_loop::run(sim, &mut controller, PhInput::LastSample)?,
                     Learned::RlFt => {
                         let mut nightly = Nightly {
                             options,
@@ -408,9 +436,13 @@ pub fn evaluate_learned(
                             return Err(e);
                         }
                         nights.extend(nightly.nights);
-                        output.indices
+                        output
                     }
                 };
+                if first_day.is_none() {
+                    first_day = Some(trace_of_first_day(kind.name(), &output.ticks, setpoint_ph));
+                }
+                let indices = output.indices;
                 progress(&format!(
                     "{} train seed {train_seed} weather seed {weather_seed}: IAE {:.1}, CCE {:.1}",
                     kind.name(),
@@ -434,6 +466,7 @@ pub fn evaluate_learned(
             cce_sd_l_min: sample_sd(&cce),
             runs,
             nights,
+            first_day,
         });
     }
     Ok(results)
@@ -552,12 +585,17 @@ mod tests {
         assert_ne!(base.train.td3_bc_alpha, 0.0);
         let paper = base.clone().with_preset(Preset::Paper);
         assert!(!paper.train.twin_critics && paper.train.bc_weight == 0.0);
-        for o in [&bc, &paper] {
-            assert_eq!(o.train.hidden_units, base.train.hidden_units);
-            assert_eq!(o.train.actor_learning_rate, base.train.actor_learning_rate);
-            assert_eq!(o.train.epochs, base.train.epochs);
-            assert_eq!(o.train.validate(), Ok(()));
-        }
+        assert_eq!(paper.train.hidden_units, 256);
+        assert_eq!(
+            (paper.train.actor_learning_rate, paper.train.discount_gamma),
+            (1e-5, 0.9)
+        );
+        assert_eq!(paper.train.epochs, base.train.epochs);
+        assert_eq!(paper.train.validate(), Ok(()));
+        assert_eq!(bc.train.hidden_units, base.train.hidden_units);
+        assert_eq!(bc.train.actor_learning_rate, base.train.actor_learning_rate);
+        assert_eq!(bc.train.epochs, base.train.epochs);
+        assert_eq!(bc.train.validate(), Ok(()));
     }
 
     #[test]
@@ -587,6 +625,7 @@ mod tests {
             iae_sd_ph_s: 10.0,
             cce_sd_l_min: 5.0,
             nights: Vec::new(),
+            first_day: None,
         };
         let t = comparison_table(&[baseline], std::slice::from_ref(&rl));
         assert!(

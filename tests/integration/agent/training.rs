@@ -246,3 +246,27 @@ fn fine_tuning_reads_the_parent_and_names_it() {
         "dataset historical: transition 0: observation has 3 values, the buffer expects 4"
     );
 }
+
+#[test]
+fn a_masked_observation_never_moves_the_action_and_an_unknown_one_is_refused() {
+    setup();
+    let dataset = pi_like_dataset(600, 4, GAIN_L_MIN_PER_PH);
+    let mut config = tiny_config(Preset::BehaviourCloning, 8, 40, 1);
+    config.masked_observations = vec!["irradiance_w_m2".into()];
+    let outcome = train(&dataset, &config).unwrap();
+    let policy = InferencePolicy::from_artifact(&outcome.artifact).unwrap();
+    let low = policy.act(&[0.02, 0.1, 25.0, 0.0]);
+    let high = policy.act(&[0.02, 0.1, 25.0, 1000.0]);
+    assert_eq!(low, high, "a masked irradiance changed the action");
+    assert_ne!(
+        policy.act(&[0.02, 0.1, 25.0, 500.0]),
+        policy.act(&[-0.08, 0.1, 25.0, 500.0]),
+        "the error must still move the action"
+    );
+    config.masked_observations = vec!["co2".into()];
+    let refused = train(&dataset, &config).unwrap_err();
+    assert!(
+        matches!(refused, TrainError::UnknownObservation { ref name, .. } if name == "co2"),
+        "{refused}"
+    );
+}
