@@ -89,11 +89,15 @@ pub struct LearnedOptions {
 }
 
 impl LearnedOptions {
-    /// Defaults: TD3+BC (α = 2.5, γ = 0.9 as the paper) with learning rates 3e−4 (the paper's
-    /// 1e−5 / 1e−4 need far more steps than a study run affords), 64 hidden units; quick: 2
-    /// training seeds, 1 000 steps, 1 data seed; full: 5 training seeds, 6 000 steps, 2 data
-    /// seeds. Fine-tuning: 2 × 100 steps a night. Gate: mean deviation ≤ 1.5 L/min, cost not
-    /// worse than the current policy's on one `april-15` day.
+    /// Defaults, from the measurements in the README (study section): TD3+BC with α = 0.5 and
+    /// the BC term relative to the data's action variance, the measured CO2 flow masked (with
+    /// it, behaviour cloning copies the valve's last value and never opens it from 0 after an
+    /// activation), γ = 0.9, learning rates 3e−4 (the paper's 1e−5 / 1e−4 need far more steps
+    /// than a study run affords), 64 hidden units, a handover band of 0.05 pH (the PI owns the
+    /// activation transient); quick: 2 training seeds, 1 000 steps, 1 data seed; full: 5
+    /// training seeds, 6 000 steps, 2 data seeds. Fine-tuning: 2 × 100 steps a night. Gate:
+    /// mean deviation ≤ 1.5 L/min, cost not worse than the current policy's on one `april-15`
+    /// day.
     pub fn new(quick: bool) -> LearnedOptions {
         let (train_seeds, epochs, data_seeds) = if quick {
             (vec![0, 1], 2, vec![11])
@@ -110,6 +114,8 @@ impl LearnedOptions {
                 critic_learning_rate: 3e-4,
                 gradient_steps_per_epoch: 500,
                 epochs,
+                td3_bc_alpha: 0.5,
+                masked_observations: vec!["co2_flow_l_min".into()],
                 progress_bar: false,
                 ..TrainConfig::preset(Preset::Td3Bc)
             },
@@ -118,7 +124,7 @@ impl LearnedOptions {
             gate: GateConfig::default(),
             validation_scenario: "april-15".into(),
             validation_seed: 201,
-            handover_band_ph: 0.0,
+            handover_band_ph: 0.05,
         }
     }
 }
