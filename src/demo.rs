@@ -19,6 +19,7 @@ use crate::control::{ControlConfig, Controller, Mode};
 use crate::daemon::{self, DaemonConfig, RunOptions, TickSummary};
 use crate::historian::Historian;
 use crate::study::learned::LearnedOptions;
+use crate::study::plots::{write_day_plots, ControllerTrace, TracePoint};
 use sim_plant::server::{PlantServer, ServeConfig};
 
 /// Errors of the demo (each names the step).
@@ -158,6 +159,8 @@ pub struct DemoReport {
     pub swaps: Vec<String>,
     /// CO2 used by the plant under the daemon, m³.
     pub co2_used_m3: f64,
+    /// The PNG plots written, per day.
+    pub plots: Vec<PathBuf>,
 }
 
 const USER: &str = "operator";
@@ -193,12 +196,14 @@ clock = "plant-tag"
 time_zone = "europe-madrid"
 [control]
 primary = "agent"
+agent_handover_band_ph = {band}
 [agent]
 initial_policy = "initial-policy"
 historical_dataset = "historical.csv"
 [nightly]
 epochs = {epochs}
 steps_per_epoch = {steps}
+train_epochs = {train_epochs}
 recent_days = 1
 time_limit_s = 600.0
 memory_limit_mib = 4096
@@ -229,7 +234,9 @@ plant_clock = {clock}
 plc_local_control = {plc}
 "#,
         wall = options.wall_period_s,
+        band = nightly.handover_band_ph,
         epochs = nightly.fine_tune_epochs,
+        train_epochs = nightly.train.epochs,
         steps = nightly.fine_tune_steps_per_epoch,
         check = nightly.validation_scenario,
         check_seed = nightly.validation_seed,
@@ -328,7 +335,7 @@ fn progress_line(s: &TickSummary) -> String {
 pub async fn run_demo(options: DemoOptions) -> Result<DemoReport, DemoError> {
     let out = &options.out;
     std::fs::create_dir_all(out).map_err(err("results folder"))?;
-    for sub in ["state", "log"] {
+    for sub in ["state", "log", "plots"] {
         let p = out.join(sub);
         if p.exists() {
             std::fs::remove_dir_all(&p).map_err(err("results folder"))?;
@@ -433,28 +440,30 @@ pub async fn run_demo(options: DemoOptions) -> Result<DemoReport, DemoError> {
             mode: r.mode,
         })
         .collect();
-    let pi = {
+    let pi_ticks = {
         let sim_config = sim_config.clone();
-        tokio::task::spawn_blocking(move || -> Result<Vec<IndexInput>, DemoError> {
+        tokio::task::spawn_blocking(move || -> Result<Vec<closed_loop::TickRecord>, DemoError> {
             let mut controller =
                 Controller::new(ControlConfig::default()).map_err(err("PI reference"))?;
-            let run = closed_loop::run(sim_config, &mut controller, PhInput::LastSample)
-                .map_err(err("PI reference"))?;
-            Ok(run
-                .ticks
-                .iter()
-                .map(|t| IndexInput {
-                    date: local_date(t.time.utc, t.time.utc_offset_s),
-                    active: t.decision.active,
-                    error_ph: setpoint - t.measured_ph,
-                    setpoint_l_min: t.decision.co2_setpoint_l_min,
-                    mode: t.decision.mode,
-                })
-                .collect())
+            Ok(
+                closed_loop::run(sim_config, &mut controller, PhInput::LastSample)
+                    .map_err(err("PI reference"))?
+                    .ticks,
+            )
         })
         .await
         .map_err(err("PI reference"))??
     };
+    let pi: Vec<IndexInput> = pi_ticks
+        .iter()
+        .map(|t| IndexInput {
+            date: local_date(t.time.utc, t.time.utc_offset_s),
+            active: t.decision.active,
+            error_ph: setpoint - t.measured_ph,
+            setpoint_l_min: t.decision.co2_setpoint_l_min,
+            mode: t.decision.mode,
+        })
+        .collect();
     let report = DemoReport {
         days: options.days,
         ticks: report.ticks,
@@ -465,11 +474,78 @@ pub async fn run_demo(options: DemoOptions) -> Result<DemoReport, DemoError> {
         nightly: report.nightly,
         swaps: report.swaps,
         co2_used_m3,
+        plots: Vec::new(),
     };
+    let plots = write_plots(out, &rows, &pi_ticks, setpoint)?;
+    let report = DemoReport { plots, ..report };
     let json = serde_json::to_string_pretty(&report).map_err(err("summary"))?;
     std::fs::write(out.join("summary.json"), json).map_err(err("summary"))?;
     std::fs::write(out.join("summary.md"), render(&report)).map_err(err("summary"))?;
     Ok(report)
+}
+
+/// One `plots/<date>/` folder per day: the daemon's day next to the PI's on the same plant day.
+fn write_plots(
+    out: &Path,
+    rows: &[crate::historian::TickRecord],
+    pi: &[closed_loop::TickRecord],
+    setpoint_ph: f64,
+) -> Result<Vec<PathBuf>, DemoError> {
+    use crate::control::{Channel, Quality};
+    let good = |s: &crate::control::Sample| {
+        if s.quality == Quality::Good {
+            s.value
+        } else {
+            f64::NAN
+        }
+    };
+    let mut dates: Vec<NaiveDate> = rows
+        .iter()
+        .map(|r| local_date(r.time.utc, r.time.utc_offset_s))
+        .collect();
+    dates.dedup();
+    let mut written = Vec::new();
+    for date in dates {
+        let daemon = ControllerTrace {
+            controller: "daemon".into(),
+            points: rows
+                .iter()
+                .filter(|r| local_date(r.time.utc, r.time.utc_offset_s) == date)
+                .map(|r| TracePoint {
+                    local_time_h: r.time.local_seconds_of_day() / 3600.0,
+                    measured_ph: good(r.sample(Channel::Ph)),
+                    true_ph: f64::NAN,
+                    setpoint_ph,
+                    co2_setpoint_l_min: r.co2_setpoint_l_min,
+                    irradiance_w_m2: good(r.sample(Channel::Irradiance)),
+                    dilution_flow_l_min: good(r.sample(Channel::DilutionFlow)),
+                    reward: r.reward.unwrap_or(f64::NAN),
+                    active: r.active,
+                })
+                .collect(),
+        };
+        let pi_trace = ControllerTrace {
+            controller: "PI alone".into(),
+            points: pi
+                .iter()
+                .filter(|t| local_date(t.time.utc, t.time.utc_offset_s) == date)
+                .map(|t| TracePoint {
+                    local_time_h: t.time.local_seconds_of_day() / 3600.0,
+                    measured_ph: t.measured_ph,
+                    true_ph: t.true_ph_s2,
+                    setpoint_ph,
+                    co2_setpoint_l_min: t.decision.co2_setpoint_l_min,
+                    irradiance_w_m2: t.decision.observation.irradiance_w_m2(),
+                    dilution_flow_l_min: t.decision.observation.0[3],
+                    reward: t.decision.reward.unwrap_or(f64::NAN),
+                    active: t.decision.active,
+                })
+                .collect(),
+        };
+        let dir = out.join("plots").join(date.to_string());
+        written.extend(write_day_plots(&dir, &[daemon, pi_trace]).map_err(err("plots"))?);
+    }
+    Ok(written)
 }
 
 fn local_date(utc: DateTime<Utc>, offset_s: i32) -> NaiveDate {
@@ -513,6 +589,10 @@ pub fn render(report: &DemoReport) -> String {
         } else {
             report.swaps.join(", ")
         }
+    ));
+    s.push_str(&format!(
+        "\nPlots: {} PNG files under plots/<date>/ (pH, CO2, disturbances, reward; the daemon and the PI alone).\n",
+        report.plots.len()
     ));
     s
 }

@@ -335,16 +335,22 @@ enum Command {
     /// The policy store: every version, the current one, promotion and rollback.
     Policy {
         /// The store's root directory.
+        #[arg(long, required_unless_present = "config", conflicts_with = "config")]
+        store: Option<PathBuf>,
+        /// Or the daemon's config file: its `state_dir/policies`.
         #[arg(long)]
-        store: PathBuf,
+        config: Option<PathBuf>,
         #[command(subcommand)]
         command: PolicyCommand,
     },
     /// Write the historian's ticks of [--from, --to) as CSV (every column, RFC 3339 times).
     Export {
         /// The historian database (opened read-only).
+        #[arg(long, required_unless_present = "config", conflicts_with = "config")]
+        db: Option<PathBuf>,
+        /// Or the daemon's config file: its `state_dir/historian.sqlite`.
         #[arg(long)]
-        db: PathBuf,
+        config: Option<PathBuf>,
         /// First tick: RFC 3339 time, or a date (its 00:00 UTC).
         #[arg(long, value_parser = parse_time_bound)]
         from: TimeBound,
@@ -734,8 +740,38 @@ fn run(command: Command) -> anyhow::Result<()> {
             )?;
             print_outcome(&outcome, &out);
         }
-        Command::Policy { store, command } => policy_command(&store, command)?,
-        Command::Export { db, from, to, csv } => export_command(&db, from, to, &csv)?,
+        Command::Policy {
+            store,
+            config,
+            command,
+        } => {
+            let root = match (store, config) {
+                (Some(store), _) => store,
+                (None, Some(config)) => DaemonConfig::from_path(&config)?
+                    .paths
+                    .state_dir
+                    .join(daemon::POLICIES_DIR),
+                (None, None) => anyhow::bail!("give --store DIR or --config FILE"),
+            };
+            policy_command(&root, command)?
+        }
+        Command::Export {
+            db,
+            config,
+            from,
+            to,
+            csv,
+        } => {
+            let db = match (db, config) {
+                (Some(db), _) => db,
+                (None, Some(config)) => DaemonConfig::from_path(&config)?
+                    .paths
+                    .state_dir
+                    .join(daemon::recorder::HISTORIAN_FILE),
+                (None, None) => anyhow::bail!("give --db FILE or --config FILE"),
+            };
+            export_command(&db, from, to, &csv)?
+        }
     }
     Ok(())
 }

@@ -131,14 +131,16 @@ pub fn historian_write_failed(plant_time: &str, error: &str, pending: usize) {
     tracing::error!(target: TARGET, event = "historian_write_failed", plant_time, error, pending, "tick not recorded");
 }
 
-/// The mode changed.
-pub fn mode_changed(plant_time: &str, from: Mode, to: Mode, reason: Option<&str>) {
+/// The mode changed (`from` is absent at the first tick).
+pub fn mode_changed(plant_time: &str, from: Option<Mode>, to: Mode, reason: Option<&str>) {
+    let from = from.map_or("start", Mode::name);
+    let reason = reason.unwrap_or("");
     match to {
         Mode::Fallback => {
-            tracing::warn!(target: TARGET, event = "mode_changed", plant_time, from = %from, to = %to, reason = reason.unwrap_or(""), "mode changed")
+            tracing::warn!(target: TARGET, event = "mode_changed", plant_time, from, to = %to, reason, "mode changed")
         }
         _ => {
-            tracing::info!(target: TARGET, event = "mode_changed", plant_time, from = %from, to = %to, reason = reason.unwrap_or(""), "mode changed")
+            tracing::info!(target: TARGET, event = "mode_changed", plant_time, from, to = %to, reason, "mode changed")
         }
     }
 }

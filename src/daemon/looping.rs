@@ -383,12 +383,7 @@ impl Daemon {
             }
         }
         if self.last_mode != Some(decision.mode) {
-            audit::mode_changed(
-                plant_time,
-                self.last_mode.unwrap_or(Mode::Idle),
-                decision.mode,
-                reason.as_deref(),
-            );
+            audit::mode_changed(plant_time, self.last_mode, decision.mode, reason.as_deref());
         } else if decision.mode == Mode::Fallback && reason != self.last_reason {
             if let Some(r) = &reason {
                 audit::fallback_reason(plant_time, r);
@@ -487,8 +482,11 @@ impl Daemon {
         let job = NightlyJob {
             config: n.clone(),
             control: self.config.control,
-            store,
-            current: self.policy_version(),
+            store: store.clone(),
+            installed: self.policy_version(),
+            parent: self
+                .policy_version()
+                .or_else(|| nightly::newest_loadable(&store)),
             historical: self.config.agent.historical_dataset.clone(),
             exporter,
             work_dir: self

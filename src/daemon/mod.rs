@@ -27,7 +27,7 @@ use std::time::Duration;
 use tokio_util::sync::CancellationToken;
 
 pub use config::{ConfigError, DaemonConfig};
-pub use looping::TickSummary;
+pub use looping::{TickSummary, POLICIES_DIR};
 
 /// Errors that stop the daemon from starting (running, it only logs).
 #[derive(Debug, thiserror::Error)]

@@ -22,7 +22,7 @@ use crate::agent::gate::{check_actions, check_cost, CostEstimate};
 use crate::agent::{LearnedPolicy, PolicyArtifact};
 use crate::closed_loop::{self, PhInput};
 use crate::control::{ControlConfig, Controller, Primary};
-use crate::policy_store::{PolicyStore, VersionStatus};
+use crate::policy_store::PolicyStore;
 
 /// Everything one night's job needs (owned: it runs on its own task).
 pub struct NightlyJob {
@@ -32,8 +32,12 @@ pub struct NightlyJob {
     pub control: ControlConfig,
     /// The policy store.
     pub store: Arc<PolicyStore>,
-    /// Version id of the installed policy (absent: the PI acts).
-    pub current: Option<String>,
+    /// Version id of the installed policy (absent: the PI acts); the gate compares with it.
+    pub installed: Option<String>,
+    /// Version id the night fine-tunes: the installed one, or with none installed the newest
+    /// stored version that loads (a candidate the gate refused keeps learning from the PI's
+    /// operation); absent: the night trains a first policy from scratch.
+    pub parent: Option<String>,
     /// Historical transitions for the replay buffer.
     pub historical: Option<PathBuf>,
     /// Asks the recorder for the recent transitions.
@@ -111,7 +115,7 @@ async fn job_steps(job: &NightlyJob) -> Result<NightlyOutcome, String> {
         .await
         .map_err(|_| "recent experience: the recorder stopped".to_string())?
         .map_err(|e| format!("recent experience: {e}"))?;
-    let parent_dir = match &job.current {
+    let parent_dir = match &job.parent {
         Some(version) => Some(version_dir(&job.store, version)?),
         None => None,
     };
@@ -122,7 +126,7 @@ async fn job_steps(job: &NightlyJob) -> Result<NightlyOutcome, String> {
         } else {
             "train"
         },
-        job.current.as_deref(),
+        job.parent.as_deref(),
         rows,
     );
     let usable = crate::training::read_training_file(&recent)
@@ -155,8 +159,11 @@ async fn job_steps(job: &NightlyJob) -> Result<NightlyOutcome, String> {
         started.elapsed().as_secs_f64(),
         &serde_json::to_string(&candidate.manifest.training).unwrap_or_default(),
     );
-    let current = match &parent_dir {
-        Some(dir) => Some(PolicyArtifact::load(dir).map_err(|e| format!("current policy: {e}"))?),
+    let current = match &job.installed {
+        Some(version) => Some(
+            PolicyArtifact::load(&version_dir(&job.store, version)?)
+                .map_err(|e| format!("current policy {version}: {e}"))?,
+        ),
         None => None,
     };
     let gate = {
@@ -207,13 +214,15 @@ pub fn version_dir(store: &PolicyStore, version: &str) -> Result<PathBuf, String
         .ok_or_else(|| format!("policy store: no version {version:?}"))
 }
 
-/// The version marked current in the store's listing, if any.
-pub fn current_version(store: &PolicyStore) -> Option<String> {
+/// The newest stored version that loads, whatever its status (the parent of a night's
+/// fine-tune when no policy is installed).
+pub fn newest_loadable(store: &PolicyStore) -> Option<String> {
     store
         .list()
         .ok()?
         .into_iter()
-        .find(|v| v.status == VersionStatus::Current)
+        .filter(|v| v.problem.is_none())
+        .max_by_key(|v| v.created)
         .map(|v| v.version_id)
 }
 
