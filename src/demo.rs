@@ -17,6 +17,7 @@ use crate::agent::train;
 use crate::closed_loop::{self, PhInput};
 use crate::control::{ControlConfig, Controller, Mode};
 use crate::daemon::{self, DaemonConfig, RunOptions, TickSummary};
+use crate::field::NodeIds;
 use crate::historian::Historian;
 use crate::study::learned::LearnedOptions;
 use crate::study::plots::{write_day_plots, ControllerTrace, TracePoint};
@@ -184,7 +185,6 @@ fn daemon_config_text(
     nightly: &LearnedOptions,
 ) -> String {
     let ns = server.namespace_index();
-    let node = |s: &str| format!("\"ns={ns};s=Raceway.{s}\"");
     format!(
         r#"# Written by `phagent demo`: the daemon's config for the in-process simulated plant.
 [paths]
@@ -220,19 +220,7 @@ security = "basic256-sha256-sign-and-encrypt"
 credentials_file = "credentials.toml"
 pki_dir = "pki/client"
 trust_server_certs = true
-[field.nodes]
-ph = {ph}
-irradiance_w_m2 = {irr}
-culture_temperature_c = {temp}
-dissolved_oxygen_percent = {dox}
-air_flow_l_min = {air}
-dilution_flow_l_min = {dil}
-co2_flow_l_min = {co2}
-co2_setpoint_l_min = {sp}
-heartbeat = {hb}
-plant_clock = {clock}
-plc_local_control = {plc}
-"#,
+{nodes}"#,
         wall = options.wall_period_s,
         band = nightly.handover_band_ph,
         epochs = nightly.fine_tune_epochs,
@@ -243,17 +231,9 @@ plc_local_control = {plc}
         dev = nightly.gate.max_mean_deviation_l_min,
         frac = nightly.gate.max_cost_increase_fraction,
         url = server.endpoint_url(),
-        ph = node("pH_S2"),
-        irr = node("Irradiance_W_m2"),
-        temp = node("CultureTemperature_C"),
-        dox = node("DO_S2_percent"),
-        air = node("AirFlow_L_min"),
-        dil = node("DilutionFlow_L_min"),
-        co2 = node("CO2Flow_L_min"),
-        sp = node("CO2Setpoint_L_min"),
-        hb = node("Heartbeat"),
-        clock = node("PlantClock"),
-        plc = node("PlcLocalControl"),
+        nodes = NodeIds::sim_plant_defaults(ns)
+            .without_status()
+            .to_toml_table(),
     )
 }
 

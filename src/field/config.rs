@@ -80,6 +80,25 @@ impl NodeIds {
         }
     }
 
+    /// The `[field.nodes]` table of a daemon config naming these node ids.
+    pub fn to_toml_table(&self) -> String {
+        let mut out = String::from("[field.nodes]\n");
+        for (key, id) in self.entries() {
+            out.push_str(&format!("{key} = {id:?}\n"));
+        }
+        out
+    }
+
+    /// These node ids without the optional status nodes (a server that does not offer them).
+    pub fn without_status(self) -> NodeIds {
+        NodeIds {
+            controller_mode: None,
+            policy_version: None,
+            fallback_reason: None,
+            ..self
+        }
+    }
+
     /// (key, node id text) of the configured status nodes the client writes, in write order.
     pub fn status_entries(&self) -> Vec<(&'static str, &str)> {
         [

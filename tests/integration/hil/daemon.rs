@@ -6,6 +6,7 @@
 use std::path::{Path, PathBuf};
 use std::process::Stdio;
 
+use phagent::field::NodeIds;
 use phagent::historian::Historian;
 
 use super::support;
@@ -13,7 +14,6 @@ use super::support;
 const TICKS_PER_DAY: u64 = 8640;
 
 fn daemon_config(dir: &Path, endpoint_url: &str, ns: u16) -> String {
-    let node = |s: &str| format!("\"ns={ns};s=Raceway.{s}\"");
     format!(
         r#"[paths]
 state_dir = "state"
@@ -38,31 +38,11 @@ pki_dir = {pki:?}
 trust_server_certs = true
 read_timeout_s = 5.0
 write_timeout_s = 5.0
-[field.nodes]
-ph = {ph}
-irradiance_w_m2 = {irr}
-culture_temperature_c = {temp}
-dissolved_oxygen_percent = {dox}
-air_flow_l_min = {air}
-dilution_flow_l_min = {dil}
-co2_flow_l_min = {co2}
-co2_setpoint_l_min = {sp}
-heartbeat = {hb}
-plant_clock = {clock}
-plc_local_control = {plc}
-"#,
+{nodes}"#,
         pki = support::pki_root().join("client").display().to_string(),
-        ph = node("pH_S2"),
-        irr = node("Irradiance_W_m2"),
-        temp = node("CultureTemperature_C"),
-        dox = node("DO_S2_percent"),
-        air = node("AirFlow_L_min"),
-        dil = node("DilutionFlow_L_min"),
-        co2 = node("CO2Flow_L_min"),
-        sp = node("CO2Setpoint_L_min"),
-        hb = node("Heartbeat"),
-        clock = node("PlantClock"),
-        plc = node("PlcLocalControl"),
+        nodes = NodeIds::sim_plant_defaults(ns)
+            .without_status()
+            .to_toml_table(),
     )
     .replace(
         "\"state\"",

@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 use chrono::Timelike;
 use phagent::control::{Channel, Mode};
 use phagent::daemon::{self, DaemonConfig, RunOptions, TickSummary};
+use phagent::field::NodeIds;
 use phagent::historian::Historian;
 use sim_plant::model::Site;
 use sim_plant::server::ServeConfig;
@@ -30,7 +31,6 @@ fn scaled_server_config() -> ServeConfig {
 }
 
 fn config(dir: &std::path::Path, endpoint_url: &str, ns: u16) -> DaemonConfig {
-    let node = |s: &str| format!("\"ns={ns};s=Raceway.{s}\"");
     let text = format!(
         "[paths]\nstate_dir = \"state\"\nlog_dir = \"log\"\n\
          [loop]\nwall_period_s = {wall}\nclock = \"plant-tag\"\n\
@@ -38,21 +38,10 @@ fn config(dir: &std::path::Path, endpoint_url: &str, ns: u16) -> DaemonConfig {
          [field]\nendpoint_url = \"{endpoint_url}\"\nsecurity = \"none\"\npki_dir = {pki:?}\n\
          trust_server_certs = true\nread_timeout_s = 0.3\nwrite_timeout_s = 0.3\n\
          connect_timeout_s = 1.0\nbackoff_initial_s = 0.1\nbackoff_max_s = 0.5\n\
-         [field.nodes]\nph = {}\nirradiance_w_m2 = {}\nculture_temperature_c = {}\n\
-         dissolved_oxygen_percent = {}\nair_flow_l_min = {}\ndilution_flow_l_min = {}\n\
-         co2_flow_l_min = {}\nco2_setpoint_l_min = {}\nheartbeat = {}\nplant_clock = {}\n\
-         plc_local_control = {}\n",
-        node("pH_S2"),
-        node("Irradiance_W_m2"),
-        node("CultureTemperature_C"),
-        node("DO_S2_percent"),
-        node("AirFlow_L_min"),
-        node("DilutionFlow_L_min"),
-        node("CO2Flow_L_min"),
-        node("CO2Setpoint_L_min"),
-        node("Heartbeat"),
-        node("PlantClock"),
-        node("PlcLocalControl"),
+         {nodes}",
+        nodes = NodeIds::sim_plant_defaults(ns)
+            .without_status()
+            .to_toml_table(),
         wall = 10.0 / SCALE,
         pki = support::pki_root().join("client").display().to_string(),
     );
