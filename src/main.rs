@@ -450,6 +450,9 @@ struct OverrideArgs {
     /// Seed of every random draw of training.
     #[arg(long)]
     seed: Option<u64>,
+    /// Adam learning rate of actor and critics.
+    #[arg(long)]
+    learning_rate: Option<f64>,
 }
 
 impl OverrideArgs {
@@ -458,6 +461,7 @@ impl OverrideArgs {
             epochs: self.epochs,
             steps_per_epoch: self.steps_per_epoch,
             seed: self.seed,
+            learning_rate: self.learning_rate,
         }
     }
 }
@@ -720,6 +724,7 @@ fn run(command: Command) -> anyhow::Result<()> {
             preset,
             overrides,
         } => {
+            training::exit_with_parent();
             let preset = training::parse_preset(&preset)?;
             let outcome = training::train_command(&dataset, &out, preset, overrides.overrides())?;
             print_outcome(&outcome, &out);
@@ -731,6 +736,7 @@ fn run(command: Command) -> anyhow::Result<()> {
             out,
             overrides,
         } => {
+            training::exit_with_parent();
             let outcome = training::finetune_command(
                 &policy,
                 &recent,

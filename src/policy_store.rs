@@ -154,6 +154,34 @@ impl PolicyStore {
         )))
     }
 
+    /// Removes what a process killed in the middle of its work left behind: the directories of
+    /// `staging/` and the hidden `versions/.incoming-*` copies whose creating process (the pid
+    /// in their name) no longer runs. Returns the paths removed; a path that cannot be removed
+    /// is left (it is ignored by every reader anyway).
+    pub fn remove_abandoned(&self) -> Vec<PathBuf> {
+        let mut removed = Vec::new();
+        let candidates = |dir: PathBuf, hidden: bool| {
+            fs::read_dir(&dir)
+                .into_iter()
+                .flatten()
+                .flatten()
+                .map(|e| e.path())
+                .filter(move |p| {
+                    let name = p.file_name().map(|n| n.to_string_lossy().into_owned());
+                    name.is_some_and(|n| n.starts_with(".incoming-") == hidden)
+                })
+        };
+        let abandoned = candidates(self.root.join("staging"), false)
+            .chain(candidates(self.versions_dir(), true))
+            .filter(|p| creator_pid(p).is_some_and(|pid| !process_alive(pid)));
+        for path in abandoned {
+            if fs::remove_dir_all(&path).is_ok() {
+                removed.push(path);
+            }
+        }
+        removed
+    }
+
     /// Verifies the artifact in `artifact_dir` ([`PolicyArtifact::load`]) and stores it as
     /// `versions/<version_id>`: copied into a hidden temporary directory, synced, verified
     /// again, renamed into place. The same version added again is fine (nothing changes).
@@ -406,6 +434,19 @@ impl PolicyStore {
     pub fn history_entries(&self) -> Result<Vec<HistoryEntry>, StoreError> {
         self.history()
     }
+}
+
+/// The creating process of a staging or incoming directory: the pid before the last `-`.
+fn creator_pid(dir: &Path) -> Option<u32> {
+    let name = dir.file_name()?.to_str()?;
+    let mut parts = name.rsplit('-');
+    parts.next()?;
+    parts.next()?.parse().ok()
+}
+
+/// Whether a process `pid` exists (Linux `/proc`).
+fn process_alive(pid: u32) -> bool {
+    Path::new(&format!("/proc/{pid}")).exists()
 }
 
 #[cfg(test)]

@@ -42,6 +42,12 @@ pub enum TrainingError {
         /// Its value.
         value: usize,
     },
+    /// A learning rate given on the command line is not positive and finite.
+    #[error("--learning-rate {value}: must be positive and finite")]
+    LearningRate {
+        /// Its value.
+        value: f64,
+    },
     /// Training or fine-tuning failed.
     #[error(transparent)]
     Train(#[from] TrainError),
@@ -67,6 +73,38 @@ pub struct TrainOverrides {
     pub steps_per_epoch: Option<usize>,
     /// Seed of every random draw.
     pub seed: Option<u64>,
+    /// Adam learning rate of actor and critics.
+    pub learning_rate: Option<f64>,
+}
+
+/// Environment variable naming the process that started a training command (the daemon):
+/// when set, the command stops as soon as that process is gone, so that a daemon killed in
+/// the middle of a night leaves no training behind.
+pub const PARENT_PID_ENV: &str = "PHAGENT_PARENT_PID";
+
+/// Exit status of a training command whose parent went away.
+pub const PARENT_GONE_EXIT: i32 = 3;
+
+/// With [`PARENT_PID_ENV`] set to this process's parent, watches the parent from a thread and
+/// exits with [`PARENT_GONE_EXIT`] once it is gone (re-parented: the parent pid changes).
+pub fn exit_with_parent() {
+    let Some(parent) = std::env::var(PARENT_PID_ENV)
+        .ok()
+        .and_then(|p| p.parse::<u32>().ok())
+    else {
+        return;
+    };
+    if std::os::unix::process::parent_id() != parent {
+        eprintln!("parent process {parent} is gone: stopping");
+        std::process::exit(PARENT_GONE_EXIT);
+    }
+    std::thread::spawn(move || loop {
+        std::thread::sleep(std::time::Duration::from_millis(200));
+        if std::os::unix::process::parent_id() != parent {
+            eprintln!("parent process {parent} is gone: stopping");
+            std::process::exit(PARENT_GONE_EXIT);
+        }
+    });
 }
 
 impl TrainOverrides {
@@ -78,6 +116,12 @@ impl TrainOverrides {
             if value == Some(0) {
                 return Err(TrainingError::Zero { what, value: 0 });
             }
+        }
+        if let Some(lr) = self
+            .learning_rate
+            .filter(|lr| !(lr.is_finite() && *lr > 0.0))
+        {
+            return Err(TrainingError::LearningRate { value: lr });
         }
         Ok(())
     }
@@ -93,6 +137,10 @@ impl TrainOverrides {
         if let Some(s) = self.seed {
             config.seed = s;
         }
+        if let Some(lr) = self.learning_rate {
+            config.actor_learning_rate = lr;
+            config.critic_learning_rate = lr;
+        }
         config
     }
 
@@ -106,6 +154,10 @@ impl TrainOverrides {
         }
         if let Some(s) = self.seed {
             config.seed = s;
+        }
+        if let Some(lr) = self.learning_rate {
+            config.actor_learning_rate = lr;
+            config.critic_learning_rate = lr;
         }
         config
     }

@@ -25,7 +25,7 @@ pub mod validity;
 pub use activation::{ActivationConfig, ActivationState, Transition};
 pub use config::{ControlConfig, FallbackAction, PiConfig, Primary};
 pub use pid::{PiController, PiGains, PiLaw};
-pub use snapshot::{Channel, Quality, Sample, Snapshot, TickTime};
+pub use snapshot::{seconds_between, Channel, Quality, Sample, Snapshot, TickTime};
 pub use step::{Controller, Decision, FallbackReason, Mode};
 
 /// Errors of the control core.

@@ -196,6 +196,34 @@ pub fn nightly_failed(plant_time: &str, reason: &str) {
     tracing::error!(target: TARGET, event = "nightly_failed", plant_time, reason, "nightly job failed; the current policy stays");
 }
 
+/// A directory a killed process left in the policy store (a half-written candidate or copy)
+/// was removed at start.
+pub fn abandoned_removed(path: &Path) {
+    tracing::warn!(target: TARGET, event = "abandoned_removed", path = %path.display(), "removed what a killed process left in the policy store");
+}
+
+/// The night's job was not started (it already ran for this local date: the plant clock went
+/// back over the job's time).
+pub fn nightly_skipped(plant_time: &str, reason: &str) {
+    tracing::warn!(target: TARGET, event = "nightly_skipped", plant_time, reason, "nightly job not started");
+}
+
+/// The plant clock stepped by more than the ticks since the last plant time explain.
+pub fn plant_clock_jumped(from: &str, to: &str, jump_s: f64) {
+    tracing::warn!(target: TARGET, event = "plant_clock_jumped", from, to, jump_s, "plant clock jumped; the nightly trigger restarts from the new time");
+}
+
+/// The measured CO2 flow has not followed the setpoint for a while (a stuck or failed
+/// mass-flow controller, an empty CO2 supply).
+pub fn actuator_mismatch(plant_time: &str, setpoint_l_min: f64, measured_l_min: f64, ticks: u32) {
+    tracing::error!(target: TARGET, event = "actuator_mismatch", plant_time, setpoint_l_min, measured_l_min, ticks, "the CO2 flow does not follow the setpoint");
+}
+
+/// The measured CO2 flow follows the setpoint again.
+pub fn actuator_recovered(plant_time: &str, after_ticks: u32) {
+    tracing::info!(target: TARGET, event = "actuator_recovered", plant_time, after_ticks, "the CO2 flow follows the setpoint again");
+}
+
 /// A candidate passed the gate.
 pub fn candidate_accepted(version: &str, evidence: &str) {
     tracing::info!(target: TARGET, event = "candidate_accepted", version, evidence, "candidate accepted");

@@ -112,6 +112,8 @@ pub struct NightlyConfig {
     pub epochs: usize,
     /// Gradient steps per epoch; absent: the policy's own setting.
     pub steps_per_epoch: Option<usize>,
+    /// Adam learning rate of actor and critics for fine-tuning; absent: the policy's own.
+    pub learning_rate: Option<f64>,
     /// Epochs of the first offline training, when there is no policy yet; absent: the preset's.
     pub train_epochs: Option<usize>,
     /// Hyperparameter preset of the first offline training.
@@ -144,6 +146,7 @@ impl Default for NightlyConfig {
             at_local: "23:59".to_string(),
             epochs: 50,
             steps_per_epoch: None,
+            learning_rate: None,
             train_epochs: None,
             train_preset: "td3-bc".to_string(),
             train_when_no_policy: true,
@@ -441,6 +444,14 @@ fn nightly_problems(n: &NightlyConfig) -> Vec<String> {
         if value == Some(0) {
             p.push(format!("nightly.{key}: value 0 must be at least 1"));
         }
+    }
+    if let Some(lr) = n
+        .learning_rate
+        .filter(|lr| !(lr.is_finite() && *lr > 0.0 && *lr <= 10.0))
+    {
+        p.push(format!(
+            "nightly.learning_rate: value {lr} must be in (0, 10]"
+        ));
     }
     if let Err(e) = crate::training::parse_preset(&n.train_preset) {
         p.push(format!(

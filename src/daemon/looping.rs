@@ -8,6 +8,7 @@ use std::time::{Duration, Instant};
 use chrono::{DateTime, Utc};
 use tokio::sync::mpsc;
 
+use super::actuator::{ActuatorEvent, ActuatorWatch};
 use super::config::{ClockSource, DaemonConfig};
 use super::nightly::{self, NightlyJob, NightlyOutcome};
 use super::recorder::Recorder;
@@ -16,7 +17,8 @@ use super::{audit, DaemonError, RunOptions, RunReport};
 use crate::agent::policy::Policy;
 use crate::agent::LearnedPolicy;
 use crate::control::{
-    Channel, ControlConfig, Controller, Decision, Mode, Primary, Snapshot, TickTime,
+    seconds_between, Channel, ControlConfig, Controller, Decision, Mode, Primary, Snapshot,
+    TickTime,
 };
 use crate::field::{ControllerStatus, FieldCommand, FieldIo, FieldReading, OpcUaField};
 use crate::historian::TickRecord;
@@ -24,6 +26,10 @@ use crate::policy_store::PolicyStore;
 
 /// Directory of the policy store in the state directory.
 pub const POLICIES_DIR: &str = "policies";
+
+/// A plant-clock step this much beyond what the ticks since the last plant time explain (or
+/// this much backwards) is a clock jump, s.
+const CLOCK_JUMP_TOLERANCE_S: f64 = 30.0;
 
 /// What the loop reports after each tick (the demo's live progress).
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -88,8 +94,14 @@ pub(super) struct Daemon {
     queue_full: bool,
     ready: bool,
     watchdog: bool,
-    last_plant: Option<(DateTime<Utc>, Instant)>,
+    /// The last plant time read, when, and at which tick count.
+    last_plant: Option<(DateTime<Utc>, Instant, u64)>,
     previous_local_s: Option<f64>,
+    /// Local plant date of the last nightly job started.
+    last_nightly_date: Option<chrono::NaiveDate>,
+    /// The setpoint written at the previous tick, if this daemon holds the valve.
+    last_written_l_min: Option<f64>,
+    actuator: ActuatorWatch,
     plc_local_control: Option<bool>,
     last_nightly: Option<String>,
     pending_control: Option<ControlConfig>,
@@ -116,7 +128,12 @@ impl Daemon {
         let recorder = Recorder::start(&config.paths.state_dir);
         let store_root = config.paths.state_dir.join(POLICIES_DIR);
         let store = match PolicyStore::open(&store_root) {
-            Ok(s) => Some(Arc::new(s)),
+            Ok(s) => {
+                for path in s.remove_abandoned() {
+                    audit::abandoned_removed(&path);
+                }
+                Some(Arc::new(s))
+            }
             Err(e) => {
                 audit::policy_load_failed(
                     "-",
@@ -160,6 +177,9 @@ impl Daemon {
             watchdog: sd_notify::watchdog_enabled().is_some(),
             last_plant: None,
             previous_local_s: None,
+            last_nightly_date: None,
+            last_written_l_min: None,
+            actuator: ActuatorWatch::default(),
             plc_local_control: None,
             last_nightly: None,
             pending_control: None,
@@ -243,11 +263,12 @@ impl Daemon {
             ClockSource::System => system_now,
             ClockSource::PlantTag => match reading.and_then(|r| r.plant_time) {
                 Some(t) => {
-                    self.last_plant = Some((t, Instant::now()));
+                    self.note_plant_clock(t);
+                    self.last_plant = Some((t, Instant::now(), self.ticks));
                     t
                 }
                 None => match self.last_plant {
-                    Some((t, at)) => {
+                    Some((t, at, _)) => {
                         t + chrono::Duration::from_std(at.elapsed()).unwrap_or_default()
                     }
                     None => system_now,
@@ -255,6 +276,52 @@ impl Daemon {
             },
         };
         TickTime::new(utc, self.config.loop_.time_zone.utc_offset_s(utc))
+    }
+
+    /// A plant time `t` read now: a step the ticks since the last one do not explain (back, or
+    /// forward past them) is a clock jump: audited, and the nightly trigger starts again from
+    /// the new time, so that a jump over (or back across) `nightly.at_local` starts no job.
+    fn note_plant_clock(&mut self, t: DateTime<Utc>) {
+        let Some((previous, _, at_tick)) = self.last_plant else {
+            return;
+        };
+        let step_s = seconds_between(previous, t);
+        let ticks = self.ticks.saturating_sub(at_tick).max(1);
+        let explained_s = ticks as f64 * self.config.control.tick_period_s;
+        if step_s < -CLOCK_JUMP_TOLERANCE_S || step_s > explained_s + CLOCK_JUMP_TOLERANCE_S {
+            audit::plant_clock_jumped(&time_text(previous), &time_text(t), step_s - explained_s);
+            self.previous_local_s = None;
+        }
+    }
+
+    /// The CO2 flow read now (when it passed the validity check) against the setpoint written
+    /// at the previous tick.
+    fn check_actuator(
+        &mut self,
+        reading: Option<&FieldReading>,
+        decision: &Decision,
+        plant_time: &str,
+    ) {
+        let commanded = self.last_written_l_min.take();
+        let valid = decision
+            .faults
+            .iter()
+            .all(|f| f.channel != Channel::Co2Flow);
+        let measured = reading
+            .map(|r| r.snapshot.co2_flow_l_min.value)
+            .filter(|_| valid);
+        let ours = reading.is_some_and(|r| r.plc_local_control != Some(true));
+        match self.actuator.observe(commanded.filter(|_| ours), measured) {
+            Some(ActuatorEvent::Mismatch {
+                setpoint_l_min,
+                measured_l_min,
+                ticks,
+            }) => audit::actuator_mismatch(plant_time, setpoint_l_min, measured_l_min, ticks),
+            Some(ActuatorEvent::Recovered { after_ticks }) => {
+                audit::actuator_recovered(plant_time, after_ticks)
+            }
+            None => {}
+        }
     }
 
     /// One tick.
@@ -291,6 +358,7 @@ impl Daemon {
         let decision = self.controller.step(&snapshot, time);
         self.last_active = decision.active;
         self.note_mode(&decision, &plant_time, time.utc);
+        self.check_actuator(reading.as_ref(), &decision, &plant_time);
 
         let write_error = if read_error.is_some() {
             // Blind: no heartbeat, so that the PLC's local PI takes over.
@@ -411,6 +479,7 @@ impl Daemon {
         match self.field.write(command).await {
             Ok(()) => {
                 self.write_failing = false;
+                self.last_written_l_min = Some(decision.co2_setpoint_l_min);
                 None
             }
             Err(e) => {
@@ -471,6 +540,15 @@ impl Daemon {
             return;
         }
         let plant_time = time_text(time.utc);
+        let local_date =
+            (time.utc + chrono::Duration::seconds(i64::from(time.utc_offset_s))).date_naive();
+        if self.last_nightly_date == Some(local_date) {
+            audit::nightly_skipped(
+                &plant_time,
+                &format!("the job of {local_date} already ran (the plant clock went back)"),
+            );
+            return;
+        }
         if self.nightly_running() {
             audit::nightly_failed(&plant_time, "the previous night's job is still running");
             return;
@@ -498,6 +576,7 @@ impl Daemon {
             started_at: time.utc,
             trainer_exe: self.trainer_exe.clone(),
         };
+        self.last_nightly_date = Some(local_date);
         let tx = self.nightly_tx.clone();
         self.nightly_task = Some(tokio::spawn(async move {
             let _ = tx.send(nightly::run_job(job).await).await;

@@ -14,6 +14,7 @@
 //! The PI path needs none of the others: without a historian, a policy store or a trainer the
 //! loop still reads, decides with the PI and writes.
 
+pub mod actuator;
 pub mod audit;
 pub mod config;
 mod looping;

@@ -131,27 +131,30 @@ async fn job_steps(job: &NightlyJob) -> Result<NightlyOutcome, String> {
     );
     let usable = crate::training::read_training_file(&recent)
         .map_err(|e| format!("recent experience: {e}"))?;
+    if parent_dir.is_none() && !job.config.train_when_no_policy {
+        return Err("no policy to fine-tune and nightly.train_when_no_policy is false".into());
+    }
     let staging = job
         .store
         .staging_dir(&job.started_at.format("%Y%m%dT%H%M%SZ").to_string())
         .map_err(|e| e.to_string())?;
     let candidate_dir = staging.join("candidate");
-    let args = match &parent_dir {
-        Some(parent) => finetune_args(job, parent, &recent, &candidate_dir),
-        None => {
-            if !job.config.train_when_no_policy {
-                return Err(
-                    "no policy to fine-tune and nightly.train_when_no_policy is false".into(),
-                );
-            }
-            let dataset = training_dataset_file(job, &recent)?;
-            train_args(job, &dataset, &candidate_dir)
-        }
-    };
     let started = Instant::now();
-    run_child(job, &args).await?;
-    let version = job.store.add(&candidate_dir).map_err(|e| e.to_string())?;
+    let trained = async {
+        let args = match &parent_dir {
+            Some(parent) => finetune_args(job, parent, &recent, &candidate_dir),
+            None => {
+                let dataset = training_dataset_file(job, &recent)?;
+                train_args(job, &dataset, &candidate_dir)
+            }
+        };
+        run_child(job, &args).await?;
+        job.store.add(&candidate_dir).map_err(|e| e.to_string())
+    }
+    .await;
+    // The candidate is a stored version now, or there is none: the staging copy goes.
     let _ = std::fs::remove_dir_all(&staging);
+    let version = trained?;
     let candidate = PolicyArtifact::load(&version_dir(&job.store, &version)?)
         .map_err(|e| format!("candidate {version}: {e}"))?;
     super::audit::nightly_trained(
@@ -252,6 +255,9 @@ fn finetune_args(job: &NightlyJob, parent: &Path, recent: &Path, out: &Path) -> 
     if let Some(s) = job.config.steps_per_epoch {
         args.extend(["--steps-per-epoch".into(), s.to_string()]);
     }
+    if let Some(lr) = job.config.learning_rate {
+        args.extend(["--learning-rate".into(), lr.to_string()]);
+    }
     args
 }
 
@@ -316,6 +322,10 @@ async fn run_child(job: &NightlyJob, args: &[String]) -> Result<(), String> {
     let mut child = tokio::process::Command::new(&job.trainer_exe)
         .args(args)
         .env("OMP_NUM_THREADS", "1")
+        .env(
+            crate::training::PARENT_PID_ENV,
+            std::process::id().to_string(),
+        )
         .stdin(Stdio::null())
         .stdout(Stdio::from(log))
         .stderr(Stdio::from(log_err))

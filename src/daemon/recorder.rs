@@ -1,7 +1,8 @@
-//! The recorder thread: the only owner of the historian connection. The loop hands it one
-//! message per tick through a bounded channel (`try_send`: the loop never waits on the disk);
-//! it commits each tick row, rewrites `status.json`, and serves the nightly job's exports
-//! between rows. A historian that cannot be opened or written costs the records, never the
+//! The recorder thread: the only owner of the historian's writing connection. The loop hands
+//! it one message per tick through a bounded channel (`try_send`: the loop never waits on the
+//! disk); it commits each tick row and rewrites `status.json`. The nightly job's exports run on
+//! a thread and a read-only connection of their own, so that rows keep being committed while
+//! a day is exported (a row waiting in the channel is a row a SIGKILL would lose). A historian that cannot be opened or written costs the records, never the
 //! control: the failure is in the audit log and the loop goes on.
 
 use std::path::{Path, PathBuf};
@@ -171,11 +172,26 @@ fn serve(dir: &Path, receiver: Receiver<Message>) {
                 }
             }
             Message::Export(request) => {
-                let result = match historian.as_ref() {
-                    None => Err("no historian".to_string()),
-                    Some(h) => export(h, &request),
-                };
-                let _ = request.reply.send(result);
+                if historian.is_none() {
+                    let _ = request.reply.send(Err("no historian".to_string()));
+                    continue;
+                }
+                // On a connection and a thread of its own: the ticks' rows go on being
+                // committed meanwhile (a WAL reader does not hold the writer up).
+                let path = dir.join(HISTORIAN_FILE);
+                let spawned = std::thread::Builder::new()
+                    .name("phagent-export".into())
+                    .spawn(move || {
+                        let result = Historian::open_read_only(&path)
+                            .map_err(|e| e.to_string())
+                            .and_then(|h| export(&h, &request));
+                        let _ = request.reply.send(result);
+                    });
+                if let Err(e) = spawned {
+                    // The request (and its reply) went with the closure: the job is told the
+                    // recorder could not serve it.
+                    tracing::warn!(error = %e, "export thread not started");
+                }
             }
         }
     }

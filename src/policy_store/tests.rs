@@ -430,3 +430,35 @@ fn open_existing_refuses_a_directory_that_is_not_a_store() {
     }
     assert!(PolicyStore::open_existing(&typo).is_ok());
 }
+
+#[test]
+fn what_a_killed_process_left_is_removed_and_live_work_is_kept() {
+    let dir = tempfile::tempdir().unwrap();
+    let store = PolicyStore::open(&dir.path().join("store")).unwrap();
+    let (a, _) = artifact(dir.path(), 1, None);
+    let id = store.add(&a).unwrap();
+    // No process has pid 0x7ffffffe (beyond Linux's pid_max).
+    let dead = 2_147_483_646u32;
+    let abandoned_staging = store
+        .root()
+        .join("staging")
+        .join(format!("night-20231114T235900.000Z-{dead}-0"));
+    let abandoned_copy = store
+        .root()
+        .join("versions")
+        .join(format!(".incoming-{id}-{dead}-17"));
+    for d in [&abandoned_staging, &abandoned_copy] {
+        fs::create_dir_all(d.join("candidate")).unwrap();
+        fs::write(d.join("candidate/weights.safetensors"), b"partial").unwrap();
+    }
+    let live = store.staging_dir("night").unwrap();
+    let mut removed = store.remove_abandoned();
+    removed.sort();
+    let mut expected = vec![abandoned_staging.clone(), abandoned_copy.clone()];
+    expected.sort();
+    assert_eq!(removed, expected);
+    assert!(live.exists(), "this process's staging directory stays");
+    assert!(!abandoned_staging.exists() && !abandoned_copy.exists());
+    assert_eq!(store.list().unwrap().len(), 1, "the version stays");
+    assert!(store.remove_abandoned().is_empty());
+}

@@ -9,7 +9,9 @@
 //!   actuators; their durations are plant seconds: `freeze`, `bad_quality`, `nan`,
 //!   `out_of_range` (on the served tag: the PLC still sees the instrument), `recalibration` (an
 //!   offset step of the instrument itself: the PLC sees it too), `stuck_actuator` (the CO2
-//!   mass-flow controller holds its flow whatever the setpoint).
+//!   mass-flow controller holds its flow whatever the setpoint), `clock_jump` (the PLC's clock,
+//!   served as the clock tag and as every source timestamp, is set `value` seconds forward or
+//!   back; at the end of `duration_s` it is set back by the same amount).
 //!
 //! A fault's `at_s` counts plant seconds from the scenario start (the end of the warm-up); a
 //! plant fault takes effect at the first whole plant second at or after it.
@@ -48,6 +50,8 @@ pub enum FaultKind {
     Recalibration,
     /// The CO2 mass-flow controller sticks at its flow (or at `value`, L/min).
     StuckActuator,
+    /// The PLC's clock is set `value` seconds forward (positive) or back (negative).
+    ClockJump,
 }
 
 impl FaultKind {
@@ -62,6 +66,7 @@ impl FaultKind {
             FaultKind::OutOfRange => "out_of_range",
             FaultKind::Recalibration => "recalibration",
             FaultKind::StuckActuator => "stuck_actuator",
+            FaultKind::ClockJump => "clock_jump",
         }
     }
 }
@@ -81,8 +86,8 @@ pub struct FaultSection {
     /// The measurement tag (`[tags]` key) of the tag and instrument faults.
     #[serde(default)]
     pub tag: Option<String>,
-    /// Served value (`out_of_range`), offset (`recalibration`) or stuck flow in L/min
-    /// (`stuck_actuator`, optional).
+    /// Served value (`out_of_range`), offset (`recalibration`), stuck flow in L/min
+    /// (`stuck_actuator`, optional) or the clock's jump in seconds (`clock_jump`).
     #[serde(default)]
     pub value: Option<f64>,
 }
@@ -127,6 +132,11 @@ pub enum PlantFault {
     StuckCo2Valve {
         /// The stuck flow, L/min.
         flow_l_min: Option<f64>,
+    },
+    /// The PLC's clock (the clock tag and every served source timestamp) jumps `offset_s`.
+    ClockJump {
+        /// The jump, whole seconds (negative: back).
+        offset_s: i64,
     },
 }
 
@@ -185,7 +195,9 @@ pub fn validate_schedule(
                 | FaultKind::Recalibration
         );
         let value_use = match f.kind {
-            FaultKind::OutOfRange | FaultKind::Recalibration => Use::Required,
+            FaultKind::OutOfRange | FaultKind::Recalibration | FaultKind::ClockJump => {
+                Use::Required
+            }
             FaultKind::StuckActuator => Use::Optional,
             _ => Use::Unused,
         };
@@ -257,6 +269,15 @@ pub fn validate_schedule(
             (FaultKind::Recalibration, _) if f.value == Some(0.0) => {
                 problems.push(format!("{}: value 0 is no offset", key("value")));
             }
+            (FaultKind::ClockJump, _)
+                if f.value.is_some_and(|v| v.is_finite())
+                    && !(1.0..=MAX_DURATION_S).contains(&value.abs().round()) =>
+            {
+                problems.push(format!(
+                    "{}: value {value} must be a jump of 1 s to {MAX_DURATION_S} s, forward or back",
+                    key("value")
+                ));
+            }
             (FaultKind::StuckActuator, _) if value < 0.0 => {
                 problems.push(format!(
                     "{}: value {value} must be >= 0 L/min",
@@ -285,6 +306,10 @@ pub fn validate_schedule(
             }),
             (FaultKind::StuckActuator, _) => plant(PlantFault::StuckCo2Valve {
                 flow_l_min: f.value,
+            }),
+            // Validated finite, 1 s to 30 days in magnitude: the cast is exact.
+            (FaultKind::ClockJump, _) => plant(PlantFault::ClockJump {
+                offset_s: value.round() as i64,
             }),
             (kind, Some(tag)) => plant(match kind {
                 FaultKind::Freeze => PlantFault::Tag {
@@ -359,7 +384,8 @@ mod tests {
             [[faults]]\nat_s = 50\nkind = \"nan\"\ntag = \"dissolved_oxygen_s2_percent\"\n\
             [[faults]]\nat_s = 60\nkind = \"out_of_range\"\ntag = \"ph_s2\"\nvalue = 15.0\n\
             [[faults]]\nat_s = 3600\nkind = \"recalibration\"\ntag = \"ph_s2\"\nvalue = 0.3\n\
-            [[faults]]\nat_s = 70\nkind = \"stuck_actuator\"\nduration_s = 600\n";
+            [[faults]]\nat_s = 70\nkind = \"stuck_actuator\"\nduration_s = 600\n\
+            [[faults]]\nat_s = 80\nkind = \"clock_jump\"\nvalue = -3600.4\nduration_s = 60\n";
         let got = schedule(text).unwrap_or_else(|p| panic!("{p:?}"));
         let plant = |fault, duration_s| Fault::Plant { fault, duration_s };
         let expected = [
@@ -431,6 +457,10 @@ mod tests {
             got[8].fault,
             plant(PlantFault::StuckCo2Valve { flow_l_min: None }, Some(600))
         );
+        assert_eq!(
+            got[9].fault,
+            plant(PlantFault::ClockJump { offset_s: -3600 }, Some(60))
+        );
     }
 
     #[test]
@@ -482,6 +512,17 @@ mod tests {
                     "faults[0].duration_s: value 0 must be in (0, 2592000]",
                     "faults[0].value: value -2 must be >= 0 L/min",
                 ],
+            ),
+            (
+                "at_s = 0\nkind = \"clock_jump\"\nvalue = 0.2\ntag = \"ph_s2\"\n",
+                &[
+                    "faults[0].tag: not used by kind \"clock_jump\"",
+                    "faults[0].value: value 0.2 must be a jump of 1 s to 2592000 s",
+                ],
+            ),
+            (
+                "at_s = 0\nkind = \"clock_jump\"\n",
+                &["faults[0].value: required by kind \"clock_jump\""],
             ),
             (
                 "at_s = 0\nkind = \"restart\"\nduration_s = -1\n",

@@ -131,6 +131,8 @@ pub struct PlantCore {
     co2_setpoint_l_min: f64,
     status: ControllerStatus,
     faults: BTreeMap<Tag, (TagFault, Option<TagValue>)>,
+    /// Seconds the PLC's clock is ahead of the plant's time (clock jumps).
+    clock_offset_s: i64,
     /// Pending events by plant second after the start, in schedule order within a second.
     events: BTreeMap<i64, Vec<Event>>,
     due_connection_faults: Vec<ConnectionFault>,
@@ -147,6 +149,7 @@ impl PlantCore {
             co2_setpoint_l_min: 0.0,
             status: ControllerStatus::default(),
             faults: BTreeMap::new(),
+            clock_offset_s: 0,
             events: BTreeMap::new(),
             due_connection_faults: Vec::new(),
             signal: Arc::new(Notify::new()),
@@ -226,6 +229,7 @@ impl PlantCore {
                 let flow = flow_l_min.unwrap_or(self.sim.co2_flows().metered_l_min);
                 self.sim.co2_valve_mut().set_stuck_l_min(Some(flow));
             }
+            PlantFault::ClockJump { offset_s } => self.clock_offset_s += offset_s,
         }
     }
 
@@ -246,6 +250,7 @@ impl PlantCore {
                 }
             }
             PlantFault::StuckCo2Valve { .. } => self.sim.co2_valve_mut().set_stuck_l_min(None),
+            PlantFault::ClockJump { offset_s } => self.clock_offset_s -= offset_s,
         }
     }
 
@@ -264,6 +269,11 @@ impl PlantCore {
         self.time
     }
 
+    /// The time on the PLC's clock: the plant's time plus the clock jumps in force.
+    pub fn plc_clock(&self) -> DateTime<Utc> {
+        self.sim.time().utc + chrono::Duration::seconds(self.clock_offset_s)
+    }
+
     /// The last heartbeat written.
     pub fn heartbeat(&self) -> u64 {
         self.heartbeat
@@ -271,7 +281,7 @@ impl PlantCore {
 
     fn live(&self, tag: Tag) -> TagValue {
         let readings = self.sim.readings();
-        let at = self.sim.time().utc;
+        let at = self.plc_clock();
         let m = |m: &Measurement| TagValue {
             data: TagData::Double(m.value),
             good: m.good,

@@ -406,3 +406,34 @@ fn the_controller_status_is_written_checked_and_served() {
         "refused: unchanged"
     );
 }
+
+#[test]
+fn a_clock_jump_moves_the_clock_tag_and_every_source_time_and_goes_back() {
+    let faults =
+        schedule("[[faults]]\nat_s = 20\nkind = \"clock_jump\"\nvalue = -3600\nduration_s = 30\n");
+    let mut plant = core(TimeMode::Lockstep { tick_period_s: 10 }).with_schedule(&faults);
+    let clock = |plant: &PlantCore| match plant.read(Tag::PlantClock).data {
+        TagData::DateTime(t) => t,
+        other => panic!("clock tag {other:?}"),
+    };
+    let start = clock(&plant);
+    let mut seen = Vec::new();
+    for heartbeat in 1..=6 {
+        plant.write_heartbeat(heartbeat);
+        let at = clock(&plant);
+        assert_eq!(
+            plant.read(Tag::PhS2).source_time,
+            at,
+            "source time on the PLC clock"
+        );
+        assert_eq!(plant.plc_clock(), at);
+        seen.push((at - start).num_seconds());
+    }
+    assert_eq!(seen, vec![10, 20 - 3600, 30 - 3600, 40 - 3600, 50, 60]);
+    let plant_time = plant.simulation().time().utc;
+    assert_eq!(
+        (plant_time - start).num_seconds(),
+        60,
+        "the plant's own time runs on"
+    );
+}

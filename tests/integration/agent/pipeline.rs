@@ -94,6 +94,7 @@ fn train_command_gives_a_policy_that_acts_through_the_control_step() {
         epochs: Some(2),
         steps_per_epoch: Some(100),
         seed: Some(3),
+        learning_rate: None,
     };
     let outcome = train_command(&file, &out, Preset::Td3Bc, overrides).unwrap();
     assert_eq!(outcome.artifact.manifest.training.gradient_steps, 200);
@@ -218,6 +219,7 @@ fn finetune_writes_a_new_candidate_and_never_touches_the_parent() {
         epochs: Some(1),
         steps_per_epoch: Some(50),
         seed: Some(1),
+        learning_rate: None,
     };
     train_command(&old, &parent_dir, Preset::Td3Bc, overrides).unwrap();
     let before = hash_files(&parent_dir);

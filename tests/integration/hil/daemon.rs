@@ -3,13 +3,13 @@
 //! the audit log, one historian row per tick, ten plant seconds apart (no tick lost while the
 //! training child runs), and `phagent status` / `check-config` on the result.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Stdio;
 
 use phagent::field::NodeIds;
 use phagent::historian::Historian;
 
-use super::support;
+use super::support::{self, audit_events, of_kind, phagent};
 
 const TICKS_PER_DAY: u64 = 8640;
 
@@ -52,31 +52,6 @@ write_timeout_s = 5.0
         "\"log\"",
         &format!("{:?}", dir.join("log").display().to_string()),
     )
-}
-
-/// Every JSON line of the audit files in `log_dir`.
-fn audit_events(log_dir: &Path) -> Vec<serde_json::Value> {
-    let mut events = Vec::new();
-    for entry in std::fs::read_dir(log_dir).expect("log directory") {
-        let path = entry.expect("log directory entry").path();
-        if path
-            .file_name()
-            .is_some_and(|n| n.to_string_lossy().starts_with("audit.jsonl"))
-        {
-            for line in std::fs::read_to_string(&path).expect("audit file").lines() {
-                events.push(serde_json::from_str(line).unwrap_or_else(|e| panic!("{line}: {e}")));
-            }
-        }
-    }
-    events
-}
-
-fn of_kind<'a>(events: &'a [serde_json::Value], kind: &str) -> Vec<&'a serde_json::Value> {
-    events.iter().filter(|e| e["event"] == kind).collect()
-}
-
-fn phagent() -> PathBuf {
-    PathBuf::from(env!("CARGO_BIN_EXE_phagent"))
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]

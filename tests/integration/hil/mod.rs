@@ -3,6 +3,9 @@
 
 mod daemon;
 mod daemon_faults;
+mod daemon_field_faults;
+mod daemon_kill;
+mod daemon_sabotage;
 mod faults;
 mod parity;
 mod python;

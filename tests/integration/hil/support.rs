@@ -96,3 +96,60 @@ pub async fn client(config: &FieldConfig) -> OpcUaField {
     let _guard = PKI.lock().await;
     OpcUaField::new(config).unwrap_or_else(|e| panic!("client: {e}"))
 }
+
+/// Every JSON line of the audit files in `log_dir`.
+pub fn audit_events(log_dir: &Path) -> Vec<serde_json::Value> {
+    let mut events = Vec::new();
+    for entry in std::fs::read_dir(log_dir).expect("log directory") {
+        let path = entry.expect("log directory entry").path();
+        if path
+            .file_name()
+            .is_some_and(|n| n.to_string_lossy().starts_with("audit.jsonl"))
+        {
+            for line in std::fs::read_to_string(&path).expect("audit file").lines() {
+                events.push(serde_json::from_str(line).unwrap_or_else(|e| panic!("{line}: {e}")));
+            }
+        }
+    }
+    events
+}
+
+pub fn of_kind<'a>(events: &'a [serde_json::Value], kind: &str) -> Vec<&'a serde_json::Value> {
+    events.iter().filter(|e| e["event"] == kind).collect()
+}
+
+/// The `phagent` binary of this build.
+pub fn phagent() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_phagent"))
+}
+
+/// A daemon config for `phagent run` against `server` in lockstep (security none, anonymous,
+/// state and logs under `dir`, ticks `wall_period_s` apart, the plant clock), with `tables`
+/// (TOML of `[control]`, `[nightly]`, … tables) added; written to `dir/phagent.toml`, whose
+/// path is returned.
+pub fn write_daemon_config(
+    dir: &Path,
+    server: &PlantServer,
+    wall_period_s: f64,
+    tables: &str,
+) -> PathBuf {
+    let text = format!(
+        "[paths]\nstate_dir = {state:?}\nlog_dir = {log:?}\n\
+         [loop]\nwall_period_s = {wall_period_s:?}\nclock = \"plant-tag\"\n\
+         [log]\nlevel = \"info\"\n\
+         {tables}\n\
+         [field]\nendpoint_url = \"{url}\"\nsecurity = \"none\"\npki_dir = {pki:?}\n\
+         trust_server_certs = true\nread_timeout_s = 5.0\nwrite_timeout_s = 5.0\n\
+         {nodes}",
+        state = dir.join("state").display().to_string(),
+        log = dir.join("log").display().to_string(),
+        url = server.endpoint_url(),
+        pki = pki_root().join("client").display().to_string(),
+        nodes = NodeIds::sim_plant_defaults(server.namespace_index())
+            .without_status()
+            .to_toml_table(),
+    );
+    let path = dir.join("phagent.toml");
+    std::fs::write(&path, text).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    path
+}
