@@ -303,8 +303,11 @@ impl DaemonConfig {
             }
         }
         if let Some(f) = &field {
-            if let Err(e) = f.validate() {
-                problems.push(e.to_string());
+            match f.validate() {
+                Ok(()) => {}
+                // One problem per key, each starting with its key path.
+                Err(crate::field::FieldError::Config(each)) => problems.extend(each),
+                Err(e) => problems.push(format!("field: {e}")),
             }
         }
         if let Some(l) = &loop_ {
@@ -344,6 +347,7 @@ impl DaemonConfig {
         };
         config.resolve_paths(base);
         problems.extend(agent_problems(&config.agent));
+        problems.extend(credentials_problems(&config.field));
         if problems.is_empty() {
             Ok(config)
         } else {
@@ -489,6 +493,19 @@ fn nightly_problems(n: &NightlyConfig) -> Vec<String> {
         ));
     }
     p
+}
+
+/// The credentials file is read now, so that `check-config` and the start of `run` refuse a
+/// missing, unreadable, group- or world-readable or incomplete file (exit code 2) instead of the
+/// first connection attempt.
+fn credentials_problems(f: &FieldConfig) -> Vec<String> {
+    match &f.credentials_file {
+        Some(path) => match crate::field::Credentials::from_path(path) {
+            Ok(_) => Vec::new(),
+            Err(e) => vec![format!("field.credentials_file: {e}")],
+        },
+        None => Vec::new(),
+    }
 }
 
 fn agent_problems(a: &AgentConfig) -> Vec<String> {

@@ -40,27 +40,63 @@ fn a_minimal_config_takes_the_documented_defaults_and_resolves_paths() {
     assert!(!c.agent_wanted());
 }
 
-#[test]
-fn the_shipped_config_is_valid() {
+fn shipped_text() -> String {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/phagent.toml");
-    let text = std::fs::read_to_string(&path).unwrap();
-    // Its absolute paths (credentials, initial policy) exist only on a plant PC: check the
-    // rest by pointing them elsewhere.
-    let text = text.replace("/etc/phagent/opcua-credentials.toml", "CRED");
-    let dir = tempfile::tempdir().unwrap();
-    let cred = dir.path().join("cred.toml");
+    std::fs::read_to_string(&path).unwrap()
+}
+
+/// The shipped config parsed, its credentials file (an absolute path that exists only on a
+/// plant PC) pointed at an owner-only file in `dir`.
+fn shipped_config(dir: &Path) -> DaemonConfig {
+    let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("config/phagent.toml");
+    let cred = dir.join("cred.toml");
     std::fs::write(&cred, "username = \"u\"\npassword = \"p\"\n").unwrap();
     #[cfg(unix)]
     {
         use std::os::unix::fs::PermissionsExt;
         std::fs::set_permissions(&cred, std::fs::Permissions::from_mode(0o600)).unwrap();
     }
-    let text = text.replace("CRED", &cred.display().to_string());
-    let c = DaemonConfig::from_toml_str(&text, &path, dir.path()).unwrap_or_else(|e| panic!("{e}"));
+    let text = shipped_text().replace(
+        "\"/etc/phagent/opcua-credentials.toml\"",
+        &format!("{:?}", cred.display().to_string()),
+    );
+    DaemonConfig::from_toml_str(&text, &path, dir).unwrap_or_else(|e| panic!("{e}"))
+}
+
+#[test]
+fn the_shipped_config_is_valid() {
+    let dir = tempfile::tempdir().unwrap();
+    let c = shipped_config(dir.path());
     assert!(c.agent_wanted());
+    assert_eq!(c.field.endpoint_url, "opc.tcp://localhost:4840/");
+}
+
+#[test]
+fn the_shipped_config_signs_and_encrypts_with_a_password_file_and_trusts_no_server() {
+    let raw: toml::Table = toml::from_str(&shipped_text()).unwrap();
+    assert_eq!(
+        raw["field"]["credentials_file"].as_str(),
+        Some("/etc/phagent/opcua-credentials.toml")
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let c = shipped_config(dir.path());
     assert_eq!(
         c.field.security,
         crate::field::Security::Basic256Sha256SignAndEncrypt
+    );
+    assert!(
+        !c.field.trust_server_certs,
+        "server certificates are trusted by the operator"
+    );
+    let cred = c
+        .field
+        .credentials_file
+        .as_deref()
+        .expect("a credentials file");
+    let credentials = crate::field::Credentials::from_path(cred).unwrap();
+    assert_eq!(
+        (credentials.username.as_str(), credentials.password.as_str()),
+        ("u", "p")
     );
 }
 
@@ -102,6 +138,29 @@ fn bad_configs_name_the_key_and_the_value_all_at_once() {
         (
             format!("{}\n[loop]\nwall_period_s = 60.0\n", minimal()),
             vec!["loop.wall_period_s", "60"],
+        ),
+        (
+            minimal().replace("pki_dir = \"pki\"", "pki_dir = 3"),
+            vec!["field.pki_dir", "invalid type"],
+        ),
+        (
+            minimal().replace("heartbeat = \"ns=2;s=Raceway.Heartbeat\"\n", ""),
+            vec!["field.nodes", "missing field `heartbeat`"],
+        ),
+        (
+            format!("{}colour = \"blue\"\n", minimal()),
+            vec!["field.nodes.colour", "unknown field `colour`"],
+        ),
+        (
+            format!("{}\n[field.credentials_file]\n", minimal()),
+            vec!["field", "credentials_file"],
+        ),
+        (
+            minimal().replace(
+                "security = \"none\"",
+                "credentials_file = \"/nonexistent/cred.toml\"\nsecurity = \"none\"",
+            ),
+            vec!["field.credentials_file: credentials file /nonexistent/cred.toml"],
         ),
         (
             format!("{}\n[extra]\nx = 1\n", minimal()),
@@ -174,5 +233,145 @@ proptest::proptest! {
     ) {
         let text = format!("{}\n[{table}]\n{key} = {value}\n", minimal());
         let _ = parse(&text);
+    }
+}
+
+/// Random TOML values, nested up to three levels, keys drawn from the daemon's own names and
+/// from noise, so that the documents reach every table and many of their keys.
+fn toml_value() -> impl proptest::strategy::Strategy<Value = toml::Value> {
+    use proptest::prelude::*;
+    let leaf = prop_oneof![
+        any::<i64>().prop_map(toml::Value::Integer),
+        prop_oneof![
+            any::<f64>(),
+            Just(f64::NAN),
+            Just(f64::INFINITY),
+            Just(-0.0),
+            Just(1e308)
+        ]
+        .prop_map(toml::Value::Float),
+        any::<bool>().prop_map(toml::Value::Boolean),
+        "[ -~]{0,12}".prop_map(toml::Value::String),
+        Just(toml::Value::String("ns=2;s=Raceway.pH_S2".into())),
+        Just(toml::Value::String("23:59".into())),
+        Just(toml::Value::Datetime(
+            "1979-05-27T07:32:00Z".parse().unwrap()
+        )),
+    ];
+    leaf.prop_recursive(3, 24, 6, |inner| {
+        prop_oneof![
+            proptest::collection::vec(inner.clone(), 0..4).prop_map(toml::Value::Array),
+            proptest::collection::btree_map(toml_key(), inner, 0..6)
+                .prop_map(|m| toml::Value::Table(m.into_iter().collect())),
+        ]
+    })
+}
+
+fn toml_key() -> impl proptest::strategy::Strategy<Value = String> {
+    use proptest::prelude::*;
+    prop_oneof![
+        proptest::sample::select(vec![
+            "paths",
+            "loop",
+            "control",
+            "agent",
+            "nightly",
+            "field",
+            "log",
+            "nodes",
+            "gate",
+            "pi",
+            "gains",
+            "validity",
+            "limits",
+            "activation",
+            "state_dir",
+            "log_dir",
+            "endpoint_url",
+            "security",
+            "credentials_file",
+            "pki_dir",
+            "ph",
+            "heartbeat",
+            "epochs",
+            "at_local",
+            "wall_period_s",
+            "clock",
+            "level",
+            "min",
+            "max",
+        ])
+        .prop_map(String::from),
+        "[a-z_]{1,8}",
+    ]
+}
+
+/// Every key path of `table` (tables and their leaves).
+fn key_paths(table: &toml::Table, prefix: &[String], out: &mut Vec<Vec<String>>) {
+    for (key, value) in table {
+        let mut path = prefix.to_vec();
+        path.push(key.clone());
+        out.push(path.clone());
+        if let toml::Value::Table(t) = value {
+            key_paths(t, &path, out);
+        }
+    }
+}
+
+/// The shipped config with the value at `path` replaced (or, with `None`, the key removed).
+fn mutated_shipped(path: &[String], value: Option<toml::Value>) -> Option<String> {
+    let mut table: toml::Table = toml::from_str(&shipped_text()).unwrap();
+    let (last, parents) = path.split_last().unwrap();
+    let mut at = &mut table;
+    for key in parents {
+        at = at.get_mut(key).and_then(toml::Value::as_table_mut).unwrap();
+    }
+    match value {
+        Some(v) => {
+            at.insert(last.clone(), v);
+        }
+        None => {
+            at.remove(last);
+        }
+    }
+    toml::to_string(&table).ok()
+}
+
+proptest::proptest! {
+    #![proptest_config(proptest::prelude::ProptestConfig::with_cases(300))]
+    #[test]
+    fn random_documents_never_panic(
+        document in proptest::collection::btree_map(toml_key(), toml_value(), 0..8),
+    ) {
+        let table: toml::Table = document.into_iter().collect();
+        let dir = tempfile::tempdir().unwrap();
+        if let Ok(text) = toml::to_string(&table) {
+            let _ = DaemonConfig::from_toml_str(&text, Path::new("random.toml"), dir.path());
+        }
+    }
+
+    #[test]
+    fn random_mutations_of_the_shipped_config_never_panic_and_name_the_key(
+        pick in proptest::prelude::any::<proptest::sample::Index>(),
+        value in proptest::option::of(toml_value()),
+    ) {
+        let mut paths = Vec::new();
+        key_paths(&toml::from_str(&shipped_text()).unwrap(), &[], &mut paths);
+        let path = pick.get(&paths);
+        let Some(text) = mutated_shipped(path, value) else {
+            return Ok(());
+        };
+        let dir = tempfile::tempdir().unwrap();
+        // A refusal names a key (or says the text is not TOML) in every problem.
+        if let Err(err) = DaemonConfig::from_toml_str(&text, Path::new("mutated.toml"), dir.path()) {
+            proptest::prop_assert!(!err.problems.is_empty());
+            for problem in &err.problems {
+                let key = problem.split(':').next().unwrap_or_default();
+                proptest::prop_assert!(
+                    TABLES.iter().any(|t| key.starts_with(t)) || problem.starts_with("not valid TOML"),
+                    "{problem}"
+                );
+            }
+        }
     }
 }

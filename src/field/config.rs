@@ -242,8 +242,26 @@ impl Credentials {
     }
 }
 
+/// The text form of a node id (OPC UA Part 6, 5.3.1.10): `[ns=<u16>;]<i|s|g|b>=<value>`, a
+/// numeric value a u32. The client parses GUID and opaque values fully.
+fn node_id_syntax_ok(text: &str) -> bool {
+    let rest = match text.strip_prefix("ns=") {
+        Some(after) => match after.split_once(';') {
+            Some((ns, rest)) if ns.parse::<u16>().is_ok() => rest,
+            _ => return false,
+        },
+        None => text,
+    };
+    match rest.split_at_checked(2) {
+        Some(("i=", value)) => value.parse::<u32>().is_ok(),
+        Some(("s=" | "g=" | "b=", value)) => !value.is_empty(),
+        _ => false,
+    }
+}
+
 impl FieldConfig {
-    /// Every problem of the values (node id syntax is checked by the client that parses them).
+    /// Every problem of the values (node id syntax too; the client parses GUID and opaque
+    /// identifiers fully).
     pub fn validate(&self) -> Result<(), FieldError> {
         let mut problems = Vec::new();
         if !self.endpoint_url.starts_with("opc.tcp://") {
@@ -277,6 +295,10 @@ impl FieldConfig {
         {
             if id.trim().is_empty() {
                 problems.push(format!("field.nodes.{key}: must not be empty"));
+            } else if !node_id_syntax_ok(id) {
+                problems.push(format!(
+                    "field.nodes.{key}: value {id:?} is not a node id (ns=2;s=...)"
+                ));
             }
         }
         if problems.is_empty() {
@@ -344,6 +366,18 @@ mod tests {
                 base()
             ),
             &["field.nodes.controller_mode: must not be empty"],
+        );
+        check(
+            &base()
+                .replace("ns=2;s=a", "Raceway.pH_S2")
+                .replace("ns=2;s=b", "ns=70000;s=b")
+                .replace("ns=2;s=c", "ns=2;i=x")
+                .replace("ns=2;s=d", "i=2258"),
+            &[
+                "field.nodes.ph: value \"Raceway.pH_S2\" is not a node id",
+                "field.nodes.irradiance_w_m2: value \"ns=70000;s=b\"",
+                "field.nodes.culture_temperature_c: value \"ns=2;i=x\"",
+            ],
         );
         check(
             &base().replace("\"none\"", "\"rot13\""),
