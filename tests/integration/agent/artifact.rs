@@ -347,6 +347,111 @@ fn non_finite_weights_are_refused() {
     );
 }
 
+/// `phagent policy --store DIR add DIR` refuses each corrupted artifact with the library's
+/// message (the file and the value), exit code 1, and stores nothing.
+#[test]
+fn the_policy_add_command_refuses_corrupted_artifacts() {
+    type Corrupt = fn(&mut Saved);
+    let cases: [(&str, Corrupt, fn(&Saved) -> Vec<String>); 5] = [
+        (
+            "truncated weights",
+            |s| {
+                let bytes = weights_bytes(&s.dir);
+                s.write_weights(&bytes[..bytes.len() / 3], true);
+            },
+            |s| {
+                vec![format!(
+                    "policy weights {}: weights: not a valid safetensors file",
+                    s.weights_path()
+                )]
+            },
+        ),
+        (
+            "wrong checksum",
+            |s| {
+                s.manifest["weights"]["sha256"] = "cd".repeat(32).into();
+                s.write_manifest();
+            },
+            |s| {
+                vec![
+                    s.manifest_path(),
+                    s.weights_path(),
+                    format!("weights checksum {}", "cd".repeat(32)),
+                ]
+            },
+        ),
+        (
+            "wrong observation size",
+            |s| {
+                s.manifest["observation"]["names"]
+                    .as_array_mut()
+                    .unwrap()
+                    .push("ph_s3".into());
+                s.write_manifest();
+            },
+            |s| {
+                vec![format!(
+                    "policy manifest {}: observation names has 5 values, the networks take 4",
+                    s.manifest_path()
+                )]
+            },
+        ),
+        (
+            "newer schema",
+            |s| {
+                s.manifest["schema_version"] = 7.into();
+                s.write_manifest();
+            },
+            |s| {
+                vec![format!(
+                    "policy manifest {}: schema version 7 is newer than the newest known (1)",
+                    s.manifest_path()
+                )]
+            },
+        ),
+        (
+            "weights outside the artifact",
+            |s| {
+                s.manifest["weights"]["file"] = "../elsewhere.safetensors".into();
+                s.write_manifest();
+            },
+            |s| {
+                vec![
+                    s.manifest_path(),
+                    "\"../elsewhere.safetensors\" is not a plain file name".to_string(),
+                ]
+            },
+        ),
+    ];
+    let store_root = tempfile::tempdir().unwrap();
+    let store = store_root.path().join("store");
+    for (name, corrupt, needles) in cases {
+        let mut saved = Saved::new();
+        corrupt(&mut saved);
+        let out = std::process::Command::new(env!("CARGO_BIN_EXE_phagent"))
+            .args(["policy", "--store"])
+            .arg(&store)
+            .arg("add")
+            .arg(&saved.dir)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(1), "{name}: {stderr}");
+        assert!(
+            stderr.contains(&saved.dir.display().to_string()),
+            "{name}: {stderr}"
+        );
+        for needle in needles(&saved) {
+            assert!(
+                stderr.contains(&needle),
+                "{name}: {needle:?} missing in {stderr}"
+            );
+        }
+        let stored = fs::read_dir(store.join("versions")).map_or(0, |d| d.count());
+        assert_eq!(stored, 0, "{name}: nothing is stored");
+    }
+}
+
 proptest::proptest! {
     #![proptest_config(proptest::prelude::ProptestConfig::with_cases(256))]
 

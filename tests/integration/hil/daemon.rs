@@ -1,83 +1,15 @@
 //! `phagent run` as a process against the real sim-plant server in lockstep: three simulated
 //! days with two nightly jobs (train, then fine-tune or train again), the gate's verdicts in
 //! the audit log, one historian row per tick, ten plant seconds apart (no tick lost while the
-//! training child runs), and `phagent status` / `check-config` on the result.
+//! training child runs), and `phagent status` on the result.
 
-use std::path::{Path, PathBuf};
 use std::process::Stdio;
 
-use phagent::field::NodeIds;
 use phagent::historian::Historian;
 
-use super::support;
+use super::support::{self, audit_events, daemon_config, of_kind, phagent};
 
 const TICKS_PER_DAY: u64 = 8640;
-
-fn daemon_config(dir: &Path, endpoint_url: &str, ns: u16) -> String {
-    format!(
-        r#"[paths]
-state_dir = "state"
-log_dir = "log"
-[loop]
-wall_period_s = 0.003
-clock = "plant-tag"
-[control]
-primary = "agent"
-[nightly]
-epochs = 1
-steps_per_epoch = 20
-train_epochs = 1
-train_preset = "td3-bc"
-time_limit_s = 300.0
-[log]
-level = "info"
-[field]
-endpoint_url = "{endpoint_url}"
-security = "none"
-pki_dir = {pki:?}
-trust_server_certs = true
-read_timeout_s = 5.0
-write_timeout_s = 5.0
-{nodes}"#,
-        pki = support::pki_root().join("client").display().to_string(),
-        nodes = NodeIds::sim_plant_defaults(ns)
-            .without_status()
-            .to_toml_table(),
-    )
-    .replace(
-        "\"state\"",
-        &format!("{:?}", dir.join("state").display().to_string()),
-    )
-    .replace(
-        "\"log\"",
-        &format!("{:?}", dir.join("log").display().to_string()),
-    )
-}
-
-/// Every JSON line of the audit files in `log_dir`.
-fn audit_events(log_dir: &Path) -> Vec<serde_json::Value> {
-    let mut events = Vec::new();
-    for entry in std::fs::read_dir(log_dir).expect("log directory") {
-        let path = entry.expect("log directory entry").path();
-        if path
-            .file_name()
-            .is_some_and(|n| n.to_string_lossy().starts_with("audit.jsonl"))
-        {
-            for line in std::fs::read_to_string(&path).expect("audit file").lines() {
-                events.push(serde_json::from_str(line).unwrap_or_else(|e| panic!("{line}: {e}")));
-            }
-        }
-    }
-    events
-}
-
-fn of_kind<'a>(events: &'a [serde_json::Value], kind: &str) -> Vec<&'a serde_json::Value> {
-    events.iter().filter(|e| e["event"] == kind).collect()
-}
-
-fn phagent() -> PathBuf {
-    PathBuf::from(env!("CARGO_BIN_EXE_phagent"))
-}
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn three_days_of_the_daemon_with_two_nightly_jobs_and_a_row_per_tick() {
@@ -191,42 +123,4 @@ async fn three_days_of_the_daemon_with_two_nightly_jobs_and_a_row_per_tick() {
     );
     assert!(text.contains("daemon:         stopped"), "{text}");
     assert!(text.contains(&format!("(tick {ticks})")), "{text}");
-}
-
-#[test]
-fn check_config_names_every_bad_key_and_exits_2() {
-    let dir = tempfile::tempdir().unwrap();
-    let path = dir.path().join("bad.toml");
-    let text = daemon_config(dir.path(), "opc.tcp://localhost:4840/", 2)
-        .replace("epochs = 1\n", "epochs = 0\n")
-        .replace("clock = \"plant-tag\"", "clock = \"sundial\"");
-    std::fs::write(&path, text).unwrap();
-    let out = std::process::Command::new(phagent())
-        .arg("check-config")
-        .arg(&path)
-        .output()
-        .unwrap();
-    assert_eq!(out.status.code(), Some(2));
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert!(
-        stderr.contains("loop.clock") && stderr.contains("sundial"),
-        "{stderr}"
-    );
-    let good = dir.path().join("good.toml");
-    std::fs::write(
-        &good,
-        daemon_config(dir.path(), "opc.tcp://localhost:4840/", 2),
-    )
-    .unwrap();
-    let out = std::process::Command::new(phagent())
-        .arg("check-config")
-        .arg(&good)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(String::from_utf8_lossy(&out.stdout).contains("valid"));
 }

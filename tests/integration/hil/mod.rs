@@ -7,4 +7,4 @@ mod faults;
 mod parity;
 mod python;
 mod security;
-mod support;
+pub(crate) mod support;

@@ -1,5 +1,6 @@
 //! Shared set-up: server configs, a client config, a test PKI reused across runs (key
-//! generation is the slow part), and a lock so that two tests never generate keys at once.
+//! generation is the slow part), a lock so that two tests never generate keys at once, and the
+//! helpers of tests that run `phagent run` as a process (its config, its audit events).
 
 use std::path::{Path, PathBuf};
 
@@ -95,4 +96,74 @@ pub fn field_config(
 pub async fn client(config: &FieldConfig) -> OpcUaField {
     let _guard = PKI.lock().await;
     OpcUaField::new(config).unwrap_or_else(|e| panic!("client: {e}"))
+}
+
+/// A `phagent run` config against `endpoint_url` (security None, lockstep pacing, the shared
+/// client PKI, nightly jobs of one epoch), state and log directories under `dir`.
+pub fn daemon_config(dir: &Path, endpoint_url: &str, ns: u16) -> String {
+    format!(
+        r#"[paths]
+state_dir = "state"
+log_dir = "log"
+[loop]
+wall_period_s = 0.003
+clock = "plant-tag"
+[control]
+primary = "agent"
+[nightly]
+epochs = 1
+steps_per_epoch = 20
+train_epochs = 1
+train_preset = "td3-bc"
+time_limit_s = 300.0
+[log]
+level = "info"
+[field]
+endpoint_url = "{endpoint_url}"
+security = "none"
+pki_dir = {pki:?}
+trust_server_certs = true
+read_timeout_s = 5.0
+write_timeout_s = 5.0
+{nodes}"#,
+        pki = pki_root().join("client").display().to_string(),
+        nodes = NodeIds::sim_plant_defaults(ns)
+            .without_status()
+            .to_toml_table(),
+    )
+    .replace(
+        "\"state\"",
+        &format!("{:?}", dir.join("state").display().to_string()),
+    )
+    .replace(
+        "\"log\"",
+        &format!("{:?}", dir.join("log").display().to_string()),
+    )
+}
+
+/// Every JSON line of the audit files in `log_dir`.
+pub fn audit_events(log_dir: &Path) -> Vec<serde_json::Value> {
+    let mut events = Vec::new();
+    for entry in std::fs::read_dir(log_dir).expect("log directory") {
+        let path = entry.expect("log directory entry").path();
+        if path
+            .file_name()
+            .is_some_and(|n| n.to_string_lossy().starts_with("audit.jsonl"))
+        {
+            for line in std::fs::read_to_string(&path).expect("audit file").lines() {
+                events.push(serde_json::from_str(line).unwrap_or_else(|e| panic!("{line}: {e}")));
+            }
+        }
+    }
+    events
+}
+
+/// The events of `kind`.
+pub fn of_kind<'a>(events: &'a [serde_json::Value], kind: &str) -> Vec<&'a serde_json::Value> {
+    events.iter().filter(|e| e["event"] == kind).collect()
+}
+
+/// The built `phagent` binary.
+pub fn phagent() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_phagent"))
 }

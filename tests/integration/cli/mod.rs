@@ -1,0 +1,5 @@
+//! The `phagent` binary on bad input: configs refused by `check-config` and `run` with exit
+//! code 2 and the key, and a daemon started on a corrupted state directory.
+
+mod config;
+mod start;
