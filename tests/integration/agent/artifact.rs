@@ -352,7 +352,8 @@ fn non_finite_weights_are_refused() {
 #[test]
 fn the_policy_add_command_refuses_corrupted_artifacts() {
     type Corrupt = fn(&mut Saved);
-    let cases: [(&str, Corrupt, fn(&Saved) -> Vec<String>); 5] = [
+    type Needles = fn(&Saved) -> Vec<String>;
+    let cases: [(&str, Corrupt, Needles); 5] = [
         (
             "truncated weights",
             |s| {
