@@ -10,4 +10,4 @@ mod faults;
 mod parity;
 mod python;
 mod security;
-mod support;
+pub(crate) mod support;
