@@ -2,7 +2,7 @@
 //! 10 s tick every 0.5 s of wall time) while the server goes away: the PLC's local PI takes the
 //! valve within three sampling periods and holds the pH, the daemon reconnects within 5 s of
 //! the server's return and takes the valve back from the flow the PLC applied, and every tick
-//! has its historian row.
+//! has its historian row; the same through five restarts of the server and a two-minute hang.
 
 use std::time::{Duration, Instant};
 
@@ -183,5 +183,155 @@ async fn a_five_minute_outage_goes_to_the_plc_and_back_without_a_bump() {
         "bump at reconnection: setpoint {} vs applied {measured}",
         first_back.co2_setpoint_l_min
     );
+    server.shutdown().await.unwrap();
+}
+
+/// The plant's view: PLC local control, plant time, true pH at S2.
+fn plant_view(
+    server: &sim_plant::server::PlantServer,
+) -> (bool, chrono::DateTime<chrono::Utc>, f64) {
+    server.with_plant(|p| {
+        let sim = p.simulation();
+        (
+            sim.plc_local_control_active(),
+            sim.time().utc,
+            sim.truth().ph(Site::S2),
+        )
+    })
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn five_server_restarts_and_a_two_minute_hang_are_ridden_through() {
+    let server = support::start(scaled_server_config()).await;
+    server.with_plant(|p| {
+        while p.simulation().time().local().hour() < 11 {
+            p.advance(600);
+        }
+    });
+    let dir = tempfile::tempdir().unwrap();
+    let config = config(dir.path(), &server.endpoint_url(), server.namespace_index());
+    let (progress_tx, mut progress) = tokio::sync::watch::channel(TickSummary::default());
+    let shutdown = tokio_util::sync::CancellationToken::new();
+    let run = tokio::spawn(daemon::run(
+        config,
+        RunOptions {
+            progress: Some(progress_tx),
+            shutdown: shutdown.clone(),
+            trainer_exe: Some(env!("CARGO_BIN_EXE_phagent").into()),
+            ..RunOptions::default()
+        },
+    ));
+    wait_for(
+        &mut progress,
+        "daemon in control",
+        Duration::from_secs(30),
+        |s| s.ticks >= 20 && s.mode == Some(Mode::Pid),
+    )
+    .await;
+    let mut worst_error_ph: f64 = 0.0;
+    let mut reconnects = Vec::new();
+    // Five restarts, each 20 plant seconds down (under the PLC's 25 s heartbeat timeout).
+    for k in 0..5 {
+        server.stop().await.unwrap();
+        let down_until = Instant::now() + Duration::from_secs_f64(20.0 / SCALE);
+        while Instant::now() < down_until {
+            worst_error_ph = worst_error_ph.max((plant_view(&server).2 - 8.0).abs());
+            tokio::time::sleep(Duration::from_millis(20)).await;
+        }
+        server.restart().await.unwrap();
+        let back = Instant::now();
+        let s = wait_for(
+            &mut progress,
+            "reconnected after a restart",
+            Duration::from_secs(10),
+            |s| s.field_connected,
+        )
+        .await;
+        reconnects.push(back.elapsed());
+        wait_for(
+            &mut progress,
+            "control again",
+            Duration::from_secs(10),
+            |t| t.ticks >= s.ticks + 10,
+        )
+        .await;
+        assert!(
+            !plant_view(&server).0,
+            "restart {k}: the daemon holds the valve"
+        );
+    }
+    // A two-minute hang: the port answers nothing, the reads time out, the PLC takes over.
+    let hang_from = plant_view(&server).1;
+    let hang = Duration::from_secs_f64(120.0 / SCALE);
+    server.hang(hang);
+    let hang_end = Instant::now() + hang;
+    let mut takeover_after_s = None;
+    while Instant::now() < hang_end {
+        let (local, t, ph) = plant_view(&server);
+        if local && takeover_after_s.is_none() {
+            takeover_after_s = Some((t - hang_from).num_seconds());
+        }
+        worst_error_ph = worst_error_ph.max((ph - 8.0).abs());
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let takeover_after_s = takeover_after_s.expect("the PLC took over during the hang");
+    assert!(
+        takeover_after_s <= 30,
+        "PLC took over {takeover_after_s} s into the hang"
+    );
+    let after_hang = Instant::now();
+    let s = wait_for(
+        &mut progress,
+        "reconnected after the hang",
+        Duration::from_secs(10),
+        |s| s.field_connected && s.mode == Some(Mode::Pid),
+    )
+    .await;
+    reconnects.push(after_hang.elapsed());
+    wait_for(&mut progress, "valve back", Duration::from_secs(10), |t| {
+        t.ticks >= s.ticks + 5
+    })
+    .await;
+    assert!(!plant_view(&server).0, "the daemon took the valve back");
+    eprintln!("reconnections after 5 restarts and a hang: {reconnects:?}; worst |pH - 8| {worst_error_ph:.3}");
+    for (k, r) in reconnects.iter().enumerate() {
+        assert!(*r <= Duration::from_secs(5), "reconnection {k} took {r:?}");
+    }
+    assert!(
+        worst_error_ph <= 0.3,
+        "pH left the ±0.3 band by {worst_error_ph}"
+    );
+    shutdown.cancel();
+    let report = run.await.unwrap().unwrap();
+    let historian = Historian::open_read_only(&dir.path().join("state/historian.sqlite")).unwrap();
+    assert_eq!(
+        historian.count().unwrap(),
+        report.ticks,
+        "a row for every tick"
+    );
+    let rows = historian
+        .ticks(
+            chrono::DateTime::<chrono::Utc>::MIN_UTC,
+            chrono::DateTime::<chrono::Utc>::MAX_UTC,
+        )
+        .unwrap();
+    // Every return to control starts from the flow the plant applied (no bump).
+    let mut failing = false;
+    let mut returns = 0;
+    for r in &rows {
+        if r.read_error.is_some() {
+            failing = true;
+        } else if failing && r.active {
+            failing = false;
+            returns += 1;
+            let measured = r.samples[Channel::Co2Flow.index()].value;
+            assert!(
+                (r.co2_setpoint_l_min - measured).abs() <= 0.5,
+                "bump at reconnection {returns}: setpoint {} vs applied {measured}",
+                r.co2_setpoint_l_min
+            );
+        }
+    }
+    assert!(returns >= 2, "reads failed and came back ({returns} times)");
     server.shutdown().await.unwrap();
 }
