@@ -247,7 +247,11 @@ enum Command {
     /// Validate a daemon config file: every problem with its key path; exit code 2 if any.
     CheckConfig {
         /// The config file.
-        file: PathBuf,
+        #[arg(required_unless_present = "config", conflicts_with = "config")]
+        file: Option<PathBuf>,
+        /// The config file (as `run` and `status` take it).
+        #[arg(long)]
+        config: Option<PathBuf>,
     },
     /// The daemon's mode, policy version, last tick and last fallback (from its state directory).
     Status {
@@ -566,7 +570,10 @@ fn run(command: Command) -> anyhow::Result<()> {
                 report.ticks, report.late_ticks, report.dropped_records
             );
         }
-        Command::CheckConfig { file } => {
+        Command::CheckConfig { file, config } => {
+            let Some(file) = file.or(config) else {
+                anyhow::bail!(UsageError("give FILE or --config FILE".into()));
+            };
             let config = DaemonConfig::from_path(&file)?;
             println!(
                 "{}: valid (primary {:?}, tick {} s, nightly at {}, endpoint {})",
@@ -795,7 +802,12 @@ fn main() -> ExitCode {
                     e.downcast_ref::<phagent::daemon::DaemonError>(),
                     Some(phagent::daemon::DaemonError::Config(_))
                 );
-            if bad_config || e.downcast_ref::<UsageError>().is_some() {
+            // A policy artifact that does not verify is bad input too.
+            let bad_artifact = matches!(
+                e.downcast_ref::<phagent::policy_store::StoreError>(),
+                Some(phagent::policy_store::StoreError::Artifact { .. })
+            );
+            if bad_config || bad_artifact || e.downcast_ref::<UsageError>().is_some() {
                 ExitCode::from(EXIT_BAD_CONFIG)
             } else {
                 ExitCode::FAILURE

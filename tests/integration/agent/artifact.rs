@@ -437,7 +437,7 @@ fn the_policy_add_command_refuses_corrupted_artifacts() {
             .output()
             .unwrap();
         let stderr = String::from_utf8_lossy(&out.stderr);
-        assert_eq!(out.status.code(), Some(1), "{name}: {stderr}");
+        assert_eq!(out.status.code(), Some(2), "{name}: {stderr}");
         assert!(
             stderr.contains(&saved.dir.display().to_string()),
             "{name}: {stderr}"

@@ -139,7 +139,7 @@ fn policy_commands_add_list_show_promote_rollback() {
     let (_, err) = expect(&["policy", "--store", "/nonexistent/store", "list"], 1);
     assert!(err.contains("/nonexistent/store"), "{err}");
     assert!(!Path::new("/nonexistent/store").exists());
-    let (_, err) = expect(&["policy", "--store", store_arg, "add", store_arg], 1);
+    let (_, err) = expect(&["policy", "--store", store_arg, "add", store_arg], 2);
     assert!(err.contains("manifest.json"), "{err}");
     expect(&["policy", "--store", store_arg, "frobnicate"], 2);
 }
