@@ -286,3 +286,91 @@ async fn sabotaged_nights_leave_the_current_policy_installed_with_the_reason_log
     assert!(installs.iter().all(|e| e["to"] == current.as_str()));
     server.shutdown().await.unwrap();
 }
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn sighup_refuses_a_broken_file_keeps_control_and_takes_a_good_one() {
+    let server = support::start(support::server_config("june-21", 17, false, true)).await;
+    server.with_plant(|p| {
+        while p.elapsed_s() < 10 * 3600 {
+            p.advance(60);
+        }
+    });
+    let dir = tempfile::tempdir().unwrap();
+    let tables = "[nightly]\nenabled = false\n";
+    let config = support::write_daemon_config(dir.path(), &server, 0.01, tables);
+    let good = std::fs::read_to_string(&config).unwrap();
+    let mut daemon = tokio::process::Command::new(phagent())
+        .args(["run", "--config"])
+        .arg(&config)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .kill_on_drop(true)
+        .spawn()
+        .unwrap();
+    let pid = daemon.id().unwrap();
+    let log_dir = dir.path().join("log");
+    let wait_event = |kind: &'static str, count: usize| {
+        let log_dir = log_dir.clone();
+        async move {
+            let deadline = Instant::now() + Duration::from_secs(30);
+            loop {
+                if log_dir.exists() && of_kind(&audit_events(&log_dir), kind).len() >= count {
+                    return;
+                }
+                assert!(Instant::now() < deadline, "no {kind} event #{count}");
+                tokio::time::sleep(Duration::from_millis(20)).await;
+            }
+        }
+    };
+    wait_event("first_good_read", 1).await;
+    let plant_s = || server.with_plant(|p| p.elapsed_s());
+
+    // A broken file: refused, with the key; control goes on.
+    std::fs::write(
+        &config,
+        good.replace("enabled = false", "enabled = \"sometimes\""),
+    )
+    .unwrap();
+    signal(pid, "HUP");
+    wait_event("config_rejected", 1).await;
+    let before = plant_s();
+    tokio::time::sleep(Duration::from_millis(500)).await;
+    assert!(
+        plant_s() > before,
+        "the daemon still ticks after a refused reload"
+    );
+    let events = audit_events(&log_dir);
+    let rejected = of_kind(&events, "config_rejected");
+    assert!(
+        rejected[0].to_string().contains("nightly.enabled"),
+        "{}",
+        rejected[0]
+    );
+
+    // A good one with a new setpoint and a new field timeout: taken, the field settings named
+    // as needing a restart.
+    std::fs::write(
+        &config,
+        good.replace("[nightly]", "[control]\nsetpoint_ph = 7.9\n[nightly]")
+            .replace("read_timeout_s = 5.0", "read_timeout_s = 4.0"),
+    )
+    .unwrap();
+    signal(pid, "HUP");
+    wait_event("config_needs_restart", 1).await;
+    let events = audit_events(&log_dir);
+    let reloads: Vec<_> = of_kind(&events, "config_loaded")
+        .into_iter()
+        .filter(|e| e["reload"] == true)
+        .collect();
+    assert_eq!(reloads.len(), 1, "{events:?}");
+    let restart = of_kind(&events, "config_needs_restart");
+    assert!(restart[0].to_string().contains("field"), "{}", restart[0]);
+
+    signal(pid, "TERM");
+    let status = tokio::time::timeout(Duration::from_secs(10), daemon.wait())
+        .await
+        .expect("stops within 10 s of SIGTERM")
+        .unwrap();
+    assert!(status.success(), "{status}");
+    server.shutdown().await.unwrap();
+}
