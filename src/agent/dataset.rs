@@ -58,12 +58,12 @@ pub enum DatasetError {
         end: DateTime<Utc>,
     },
     /// A transition has the wrong size or a non-finite value.
-    #[error("dataset {which}: {source}")]
+    #[error("dataset {which}: {error}")]
     Transition {
         /// `recent` or `historical`.
         which: &'static str,
-        /// What is wrong with it.
-        source: ReplayError,
+        /// What is wrong with it (in the message, not a separate cause: printed once).
+        error: ReplayError,
     },
     /// An action outside the action bounds.
     #[error("dataset {which}: transition {index}: action {action_l_min} L/min is outside [{min_l_min}, {max_l_min}]")]
@@ -90,7 +90,7 @@ pub(crate) fn check_transitions(
 ) -> Result<(), DatasetError> {
     for (index, transition) in transitions.iter().enumerate() {
         check_transition(index, transition, observation_size)
-            .map_err(|source| DatasetError::Transition { which, source })?;
+            .map_err(|error| DatasetError::Transition { which, error })?;
         let action_l_min = transition.action_l_min;
         if !(bounds.min_l_min..=bounds.max_l_min).contains(&action_l_min) {
             return Err(DatasetError::ActionOutOfBounds {

@@ -18,7 +18,7 @@ use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use sim_plant::server::PlantServer;
 
-use super::support::{self, audit_events, of_kind, phagent};
+use super::support::{self, alive, audit_events, children_of, local_in, of_kind, phagent};
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum KillPoint {
@@ -39,47 +39,6 @@ fn env_number(name: &str, default: u64) -> u64 {
 
 fn plant_s(server: &PlantServer) -> i64 {
     server.with_plant(|p| p.elapsed_s())
-}
-
-/// `HH:MM` of local plant time `minutes` from now.
-fn local_in(server: &PlantServer, minutes: i64) -> String {
-    server.with_plant(|p| {
-        let t = p.simulation().time().local() + chrono::Duration::minutes(minutes);
-        t.format("%H:%M").to_string()
-    })
-}
-
-/// Processes whose parent is `pid` (Linux `/proc`).
-fn children_of(pid: u32) -> Vec<u32> {
-    let mut found = Vec::new();
-    for entry in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
-        let Some(child) = entry
-            .file_name()
-            .to_str()
-            .and_then(|n| n.parse::<u32>().ok())
-        else {
-            continue;
-        };
-        let Ok(stat) = std::fs::read_to_string(entry.path().join("stat")) else {
-            continue;
-        };
-        // "pid (comm) state ppid ...": comm may hold spaces, the last ')' ends it.
-        let ppid = stat
-            .rsplit_once(')')
-            .and_then(|(_, rest)| rest.split_whitespace().nth(1))
-            .and_then(|p| p.parse::<u32>().ok());
-        if ppid == Some(pid) {
-            found.push(child);
-        }
-    }
-    found
-}
-
-fn alive(pid: u32) -> bool {
-    std::fs::read_to_string(format!("/proc/{pid}/stat")).is_ok_and(|s| {
-        !s.rsplit_once(')')
-            .is_some_and(|(_, r)| r.trim_start().starts_with('Z'))
-    })
 }
 
 async fn wait_until(what: &str, limit: Duration, mut done: impl FnMut() -> bool) {

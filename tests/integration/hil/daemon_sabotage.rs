@@ -14,47 +14,7 @@ use phagent::policy_store::PolicyStore;
 use phagent::training::{train_command, TrainOverrides};
 use sim_plant::server::PlantServer;
 
-use super::support::{self, audit_events, of_kind, phagent};
-
-/// `HH:MM` of local plant time `minutes` from now.
-fn local_in(server: &PlantServer, minutes: i64) -> String {
-    server.with_plant(|p| {
-        let t = p.simulation().time().local() + chrono::Duration::minutes(minutes);
-        t.format("%H:%M").to_string()
-    })
-}
-
-fn children_of(pid: u32) -> Vec<u32> {
-    let mut found = Vec::new();
-    for entry in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
-        let Some(child) = entry
-            .file_name()
-            .to_str()
-            .and_then(|n| n.parse::<u32>().ok())
-        else {
-            continue;
-        };
-        let Ok(stat) = std::fs::read_to_string(entry.path().join("stat")) else {
-            continue;
-        };
-        let ppid = stat
-            .rsplit_once(')')
-            .and_then(|(_, rest)| rest.split_whitespace().nth(1))
-            .and_then(|p| p.parse::<u32>().ok());
-        if ppid == Some(pid) {
-            found.push(child);
-        }
-    }
-    found
-}
-
-fn signal(pid: u32, name: &str) {
-    let status = std::process::Command::new("kill")
-        .args([&format!("-{name}"), &pid.to_string()])
-        .status()
-        .unwrap();
-    assert!(status.success(), "kill -{name} {pid}");
-}
+use super::support::{self, audit_events, children_of, local_in, of_kind, phagent, signal};
 
 /// A generated day of the PI's transitions and a policy trained on it, installed as current.
 fn install_policy(dir: &Path) -> (PathBuf, String) {
