@@ -206,13 +206,35 @@ pub fn candidate_rejected(version: &str, reason: &str) {
     tracing::warn!(target: TARGET, event = "candidate_rejected", version, reason, "candidate rejected; the current policy stays");
 }
 
-/// The daemon stops, with what the loop measured of itself.
+/// The daemon stops, with what the loop measured of itself: tick work time (read → decide →
+/// write) and tick start lateness, p50 / p99 in s (a figure is absent when no tick counted).
 pub fn stopping(
     reason: &str,
     ticks: u64,
     late_ticks: u64,
     max_lateness_s: f64,
     dropped_records: u64,
+    latency: &super::latency::TickLatencies,
 ) {
-    tracing::info!(target: TARGET, event = "stopping", reason, ticks, late_ticks, max_lateness_s, dropped_records, "daemon stopping: the PLC takes control back");
+    let work = latency.work.summary();
+    let lateness = latency.lateness().summary();
+    let nightly = latency.lateness_nightly.summary();
+    tracing::info!(
+        target: TARGET,
+        event = "stopping",
+        reason,
+        ticks,
+        late_ticks,
+        max_lateness_s,
+        dropped_records,
+        tick_work_p50_s = work.p50_s,
+        tick_work_p99_s = work.p99_s,
+        tick_work_max_s = work.max_s,
+        lateness_p50_s = lateness.p50_s,
+        lateness_p99_s = lateness.p99_s,
+        nightly_ticks = nightly.count,
+        lateness_nightly_p50_s = nightly.p50_s,
+        lateness_nightly_p99_s = nightly.p99_s,
+        "daemon stopping: the PLC takes control back"
+    );
 }

@@ -76,7 +76,6 @@ pub(super) struct Daemon {
     started: DateTime<Utc>,
     heartbeat: u64,
     ticks: u64,
-    last_tick_start: Option<Instant>,
     report: RunReport,
     last_mode: Option<Mode>,
     last_reason: Option<String>,
@@ -146,7 +145,6 @@ impl Daemon {
             started: Utc::now(),
             heartbeat: 0,
             ticks: 0,
-            last_tick_start: None,
             report: RunReport::default(),
             last_mode: None,
             last_reason: None,
@@ -257,16 +255,18 @@ impl Daemon {
         TickTime::new(utc, self.config.loop_.time_zone.utc_offset_s(utc))
     }
 
-    /// One tick.
-    pub async fn tick(&mut self, period: Duration) {
+    /// One tick, scheduled for `scheduled` (its lateness and its work time are measured).
+    pub async fn tick(&mut self, period: Duration, scheduled: Instant) {
         let tick_start = Instant::now();
-        if let Some(previous) = self.last_tick_start.replace(tick_start) {
-            let lateness = tick_start.duration_since(previous).saturating_sub(period);
-            self.report.max_lateness_s = self.report.max_lateness_s.max(lateness.as_secs_f64());
-            if lateness > period {
-                self.report.late_ticks += 1;
-            }
+        let lateness = tick_start.saturating_duration_since(scheduled);
+        self.report.max_lateness_s = self.report.max_lateness_s.max(lateness.as_secs_f64());
+        if lateness > period {
+            self.report.late_ticks += 1;
         }
+        let nightly_running = self.nightly_running();
+        self.report
+            .latency
+            .record_lateness(lateness, nightly_running);
         let read = self.field.read().await;
         let system_now = Utc::now();
         let (reading, read_error) = match read {
@@ -336,6 +336,7 @@ impl Daemon {
             let _ = sd_notify::notify(&[sd_notify::NotifyState::Watchdog]);
         }
         self.maybe_start_nightly(time);
+        self.report.latency.work.record(tick_start.elapsed());
     }
 
     fn note_connection(
@@ -588,6 +589,7 @@ impl Daemon {
             self.report.late_ticks,
             self.report.max_lateness_s,
             self.recorder.dropped,
+            &self.report.latency,
         );
         let report = RunReport {
             ticks: self.ticks,

@@ -16,6 +16,7 @@
 
 pub mod audit;
 pub mod config;
+pub mod latency;
 mod looping;
 pub mod nightly;
 pub mod recorder;
@@ -74,10 +75,13 @@ pub struct RunOptions {
 pub struct RunReport {
     /// Ticks run.
     pub ticks: u64,
-    /// Ticks that started more than one wall period late (the loop was held up).
+    /// Ticks that started more than one wall period after their scheduled instant (the loop
+    /// was held up).
     pub late_ticks: u64,
-    /// Longest lateness of a tick start, s.
+    /// Longest lateness of a tick start after its scheduled instant, s.
     pub max_lateness_s: f64,
+    /// Tick work time and tick start lateness (split by whether a nightly job ran), bounded.
+    pub latency: latency::TickLatencies,
     /// Ticks the recorder could not take (queue full).
     pub dropped_records: u64,
     /// Outcomes of the nightly jobs, in order.
@@ -88,7 +92,8 @@ pub struct RunReport {
 
 /// Events the loop reacts to.
 enum Event {
-    Tick,
+    /// A tick, with the instant it was scheduled for.
+    Tick(tokio::time::Instant),
     Nightly(nightly::NightlyOutcome),
     Reload,
     Shutdown(&'static str),
@@ -114,11 +119,11 @@ pub async fn run(config: DaemonConfig, options: RunOptions) -> Result<RunReport,
             _ = shutdown.cancelled() => Event::Shutdown("shutdown requested"),
             Some(outcome) = inbox.nightly.recv() => Event::Nightly(outcome),
             Some(()) = inbox.reload.recv() => Event::Reload,
-            _ = interval.tick() => Event::Tick,
+            scheduled = interval.tick() => Event::Tick(scheduled),
         };
         match event {
-            Event::Tick => {
-                daemon.tick(period).await;
+            Event::Tick(scheduled) => {
+                daemon.tick(period, scheduled.into_std()).await;
                 if options.max_ticks.is_some_and(|m| daemon.ticks() >= m) {
                     break "tick limit reached";
                 }
