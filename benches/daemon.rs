@@ -225,7 +225,8 @@ fn prepare(work: &Path) -> BenchResult<Prepared> {
         if parent.exists() {
             std::fs::remove_dir_all(&parent).map_err(|e| format!("{}: {e}", parent.display()))?;
         }
-        // A short offline training: the parent's quality does not change the timings.
+        // One epoch of the default preset: the parent's quality does not change the timings,
+        // and its steps per epoch (500) are what a fine-tune of it uses by default.
         let out = phagent(&[
             "train",
             "--dataset",
@@ -233,9 +234,7 @@ fn prepare(work: &Path) -> BenchResult<Prepared> {
             "--out",
             path_str(&parent)?,
             "--epochs",
-            "2",
-            "--steps-per-epoch",
-            "100",
+            "1",
             "--seed",
             "1",
         ])?;
@@ -463,10 +462,16 @@ fn jitter(args: &Args, prepared: &Prepared, json_out: &mut Value) -> BenchResult
             &format!("mode = \"scaled\"\nscale = {SCALE}"),
         )?))
         .map_err(|e| format!("server start: {e}"))?;
+    // Late morning, the controller active: the job's recent data has usable rows.
+    server.with_plant(|p| {
+        while p.simulation().time().local().hour() < 11 {
+            p.advance(600);
+        }
+    });
     let dir = run_dir(&args.work, "jitter")?;
     seed_store(&dir.join("state"), &prepared.parent)?;
-    // Three plant minutes (18 wall seconds) of ticks before the night's job.
-    let at_local = local_time_ahead(&server, 180);
+    // Five plant minutes (30 wall seconds) of ticks before the job.
+    let at_local = local_time_ahead(&server, 300);
     let extra = format!(
         "[agent]\nhistorical_dataset = {:?}\n\
          [nightly]\nat_local = \"{at_local}\"\nepochs = 50\nsteps_per_epoch = {}\n",
@@ -492,13 +497,16 @@ fn jitter(args: &Args, prepared: &Prepared, json_out: &mut Value) -> BenchResult
                 ..RunOptions::default()
             },
         ));
-        // Until the job has run and ended, and 20 ticks more.
+        // Until the job has run and ended (also within one tick: its work folder exists),
+        // and 20 ticks more.
         let deadline = Instant::now() + limit;
         let mut seen_running = false;
         let mut ended_at = None;
+        let jobs = dir.join("state/nightly");
         while Instant::now() < deadline {
             let s = progress.borrow().clone();
-            seen_running |= s.nightly_running;
+            seen_running |=
+                s.nightly_running || std::fs::read_dir(&jobs).is_ok_and(|mut d| d.next().is_some());
             if seen_running && !s.nightly_running && ended_at.is_none() {
                 ended_at = Some(s.ticks);
             }
@@ -775,9 +783,12 @@ fn finetune(args: &Args, prepared: &Prepared, json_out: &mut Value) -> BenchResu
     }])
 }
 
-fn print_table(rows: &[Row]) {
+fn print_header() {
     println!("| part | size | figure | value | goal | met |");
     println!("|---|---|---|---|---|---|");
+}
+
+fn print_rows(rows: &[Row]) {
     for r in rows {
         let met = match r.met {
             Some(true) => "yes",
@@ -822,6 +833,7 @@ fn main() {
     } else {
         None
     };
+    print_header();
     for part in &args.parts {
         let result = match (part.as_str(), &prepared) {
             ("latency", _) => latency(&args, &mut json_out),
@@ -831,7 +843,10 @@ fn main() {
             _ => Err(format!("{part}: no inputs")),
         };
         match result {
-            Ok(r) => rows.extend(r),
+            Ok(r) => {
+                print_rows(&r);
+                rows.extend(r);
+            }
             Err(e) => {
                 eprintln!("bench: {part}: {e}");
                 failed = true;
@@ -847,7 +862,6 @@ fn main() {
             .unwrap_or("-"),
         json_out["machine_after"]["loadavg"].as_str().unwrap_or("-"),
     );
-    print_table(&rows);
     if let Some(path) = &args.json {
         json_out["rows"] = rows
             .iter()
