@@ -1,7 +1,8 @@
 //! Sabotaged nightly jobs of `phagent run` (a process, against the real sim-plant server in
 //! lockstep) with an installed policy: NaN rewards in the historical data, an exploding
 //! learning rate, a training child that hangs (stopped with SIGSTOP) and one that crashes
-//! (SIGSEGV). Each time the candidate is rejected or the job is failed and killed, the current
+//! (SIGABRT, as a libtorch abort; a SIGSEGV sent by kill(2) is caught by Rust's stack-overflow
+//! handler once, so it is no reliable crash). Each time the candidate is rejected or the job is failed and killed, the current
 //! policy stays installed and in the store, the reason is in the audit log, and control never
 //! stops; the daemon then stops cleanly on SIGTERM. SIGHUP with a broken file is refused and the
 //! running config stays; with a good one it is taken.
@@ -81,11 +82,17 @@ struct Night<'a> {
 }
 
 impl Night<'_> {
-    fn tables(nightly_at: &str, time_limit_s: f64, extra: &str, historical: &Path) -> String {
+    fn tables(
+        nightly_at: &str,
+        epochs: usize,
+        time_limit_s: f64,
+        extra: &str,
+        historical: &Path,
+    ) -> String {
         format!(
             "[control]\nprimary = \"agent\"\n\
              [agent]\nhistorical_dataset = {historical:?}\n\
-             [nightly]\nat_local = \"{nightly_at}\"\nepochs = 2\nsteps_per_epoch = 100\n\
+             [nightly]\nat_local = \"{nightly_at}\"\nepochs = {epochs}\nsteps_per_epoch = 100\n\
              time_limit_s = {time_limit_s:?}\n{extra}\n",
             historical = historical.display().to_string()
         )
@@ -94,20 +101,28 @@ impl Night<'_> {
     /// One daemon run with the night's job sabotaged; returns the job's verdict event.
     async fn run(&self, sabotage: Sabotage) -> serde_json::Value {
         let nan_data = self.dir.join("nan-rewards.csv");
-        let (historical, time_limit_s, extra) = match sabotage {
+        // The hanging and crashing children are given work for far longer than the signal
+        // takes to reach them (50 epochs).
+        let (historical, epochs, time_limit_s, extra) = match sabotage {
             Sabotage::NanRewards => {
                 with_nan_rewards(self.historical, &nan_data);
-                (nan_data.as_path(), 120.0, "")
+                (nan_data.as_path(), 2, 120.0, "")
             }
-            Sabotage::ExplodingLearningRate => (self.historical, 120.0, "learning_rate = 10.0"),
-            Sabotage::HangingChild => (self.historical, 4.0, ""),
-            Sabotage::CrashingChild => (self.historical, 120.0, ""),
+            Sabotage::ExplodingLearningRate => (self.historical, 2, 120.0, "learning_rate = 10.0"),
+            Sabotage::HangingChild => (self.historical, 50, 4.0, ""),
+            Sabotage::CrashingChild => (self.historical, 50, 120.0, ""),
         };
         let config = support::write_daemon_config(
             self.dir,
             self.server,
             0.003,
-            &Self::tables(&local_in(self.server, 2), time_limit_s, extra, historical),
+            &Self::tables(
+                &local_in(self.server, 2),
+                epochs,
+                time_limit_s,
+                extra,
+                historical,
+            ),
         );
         let log_dir = self.dir.join("log");
         let events_now = |dir: &Path| {
@@ -140,7 +155,7 @@ impl Night<'_> {
             tokio::time::sleep(Duration::from_millis(300)).await;
             match sabotage {
                 Sabotage::HangingChild => signal(child, "STOP"),
-                _ => signal(child, "SEGV"),
+                _ => signal(child, "ABRT"),
             }
         }
         let deadline = Instant::now() + Duration::from_secs(180);
