@@ -571,10 +571,10 @@ fn jitter(args: &Args, prepared: &Prepared, json_out: &mut Value) -> BenchResult
     ])
 }
 
-/// VmRSS of `pid`, KiB.
-fn vm_rss_kib(pid: u32) -> Option<u64> {
+/// A `kB` line of `/proc/<pid>/status` (`VmRSS`, `RssAnon`, `RssFile`), KiB.
+fn status_kib(pid: u32, key: &str) -> Option<u64> {
     let text = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let line = text.lines().find(|l| l.starts_with("VmRSS:"))?;
+    let line = text.lines().find(|l| l.split(':').next() == Some(key))?;
     line.split_whitespace().nth(1)?.parse().ok()
 }
 
@@ -621,6 +621,9 @@ fn soak(args: &Args, prepared: &Prepared, json_out: &mut Value) -> BenchResult<V
     );
     let started = Instant::now();
     let mut samples_kib: Vec<u64> = Vec::new();
+    // The private part (heap, stacks) apart from the mapped files (libtorch's code pages are
+    // counted in VmRSS once touched, and are shared and reclaimable).
+    let mut anon_kib: Vec<u64> = Vec::new();
     let mut last_day = 0;
     let status = loop {
         if let Some(status) = child.try_wait().map_err(|e| format!("phagent run: {e}"))? {
@@ -631,11 +634,14 @@ fn soak(args: &Args, prepared: &Prepared, json_out: &mut Value) -> BenchResult<V
         let day = elapsed_s.div_euclid(86_400);
         if day > last_day {
             last_day = day;
-            if let Some(kib) = vm_rss_kib(child.id()) {
+            if let Some(kib) = status_kib(child.id(), "VmRSS") {
                 samples_kib.push(kib);
+                let anon = status_kib(child.id(), "RssAnon").unwrap_or(0);
+                anon_kib.push(anon);
                 eprintln!(
-                    "bench: soak: day {day}: VmRSS {:.1} MiB ({:.0} s)",
+                    "bench: soak: day {day}: VmRSS {:.1} MiB, RssAnon {:.1} MiB ({:.0} s)",
                     kib as f64 / 1024.0,
+                    anon as f64 / 1024.0,
                     started.elapsed().as_secs_f64()
                 );
             }
@@ -680,7 +686,12 @@ fn soak(args: &Args, prepared: &Prepared, json_out: &mut Value) -> BenchResult<V
         "steps_per_epoch": args.soak_steps_per_epoch, "epochs": 50,
         "nights": nights, "accepted": accepted, "failed": failed,
         "vm_rss_kib_per_day": samples_kib,
+        "rss_anon_kib_per_day": anon_kib,
     });
+    let anon_growth = match (anon_kib.first(), anon_kib.last()) {
+        (Some(&first), Some(&last)) if first > 0 => (last as f64 - first as f64) / first as f64,
+        _ => f64::NAN,
+    };
     let mib = |kib: u64| format!("{:.1} MiB", kib as f64 / 1024.0);
     Ok(vec![
         Row {
@@ -701,11 +712,24 @@ fn soak(args: &Args, prepared: &Prepared, json_out: &mut Value) -> BenchResult<V
         },
         Row {
             part: "soak",
-            size,
+            size: size.clone(),
             figure: "VmRSS growth, last day vs day 1",
             value: format!("{:+.2} %", growth * 100.0),
             goal: "< 5 %",
             met: Some(growth < 0.05),
+        },
+        Row {
+            part: "soak",
+            size,
+            figure: "RssAnon (heap) growth, last day vs day 1",
+            value: format!(
+                "{:+.2} % ({:.1} → {:.1} MiB)",
+                anon_growth * 100.0,
+                anon_kib.first().copied().unwrap_or(0) as f64 / 1024.0,
+                anon_kib.last().copied().unwrap_or(0) as f64 / 1024.0
+            ),
+            goal: "",
+            met: None,
         },
     ])
 }

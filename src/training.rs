@@ -85,8 +85,19 @@ pub const PARENT_PID_ENV: &str = "PHAGENT_PARENT_PID";
 /// Exit status of a training command whose parent went away.
 pub const PARENT_GONE_EXIT: i32 = 3;
 
-/// With [`PARENT_PID_ENV`] set to this process's parent, watches the parent from a thread and
-/// exits with [`PARENT_GONE_EXIT`] once it is gone (re-parented: the parent pid changes).
+/// Nice value of a training command started by the daemon (and of the daemon's gate thread):
+/// on a plant PC with few cores the control loop keeps the CPU it needs while training runs.
+pub const TRAINING_NICE: i32 = 10;
+
+/// Lowers the calling thread's CPU priority to [`TRAINING_NICE`] (Linux: per thread), best
+/// effort: a failure leaves the priority as it was.
+pub fn lower_thread_priority() {
+    let _ = rustix::process::setpriority_process(Some(rustix::thread::gettid()), TRAINING_NICE);
+}
+
+/// With [`PARENT_PID_ENV`] set to this process's parent (the daemon started this command):
+/// lowers this process's CPU priority to [`TRAINING_NICE`], watches the parent from a thread
+/// and exits with [`PARENT_GONE_EXIT`] once it is gone (re-parented: the parent pid changes).
 pub fn exit_with_parent() {
     let Some(parent) = std::env::var(PARENT_PID_ENV)
         .ok()
@@ -98,6 +109,8 @@ pub fn exit_with_parent() {
         eprintln!("parent process {parent} is gone: stopping");
         std::process::exit(PARENT_GONE_EXIT);
     }
+    // The main thread, before libtorch starts its own: threads inherit the value.
+    lower_thread_priority();
     std::thread::spawn(move || loop {
         std::thread::sleep(std::time::Duration::from_millis(200));
         if std::os::unix::process::parent_id() != parent {

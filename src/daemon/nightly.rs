@@ -173,18 +173,26 @@ async fn job_steps(job: &NightlyJob) -> Result<NightlyOutcome, String> {
         let config = job.config.clone();
         let control = job.control;
         let version = version.clone();
-        tokio::task::spawn_blocking(move || {
-            gate(
-                &config,
-                control,
-                &version,
-                &candidate,
-                current.as_ref(),
-                Some(&usable),
-            )
-        })
-        .await
-        .map_err(|e| format!("gate: {e}"))?
+        // Two simulated days of the plant model: on a thread of its own at the training
+        // children's lower priority, so the control loop keeps its CPU.
+        let (reply, verdict) = tokio::sync::oneshot::channel();
+        std::thread::Builder::new()
+            .name("phagent-gate".into())
+            .spawn(move || {
+                crate::training::lower_thread_priority();
+                let _ = reply.send(gate(
+                    &config,
+                    control,
+                    &version,
+                    &candidate,
+                    current.as_ref(),
+                    Some(&usable),
+                ));
+            })
+            .map_err(|e| format!("gate: thread not started: {e}"))?;
+        verdict
+            .await
+            .map_err(|_| "gate: the check stopped without a verdict".to_string())?
     };
     match gate {
         Ok((policy, evidence)) => {
