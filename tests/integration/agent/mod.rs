@@ -6,5 +6,5 @@
 
 mod artifact;
 mod pipeline;
-mod support;
+pub(crate) mod support;
 mod training;

@@ -1,7 +1,14 @@
 //! Synthetic datasets and small configs shared by the agent tests.
 
-use chrono::{DateTime, Duration, Utc};
-use phagent::agent::{Dataset, DatasetWindow, Preset, TrainConfig, Transition};
+use std::path::{Path, PathBuf};
+
+use chrono::{DateTime, Duration, TimeZone, Utc};
+use phagent::agent::artifact::{DatasetRecord, Manifest, ObservationRecord, TrainingMetrics};
+use phagent::agent::observation::OBSERVATION_FIELDS;
+use phagent::agent::{
+    ActionBounds, Architecture, Dataset, DatasetWindow, ObservationNormaliser, PolicyArtifact,
+    Preset, TrainConfig, Transition,
+};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
@@ -166,4 +173,52 @@ pub fn assert_same_artifact(
         }
         (a, b) => assert_eq!(a, b),
     }
+}
+
+/// A tiny valid artifact of the daemon's observation layout (3 hidden units, initial weights
+/// from seed `k`, no training) created `k` minutes after a fixed time, saved in `dir/artifact-k`.
+pub fn tiny_artifact(dir: &Path, k: u64) -> (PathBuf, String) {
+    let architecture = Architecture {
+        observation_size: OBSERVATION_FIELDS.len(),
+        hidden_units: 3,
+        critic_count: 2,
+    };
+    let created = Utc
+        .with_ymd_and_hms(2023, 11, 14, 23, 59, 0)
+        .single()
+        .unwrap()
+        + Duration::minutes(k as i64);
+    let manifest = Manifest::draft(
+        None,
+        created,
+        TrainConfig {
+            hidden_units: 3,
+            ..TrainConfig::preset(Preset::Td3Bc)
+        },
+        architecture,
+        ObservationRecord {
+            names: OBSERVATION_FIELDS.iter().map(|s| (*s).to_owned()).collect(),
+            normalisation: ObservationNormaliser::identity(OBSERVATION_FIELDS.len()),
+        },
+        ActionBounds::CO2_VALVE,
+        DatasetRecord {
+            window: DatasetWindow {
+                start: created - Duration::hours(12),
+                end: created,
+            },
+            transitions: 100,
+            historical_transitions: 0,
+            sha256: "00".repeat(32),
+        },
+        TrainingMetrics {
+            epochs: 0,
+            gradient_steps: 0,
+            wall_time_s: 0.0,
+            last_epoch: None,
+        },
+    );
+    let a = PolicyArtifact::new(manifest, architecture.initial_weights(k)).unwrap();
+    let out = dir.join(format!("artifact-{k}"));
+    a.save(&out).unwrap();
+    (out, a.manifest.version_id)
 }

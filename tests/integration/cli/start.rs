@@ -6,18 +6,12 @@
 use std::path::{Path, PathBuf};
 use std::process::{Output, Stdio};
 
-use chrono::{Duration, TimeZone, Utc};
-use phagent::agent::artifact::{
-    DatasetRecord, Manifest, ObservationRecord, TrainingMetrics, WEIGHTS_FILE,
-};
-use phagent::agent::observation::OBSERVATION_FIELDS;
-use phagent::agent::{
-    ActionBounds, Architecture, DatasetWindow, ObservationNormaliser, PolicyArtifact, Preset,
-    TrainConfig,
-};
+use chrono::Utc;
+use phagent::agent::artifact::WEIGHTS_FILE;
 use phagent::historian::Historian;
 use phagent::policy_store::PolicyStore;
 
+use crate::agent::support::tiny_artifact;
 use crate::hil::support::{self, audit_events, daemon_config, of_kind, phagent};
 
 const TICKS: u64 = 6;
@@ -96,60 +90,13 @@ async fn a_corrupted_historian_is_kept_aside_and_a_new_one_started() {
     server.shutdown().await.unwrap();
 }
 
-/// A small artifact of the daemon's observation layout, created `k` minutes after a fixed time.
-fn artifact(dir: &Path, k: u64) -> PathBuf {
-    let architecture = Architecture {
-        observation_size: OBSERVATION_FIELDS.len(),
-        hidden_units: 3,
-        critic_count: 2,
-    };
-    let created = Utc
-        .with_ymd_and_hms(2023, 11, 14, 23, 59, 0)
-        .single()
-        .unwrap()
-        + Duration::minutes(k as i64);
-    let manifest = Manifest::draft(
-        None,
-        created,
-        TrainConfig {
-            hidden_units: 3,
-            ..TrainConfig::preset(Preset::Td3Bc)
-        },
-        architecture,
-        ObservationRecord {
-            names: OBSERVATION_FIELDS.iter().map(|s| (*s).to_owned()).collect(),
-            normalisation: ObservationNormaliser::identity(OBSERVATION_FIELDS.len()),
-        },
-        ActionBounds::CO2_VALVE,
-        DatasetRecord {
-            window: DatasetWindow {
-                start: created - Duration::hours(12),
-                end: created,
-            },
-            transitions: 100,
-            historical_transitions: 0,
-            sha256: "00".repeat(32),
-        },
-        TrainingMetrics {
-            epochs: 0,
-            gradient_steps: 0,
-            wall_time_s: 0.0,
-            last_epoch: None,
-        },
-    );
-    let a = PolicyArtifact::new(manifest, architecture.initial_weights(k)).unwrap();
-    let out = dir.join(format!("artifact-{k}"));
-    a.save(&out).unwrap();
-    out
-}
-
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_corrupted_current_policy_is_skipped_for_the_one_before_it() {
     let server = support::start(support::server_config("november-15", 3, false, true)).await;
     let dir = tempfile::tempdir().unwrap();
     let store = PolicyStore::open(&dir.path().join("state/policies")).unwrap();
-    let older = store.add(&artifact(dir.path(), 0)).unwrap();
-    let newer = store.add(&artifact(dir.path(), 1)).unwrap();
+    let older = store.add(&tiny_artifact(dir.path(), 0).0).unwrap();
+    let newer = store.add(&tiny_artifact(dir.path(), 1).0).unwrap();
     store.promote(&older, "first").unwrap();
     store.promote(&newer, "second").unwrap();
     // The current version's weights cut in half on disk.

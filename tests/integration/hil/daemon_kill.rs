@@ -96,16 +96,7 @@ impl Trial<'_> {
         };
         let config = self.config(&nightly_at);
         let before = plant_s(self.server);
-        let mut daemon = tokio::process::Command::new(phagent())
-            .args(["run", "--config"])
-            .arg(&config)
-            .env("OMP_NUM_THREADS", "1")
-            .stdout(std::process::Stdio::null())
-            .stderr(std::process::Stdio::null())
-            .kill_on_drop(true)
-            .spawn()
-            .unwrap();
-        let pid = daemon.id().unwrap();
+        let (mut daemon, pid) = support::spawn_daemon(&config);
         let server = self.server;
         let mut trainer = None;
         match point {

@@ -133,16 +133,7 @@ impl Night<'_> {
             }
         };
         let events_before = events_now(&log_dir).len();
-        let mut daemon = tokio::process::Command::new(phagent())
-            .args(["run", "--config"])
-            .arg(&config)
-            .env("OMP_NUM_THREADS", "1")
-            .stdout(std::process::Stdio::null())
-            .stderr(std::process::Stdio::null())
-            .kill_on_drop(true)
-            .spawn()
-            .unwrap();
-        let pid = daemon.id().unwrap();
+        let (mut daemon, pid) = support::spawn_daemon(&config);
         if matches!(sabotage, Sabotage::HangingChild | Sabotage::CrashingChild) {
             let deadline = Instant::now() + Duration::from_secs(120);
             let child = loop {
@@ -179,12 +170,7 @@ impl Night<'_> {
             verdict["event"],
             verdict["reason"].as_str().unwrap_or_default()
         );
-        signal(pid, "TERM");
-        let status = tokio::time::timeout(Duration::from_secs(10), daemon.wait())
-            .await
-            .expect("the daemon stops within 10 s of SIGTERM")
-            .unwrap();
-        assert!(status.success(), "clean exit on SIGTERM: {status}");
+        support::terminate(&mut daemon, pid).await;
         let events = audit_events(&log_dir);
         let stops = of_kind(&events[events_before..], "stopping");
         assert_eq!(stops.len(), 1);
@@ -274,15 +260,7 @@ async fn sighup_refuses_a_broken_file_keeps_control_and_takes_a_good_one() {
     let tables = "[nightly]\nenabled = false\n";
     let config = support::write_daemon_config(dir.path(), &server, 0.01, tables);
     let good = std::fs::read_to_string(&config).unwrap();
-    let mut daemon = tokio::process::Command::new(phagent())
-        .args(["run", "--config"])
-        .arg(&config)
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .kill_on_drop(true)
-        .spawn()
-        .unwrap();
-    let pid = daemon.id().unwrap();
+    let (mut daemon, pid) = support::spawn_daemon(&config);
     let log_dir = dir.path().join("log");
     let wait_event = |kind: &'static str, count: usize| {
         let log_dir = log_dir.clone();
@@ -341,11 +319,6 @@ async fn sighup_refuses_a_broken_file_keeps_control_and_takes_a_good_one() {
     let restart = of_kind(&events, "config_needs_restart");
     assert!(restart[0].to_string().contains("field"), "{}", restart[0]);
 
-    signal(pid, "TERM");
-    let status = tokio::time::timeout(Duration::from_secs(10), daemon.wait())
-        .await
-        .expect("stops within 10 s of SIGTERM")
-        .unwrap();
-    assert!(status.success(), "{status}");
+    support::terminate(&mut daemon, pid).await;
     server.shutdown().await.unwrap();
 }

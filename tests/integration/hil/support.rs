@@ -249,3 +249,29 @@ pub fn signal(pid: u32, name: &str) {
         .unwrap();
     assert!(status.success(), "kill -{name} {pid}");
 }
+
+/// `phagent run --config config` as a child process (output discarded, killed when dropped),
+/// and its pid.
+pub fn spawn_daemon(config: &Path) -> (tokio::process::Child, u32) {
+    let child = tokio::process::Command::new(phagent())
+        .args(["run", "--config"])
+        .arg(config)
+        .env("OMP_NUM_THREADS", "1")
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .kill_on_drop(true)
+        .spawn()
+        .unwrap_or_else(|e| panic!("phagent run: {e}"));
+    let pid = child.id().unwrap_or_else(|| panic!("phagent run: no pid"));
+    (child, pid)
+}
+
+/// Sends SIGTERM to the daemon and asserts it exits 0 within 10 s.
+pub async fn terminate(daemon: &mut tokio::process::Child, pid: u32) {
+    signal(pid, "TERM");
+    let status = tokio::time::timeout(std::time::Duration::from_secs(10), daemon.wait())
+        .await
+        .unwrap_or_else(|_| panic!("the daemon did not stop within 10 s of SIGTERM"))
+        .unwrap_or_else(|e| panic!("wait: {e}"));
+    assert!(status.success(), "clean exit on SIGTERM: {status}");
+}

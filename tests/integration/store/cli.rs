@@ -1,17 +1,15 @@
 //! `phagent policy …` and `phagent export …` through the binary.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Command, Output};
 
 use chrono::{Duration, TimeZone, Utc};
-use phagent::agent::artifact::{DatasetRecord, Manifest, ObservationRecord, TrainingMetrics};
-use phagent::agent::observation::{Observation, OBSERVATION_FIELDS};
-use phagent::agent::{
-    ActionBounds, Architecture, DatasetWindow, ObservationNormaliser, PolicyArtifact, Preset,
-    TrainConfig,
-};
+use phagent::agent::artifact::Manifest;
+use phagent::agent::observation::Observation;
 use phagent::control::{Mode, Sample, TickTime};
 use phagent::historian::{Historian, TickRecord};
+
+use crate::agent::support::tiny_artifact;
 
 fn phagent(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_phagent"))
@@ -36,60 +34,13 @@ fn expect(args: &[&str], code: i32) -> (String, String) {
     (stdout, stderr)
 }
 
-/// A tiny valid artifact created `k` minutes after a fixed time, saved in `dir/artifact-k`.
-fn artifact(dir: &Path, k: u64) -> (PathBuf, String) {
-    let architecture = Architecture {
-        observation_size: OBSERVATION_FIELDS.len(),
-        hidden_units: 3,
-        critic_count: 2,
-    };
-    let created = Utc
-        .with_ymd_and_hms(2023, 11, 14, 23, 59, 0)
-        .single()
-        .unwrap()
-        + Duration::minutes(k as i64);
-    let manifest = Manifest::draft(
-        None,
-        created,
-        TrainConfig {
-            hidden_units: 3,
-            ..TrainConfig::preset(Preset::Td3Bc)
-        },
-        architecture,
-        ObservationRecord {
-            names: OBSERVATION_FIELDS.iter().map(|s| (*s).to_owned()).collect(),
-            normalisation: ObservationNormaliser::identity(OBSERVATION_FIELDS.len()),
-        },
-        ActionBounds::CO2_VALVE,
-        DatasetRecord {
-            window: DatasetWindow {
-                start: created - Duration::hours(12),
-                end: created,
-            },
-            transitions: 100,
-            historical_transitions: 0,
-            sha256: "00".repeat(32),
-        },
-        TrainingMetrics {
-            epochs: 0,
-            gradient_steps: 0,
-            wall_time_s: 0.0,
-            last_epoch: None,
-        },
-    );
-    let a = PolicyArtifact::new(manifest, architecture.initial_weights(k)).unwrap();
-    let out = dir.join(format!("artifact-{k}"));
-    a.save(&out).unwrap();
-    (out, a.manifest.version_id)
-}
-
 #[test]
 fn policy_commands_add_list_show_promote_rollback() {
     let dir = tempfile::tempdir().unwrap();
     let store = dir.path().join("store");
     let store_arg = store.to_str().unwrap();
-    let (first, first_id) = artifact(dir.path(), 0);
-    let (second, second_id) = artifact(dir.path(), 1);
+    let (first, first_id) = tiny_artifact(dir.path(), 0);
+    let (second, second_id) = tiny_artifact(dir.path(), 1);
     let (missing_store, _) = expect(&["policy", "--store", store_arg, "list"], 1);
     assert!(missing_store.is_empty());
     for (path, id) in [(&first, &first_id), (&second, &second_id)] {
