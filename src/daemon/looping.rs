@@ -276,16 +276,21 @@ impl Daemon {
         TickTime::new(utc, self.config.loop_.time_zone.utc_offset_s(utc))
     }
 
-    /// A plant time `t` read now: a step the ticks since the last one do not explain (back, or
-    /// forward past them) is a clock jump: audited, and the nightly trigger starts again from
-    /// the new time, so that a jump over (or back across) `nightly.at_local` starts no job.
+    /// A plant time `t` read now: a step that neither the ticks since the last one nor the wall
+    /// time since then (at the configured plant seconds per wall second: a stalled loop skips
+    /// ticks) explain, back or forward, is a clock jump: audited, and the nightly trigger starts
+    /// again from the new time, so that a jump over (or back across) `nightly.at_local` starts
+    /// no job.
     fn note_plant_clock(&mut self, t: DateTime<Utc>) {
-        let Some((previous, _, at_tick)) = self.last_plant else {
+        let Some((previous, read_at, at_tick)) = self.last_plant else {
             return;
         };
         let step_s = seconds_between(previous, t);
+        let tick_period_s = self.config.control.tick_period_s;
         let ticks = self.ticks.saturating_sub(at_tick).max(1);
-        let explained_s = ticks as f64 * self.config.control.tick_period_s;
+        let by_wall_s =
+            read_at.elapsed().as_secs_f64() * tick_period_s / self.wall_period_s().max(1e-6);
+        let explained_s = (ticks as f64 * tick_period_s).max(by_wall_s);
         if step_s < -CLOCK_JUMP_TOLERANCE_S || step_s > explained_s + CLOCK_JUMP_TOLERANCE_S {
             audit::plant_clock_jumped(&time_text(previous), &time_text(t), step_s - explained_s);
             self.previous_local_s = None;
