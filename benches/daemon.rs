@@ -720,6 +720,20 @@ fn soak(args: &Args, prepared: &Prepared, json_out: &mut Value) -> BenchResult<V
         },
         Row {
             part: "soak",
+            size: size.clone(),
+            figure: "VmRSS growth, last day vs day 2 (after the first night)",
+            value: match samples_kib.get(1) {
+                Some(&day2) if samples_kib.len() > 2 => format!(
+                    "{:+.2} %",
+                    (last as f64 - day2 as f64) / day2 as f64 * 100.0
+                ),
+                _ => "–".to_string(),
+            },
+            goal: "",
+            met: None,
+        },
+        Row {
+            part: "soak",
             size,
             figure: "RssAnon (heap) growth, last day vs day 1",
             value: format!(
