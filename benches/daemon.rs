@@ -497,17 +497,24 @@ fn jitter(args: &Args, prepared: &Prepared, json_out: &mut Value) -> BenchResult
                 ..RunOptions::default()
             },
         ));
-        // Until the job has run and ended (also within one tick: its work folder exists),
-        // and 20 ticks more.
+        // Until the job has run and ended, and 20 ticks more. A job that ends within the tick
+        // it started in is never seen running: its work folder says it started, and five
+        // ticks without it running say it ended.
         let deadline = Instant::now() + limit;
         let mut seen_running = false;
+        let mut folder_at = None;
         let mut ended_at = None;
         let jobs = dir.join("state/nightly");
         while Instant::now() < deadline {
             let s = progress.borrow().clone();
-            seen_running |=
-                s.nightly_running || std::fs::read_dir(&jobs).is_ok_and(|mut d| d.next().is_some());
-            if seen_running && !s.nightly_running && ended_at.is_none() {
+            seen_running |= s.nightly_running;
+            if folder_at.is_none() && std::fs::read_dir(&jobs).is_ok_and(|mut d| d.next().is_some())
+            {
+                folder_at = Some(s.ticks);
+            }
+            let ended = (seen_running && !s.nightly_running)
+                || (!seen_running && folder_at.is_some_and(|t| s.ticks >= t + 5));
+            if ended && ended_at.is_none() {
                 ended_at = Some(s.ticks);
             }
             if ended_at.is_some_and(|t| s.ticks >= t + 20) {
