@@ -223,11 +223,21 @@ impl TickTime {
         TickTime { utc, utc_offset_s }
     }
 
+    /// The local wall-clock reading, carried in a `DateTime<Utc>` (UTC shifted by the offset).
+    fn local(&self) -> DateTime<Utc> {
+        self.utc + Duration::seconds(i64::from(self.utc_offset_s))
+    }
+
     /// Seconds since local midnight, in [0, 86400).
     pub fn local_seconds_of_day(&self) -> f64 {
-        let local = self.utc + Duration::seconds(i64::from(self.utc_offset_s));
+        let local = self.local();
         let secs = local.timestamp().rem_euclid(86_400) as f64;
         secs + f64::from(local.timestamp_subsec_nanos()) * 1e-9
+    }
+
+    /// The local calendar date of the tick.
+    pub fn local_date(&self) -> chrono::NaiveDate {
+        self.local().date_naive()
     }
 
     /// Seconds elapsed from `earlier` to this tick (negative if `earlier` is later).
@@ -262,6 +272,16 @@ mod tests {
         check(10, 30, 3600, 11.5 * 3600.0);
         check(23, 30, 3600, 0.5 * 3600.0);
         check(0, 30, -7200, 22.5 * 3600.0);
+    }
+
+    #[test]
+    fn the_local_date_applies_the_offset() {
+        let utc = Utc.with_ymd_and_hms(2023, 6, 21, 22, 30, 0).single();
+        let utc = utc.unwrap_or_else(|| panic!("valid date"));
+        let date = |offset_s| TickTime::new(utc, offset_s).local_date().to_string();
+        assert_eq!(date(0), "2023-06-21");
+        assert_eq!(date(7200), "2023-06-22");
+        assert_eq!(date(-23 * 3600), "2023-06-20");
     }
 
     #[test]

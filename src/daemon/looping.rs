@@ -27,8 +27,8 @@ use crate::policy_store::PolicyStore;
 /// Directory of the policy store in the state directory.
 pub const POLICIES_DIR: &str = "policies";
 
-/// A plant-clock step this much beyond what the ticks since the last plant time explain (or
-/// this much backwards) is a clock jump, s.
+/// A plant-clock step this much beyond what the ticks (or the wall time) since the last plant
+/// time explain, or this much backwards, is a clock jump, s.
 const CLOCK_JUMP_TOLERANCE_S: f64 = 30.0;
 
 /// What the loop reports after each tick (the demo's live progress).
@@ -546,8 +546,7 @@ impl Daemon {
             return;
         }
         let plant_time = time_text(time.utc);
-        let local_date =
-            (time.utc + chrono::Duration::seconds(i64::from(time.utc_offset_s))).date_naive();
+        let local_date = time.local_date();
         if self.last_nightly_date == Some(local_date) {
             audit::nightly_skipped(
                 &plant_time,
