@@ -731,7 +731,7 @@ fn run(command: Command) -> anyhow::Result<()> {
             preset,
             overrides,
         } => {
-            training::exit_with_parent();
+            training::as_daemon_child();
             let preset = training::parse_preset(&preset)?;
             let outcome = training::train_command(&dataset, &out, preset, overrides.overrides())?;
             print_outcome(&outcome, &out);
@@ -743,7 +743,7 @@ fn run(command: Command) -> anyhow::Result<()> {
             out,
             overrides,
         } => {
-            training::exit_with_parent();
+            training::as_daemon_child();
             let outcome = training::finetune_command(
                 &policy,
                 &recent,

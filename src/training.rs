@@ -98,25 +98,25 @@ pub fn lower_thread_priority() {
 /// With [`PARENT_PID_ENV`] set to this process's parent (the daemon started this command):
 /// lowers this process's CPU priority to [`TRAINING_NICE`], watches the parent from a thread
 /// and exits with [`PARENT_GONE_EXIT`] once it is gone (re-parented: the parent pid changes).
-pub fn exit_with_parent() {
+pub fn as_daemon_child() {
     let Some(parent) = std::env::var(PARENT_PID_ENV)
         .ok()
         .and_then(|p| p.parse::<u32>().ok())
     else {
         return;
     };
-    if std::os::unix::process::parent_id() != parent {
-        eprintln!("parent process {parent} is gone: stopping");
-        std::process::exit(PARENT_GONE_EXIT);
-    }
-    // The main thread, before libtorch starts its own: threads inherit the value.
-    lower_thread_priority();
-    std::thread::spawn(move || loop {
-        std::thread::sleep(std::time::Duration::from_millis(200));
+    let exit_if_gone = move || {
         if std::os::unix::process::parent_id() != parent {
             eprintln!("parent process {parent} is gone: stopping");
             std::process::exit(PARENT_GONE_EXIT);
         }
+    };
+    exit_if_gone();
+    // The main thread, before libtorch starts its own: threads inherit the value.
+    lower_thread_priority();
+    std::thread::spawn(move || loop {
+        std::thread::sleep(std::time::Duration::from_millis(200));
+        exit_if_gone();
     });
 }
 
