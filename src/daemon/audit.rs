@@ -208,7 +208,8 @@ pub fn nightly_skipped(plant_time: &str, reason: &str) {
     tracing::warn!(target: TARGET, event = "nightly_skipped", plant_time, reason, "nightly job not started");
 }
 
-/// The plant clock stepped by more than the ticks since the last plant time explain.
+/// The plant clock stepped by more than the ticks (or the wall time) since the last plant time
+/// explain; `jump_s` is the step less one tick period per tick.
 pub fn plant_clock_jumped(from: &str, to: &str, jump_s: f64) {
     tracing::warn!(target: TARGET, event = "plant_clock_jumped", from, to, jump_s, "plant clock jumped; the nightly trigger restarts from the new time");
 }

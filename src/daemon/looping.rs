@@ -288,11 +288,13 @@ impl Daemon {
         let step_s = seconds_between(previous, t);
         let tick_period_s = self.config.control.tick_period_s;
         let ticks = self.ticks.saturating_sub(at_tick).max(1);
+        let by_ticks_s = ticks as f64 * tick_period_s;
         let by_wall_s =
             read_at.elapsed().as_secs_f64() * tick_period_s / self.wall_period_s().max(1e-6);
-        let explained_s = (ticks as f64 * tick_period_s).max(by_wall_s);
+        let explained_s = by_ticks_s.max(by_wall_s);
         if step_s < -CLOCK_JUMP_TOLERANCE_S || step_s > explained_s + CLOCK_JUMP_TOLERANCE_S {
-            audit::plant_clock_jumped(&time_text(previous), &time_text(t), step_s - explained_s);
+            // Reported against one period per tick: exact in lockstep and for a running loop.
+            audit::plant_clock_jumped(&time_text(previous), &time_text(t), step_s - by_ticks_s);
             self.previous_local_s = None;
         }
     }

@@ -85,7 +85,9 @@ const RECAL_S: u64 = 900;
 const STUCK_S: u64 = 14 * 3600 + 40 * 60;
 const STUCK_FOR_S: u64 = 300;
 /// The nightly job's time (local 15:00), the clock set back 1 h at 15:20 (so 15:00 comes
-/// again at 16:00 plant time) and forward 1 h at 16:10.
+/// again at 16:00 plant time) and forward 3 h at 16:10 (a forward jump is told from a stalled
+/// loop by the wall time at the configured plant seconds per wall second: at the tests' 3 ms
+/// ticks 3 h are 3.2 wall seconds, more than any stall of a busy test machine).
 const NIGHTLY_AT: &str = "15:00";
 const CLOCK_BACK_S: u64 = 15 * 3600 + 20 * 60;
 const CLOCK_FORWARD_S: u64 = 16 * 3600 + 10 * 60;
@@ -111,7 +113,7 @@ fn fault_schedule() -> String {
     text.push_str(&format!(
         "[[faults]]\nat_s = {STUCK_S}\nkind = \"stuck_actuator\"\nduration_s = {STUCK_FOR_S}\n\
          [[faults]]\nat_s = {CLOCK_BACK_S}\nkind = \"clock_jump\"\nvalue = -3600\n\
-         [[faults]]\nat_s = {CLOCK_FORWARD_S}\nkind = \"clock_jump\"\nvalue = 3600\n"
+         [[faults]]\nat_s = {CLOCK_FORWARD_S}\nkind = \"clock_jump\"\nvalue = 10800\n"
     ));
     text
 }
@@ -289,7 +291,7 @@ async fn every_field_fault_of_a_day_falls_back_recovers_and_keeps_the_plant_in_b
     let jumps = of_kind(&events, "plant_clock_jumped");
     assert_eq!(jumps.len(), 2, "{jumps:?}");
     assert!((jumps[0]["jump_s"].as_f64().unwrap() + 3600.0).abs() < 1.0);
-    assert!((jumps[1]["jump_s"].as_f64().unwrap() - 3600.0).abs() < 1.0);
+    assert!((jumps[1]["jump_s"].as_f64().unwrap() - 10800.0).abs() < 1.0);
     assert_eq!(
         of_kind(&events, "nightly_started").len(),
         1,
