@@ -66,10 +66,18 @@ async fn wait_for(
     }
 }
 
-#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_five_minute_outage_goes_to_the_plc_and_back_without_a_bump() {
+/// The scaled server fast-forwarded to late morning (its PLC's local PI in control) and the
+/// daemon in process against it, with its progress and shutdown.
+struct Rig {
+    server: sim_plant::server::PlantServer,
+    dir: tempfile::TempDir,
+    progress: tokio::sync::watch::Receiver<TickSummary>,
+    shutdown: tokio_util::sync::CancellationToken,
+    run: tokio::task::JoinHandle<Result<daemon::RunReport, daemon::DaemonError>>,
+}
+
+async fn late_morning_daemon() -> Rig {
     let server = support::start(scaled_server_config()).await;
-    // Fast-forward the plant (its PLC's local PI in control) to late morning.
     server.with_plant(|p| {
         while p.simulation().time().local().hour() < 11 {
             p.advance(600);
@@ -77,7 +85,7 @@ async fn a_five_minute_outage_goes_to_the_plc_and_back_without_a_bump() {
     });
     let dir = tempfile::tempdir().unwrap();
     let config = config(dir.path(), &server.endpoint_url(), server.namespace_index());
-    let (progress_tx, mut progress) = tokio::sync::watch::channel(TickSummary::default());
+    let (progress_tx, progress) = tokio::sync::watch::channel(TickSummary::default());
     let shutdown = tokio_util::sync::CancellationToken::new();
     let run = tokio::spawn(daemon::run(
         config,
@@ -88,6 +96,24 @@ async fn a_five_minute_outage_goes_to_the_plc_and_back_without_a_bump() {
             ..RunOptions::default()
         },
     ));
+    Rig {
+        server,
+        dir,
+        progress,
+        shutdown,
+        run,
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn a_five_minute_outage_goes_to_the_plc_and_back_without_a_bump() {
+    let Rig {
+        server,
+        dir,
+        mut progress,
+        shutdown,
+        run,
+    } = late_morning_daemon().await;
     // The daemon takes over and controls for a while.
     let before = wait_for(
         &mut progress,
@@ -202,25 +228,13 @@ fn plant_view(
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn five_server_restarts_and_a_two_minute_hang_are_ridden_through() {
-    let server = support::start(scaled_server_config()).await;
-    server.with_plant(|p| {
-        while p.simulation().time().local().hour() < 11 {
-            p.advance(600);
-        }
-    });
-    let dir = tempfile::tempdir().unwrap();
-    let config = config(dir.path(), &server.endpoint_url(), server.namespace_index());
-    let (progress_tx, mut progress) = tokio::sync::watch::channel(TickSummary::default());
-    let shutdown = tokio_util::sync::CancellationToken::new();
-    let run = tokio::spawn(daemon::run(
-        config,
-        RunOptions {
-            progress: Some(progress_tx),
-            shutdown: shutdown.clone(),
-            trainer_exe: Some(env!("CARGO_BIN_EXE_phagent").into()),
-            ..RunOptions::default()
-        },
-    ));
+    let Rig {
+        server,
+        dir,
+        mut progress,
+        shutdown,
+        run,
+    } = late_morning_daemon().await;
     wait_for(
         &mut progress,
         "daemon in control",
