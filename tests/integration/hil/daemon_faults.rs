@@ -105,6 +105,28 @@ async fn late_morning_daemon() -> Rig {
     }
 }
 
+/// Stops the daemon and returns the historian's rows, after checking there is one per tick.
+async fn stop_and_read(
+    dir: &tempfile::TempDir,
+    shutdown: tokio_util::sync::CancellationToken,
+    run: tokio::task::JoinHandle<Result<daemon::RunReport, daemon::DaemonError>>,
+) -> Vec<phagent::historian::TickRecord> {
+    shutdown.cancel();
+    let report = run.await.unwrap().unwrap();
+    let historian = Historian::open_read_only(&dir.path().join("state/historian.sqlite")).unwrap();
+    assert_eq!(
+        historian.count().unwrap(),
+        report.ticks,
+        "a row for every tick"
+    );
+    historian
+        .ticks(
+            chrono::DateTime::<chrono::Utc>::MIN_UTC,
+            chrono::DateTime::<chrono::Utc>::MAX_UTC,
+        )
+        .unwrap()
+}
+
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn a_five_minute_outage_goes_to_the_plc_and_back_without_a_bump() {
     let Rig {
@@ -177,21 +199,7 @@ async fn a_five_minute_outage_goes_to_the_plc_and_back_without_a_bump() {
     })
     .await;
     assert!(!plc_local(&server), "the daemon took the valve back");
-    shutdown.cancel();
-    let report = run.await.unwrap().unwrap();
-
-    let historian = Historian::open_read_only(&dir.path().join("state/historian.sqlite")).unwrap();
-    assert_eq!(
-        historian.count().unwrap(),
-        report.ticks,
-        "a row for every tick"
-    );
-    let rows = historian
-        .ticks(
-            chrono::DateTime::<chrono::Utc>::MIN_UTC,
-            chrono::DateTime::<chrono::Utc>::MAX_UTC,
-        )
-        .unwrap();
+    let rows = stop_and_read(&dir, shutdown, run).await;
     let failed = rows.iter().filter(|r| r.read_error.is_some()).count();
     assert!(
         failed >= 10,
@@ -315,20 +323,7 @@ async fn five_server_restarts_and_a_two_minute_hang_are_ridden_through() {
         worst_error_ph <= 0.3,
         "pH left the ±0.3 band by {worst_error_ph}"
     );
-    shutdown.cancel();
-    let report = run.await.unwrap().unwrap();
-    let historian = Historian::open_read_only(&dir.path().join("state/historian.sqlite")).unwrap();
-    assert_eq!(
-        historian.count().unwrap(),
-        report.ticks,
-        "a row for every tick"
-    );
-    let rows = historian
-        .ticks(
-            chrono::DateTime::<chrono::Utc>::MIN_UTC,
-            chrono::DateTime::<chrono::Utc>::MAX_UTC,
-        )
-        .unwrap();
+    let rows = stop_and_read(&dir, shutdown, run).await;
     // Every return to control starts from the flow the plant applied (no bump).
     let mut failing = false;
     let mut returns = 0;
