@@ -158,14 +158,7 @@ async fn a_five_minute_outage_goes_to_the_plc_and_back_without_a_bump() {
     let mut takeover_after_s = None;
     let mut worst_error_ph: f64 = 0.0;
     while Instant::now() < outage_end {
-        let (local, t, ph) = server.with_plant(|p| {
-            let sim = p.simulation();
-            (
-                sim.plc_local_control_active(),
-                sim.time().utc,
-                sim.truth().ph(Site::S2),
-            )
-        });
+        let (local, t, ph) = plant_view(&server);
         if local && takeover_after_s.is_none() {
             takeover_after_s = Some((t - lost_at).num_seconds());
         }
