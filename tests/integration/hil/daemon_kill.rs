@@ -150,11 +150,7 @@ async fn sigkill_at_random_points_loses_nothing_committed_and_control_resumes() 
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     let server = support::start(support::server_config("june-21", 9, false, true)).await;
     // Mid-morning: the culture is active, every tick is a controlled one.
-    server.with_plant(|p| {
-        while p.elapsed_s() < 10 * 3600 {
-            p.advance(60);
-        }
-    });
+    support::advance_to(&server, 10 * 3600);
     let dir = tempfile::tempdir().unwrap();
     let trial = Trial {
         server: &server,

@@ -182,11 +182,7 @@ impl Night<'_> {
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sabotaged_nights_leave_the_current_policy_installed_with_the_reason_logged() {
     let server = support::start(support::server_config("june-21", 13, false, true)).await;
-    server.with_plant(|p| {
-        while p.elapsed_s() < 10 * 3600 {
-            p.advance(60);
-        }
-    });
+    support::advance_to(&server, 10 * 3600);
     let dir = tempfile::tempdir().unwrap();
     let (historical, current) = install_policy(dir.path());
     let night = Night {
@@ -251,11 +247,7 @@ async fn sabotaged_nights_leave_the_current_policy_installed_with_the_reason_log
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
 async fn sighup_refuses_a_broken_file_keeps_control_and_takes_a_good_one() {
     let server = support::start(support::server_config("june-21", 17, false, true)).await;
-    server.with_plant(|p| {
-        while p.elapsed_s() < 10 * 3600 {
-            p.advance(60);
-        }
-    });
+    support::advance_to(&server, 10 * 3600);
     let dir = tempfile::tempdir().unwrap();
     let tables = "[nightly]\nenabled = false\n";
     let config = support::write_daemon_config(dir.path(), &server, 0.01, tables);

@@ -275,3 +275,13 @@ pub async fn terminate(daemon: &mut tokio::process::Child, pid: u32) {
         .unwrap_or_else(|e| panic!("wait: {e}"));
     assert!(status.success(), "clean exit on SIGTERM: {status}");
 }
+
+/// Runs `server`'s plant (no controller: its PLC's local PI acts) to `elapsed_s` plant seconds
+/// after the scenario start.
+pub fn advance_to(server: &PlantServer, elapsed_s: i64) {
+    server.with_plant(|p| {
+        while p.elapsed_s() < elapsed_s {
+            p.advance(60);
+        }
+    });
+}
