@@ -1,8 +1,9 @@
 //! The transition file format: what training reads, whoever wrote it (the PI on simulated
 //! days, the historian's export, an import of plant data from elsewhere).
 //!
-//! Format `phagent-transitions v1`: UTF-8 CSV; the first line is exactly
-//! `# phagent-transitions v1`, the second the header, then one row per transition from tick k
+//! Format `phagent-transitions v2` (v1 had the first 10 observation entries; its files are
+//! refused by the version line: regenerate or re-export them): UTF-8 CSV; the first line is exactly
+//! `# phagent-transitions v2`, the second the header, then one row per transition from tick k
 //! to tick k+1 (consecutive ticks, one tick period apart):
 //!
 //! | column | meaning |
@@ -12,12 +13,12 @@
 //! | `mode` | `idle`, `agent`, `pid` or `fallback` at tick k |
 //! | `active` | 1 when the controller was active at tick k |
 //! | `usable` | 1 when the row may be used for training: ticks k and k+1 active, tick k nominal (no fallback), both observations finite, reward present |
-//! | `o.<field>` × 10 | observation at tick k (layout of `agent::observation`) |
+//! | `o.<field>` × 12 | observation at tick k (layout of `agent::observation`) |
 //! | `action_co2_l_min` | CO2 flow applied from tick k, L/min |
 //! | `reward` | reward of tick k+1, `−ln(e² + 1e−6)` (`NaN` when tick k+1's pH was invalid) |
 //! | `next_time_utc` | tick k+1 |
 //! | `next_active` | 1 when active at tick k+1 |
-//! | `next_o.<field>` × 10 | observation at tick k+1 |
+//! | `next_o.<field>` × 12 | observation at tick k+1 |
 //!
 //! Numbers are written with Rust's shortest round-trip formatting (`NaN` for missing), so a
 //! write–read cycle is exact. The action is the setpoint the controller wrote (simulation) or,
@@ -35,7 +36,7 @@ use crate::agent::{Dataset as AgentDataset, DatasetWindow, Transition as AgentTr
 use crate::control::{Decision, Mode, TickTime};
 
 /// The version line.
-pub const VERSION_LINE: &str = "# phagent-transitions v1";
+pub const VERSION_LINE: &str = "# phagent-transitions v2";
 
 /// Errors reading or writing a transition file.
 #[derive(Debug, thiserror::Error)]
@@ -50,7 +51,7 @@ pub enum DatasetError {
     #[error("transition file: first line {0:?} is not {VERSION_LINE:?}")]
     Version(String),
     /// The header differs from the format's.
-    #[error("transition file: header {found:?} differs from the v1 header {expected:?}")]
+    #[error("transition file: header {found:?} differs from the v2 header {expected:?}")]
     Header {
         /// Header found.
         found: String,
@@ -77,7 +78,7 @@ pub enum DatasetError {
     },
 }
 
-/// The header columns of v1.
+/// The header columns of v2.
 pub fn header() -> Vec<String> {
     let mut h: Vec<String> = ["time_utc", "utc_offset_s", "mode", "active", "usable"]
         .iter()
@@ -189,9 +190,12 @@ impl<W: Write> TransitionWriter<W> {
     /// Adds the next tick; writes the transition from the previous one.
     pub fn push(&mut self, tick: DatasetTick) -> Result<(), DatasetError> {
         if let Some(p) = self.previous.replace(tick) {
+            // Both observations are checked: a row recorded before an observation entry
+            // existed holds NaN there even though its tick was usable when it ran.
             let usable = p.usable
                 && p.active
                 && tick.active
+                && p.observation.is_finite()
                 && tick.observation.is_finite()
                 && tick.reward.is_some();
             let mut row: Vec<String> = vec![
@@ -303,7 +307,7 @@ pub fn training_dataset(rows: &[Transition]) -> Result<AgentDataset, DatasetErro
     })
 }
 
-/// Reads every transition of a v1 file, checking the version line and the header.
+/// Reads every transition of a v2 file, checking the version line and the header.
 pub fn read_transitions<R: Read>(input: R) -> Result<Vec<Transition>, DatasetError> {
     let mut input = BufReader::new(input);
     let mut first = String::new();
@@ -401,7 +405,7 @@ mod tests {
         ];
         let buf = write(&ticks);
         let text = String::from_utf8(buf.clone()).unwrap_or_default();
-        assert!(text.starts_with("# phagent-transitions v1\ntime_utc,utc_offset_s,mode,active,usable,o.culture_temperature_c,"));
+        assert!(text.starts_with("# phagent-transitions v2\ntime_utc,utc_offset_s,mode,active,usable,o.culture_temperature_c,"));
         let read = read_transitions(buf.as_slice()).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(read.len(), 3);
         let r = &read[0];
@@ -458,9 +462,13 @@ mod tests {
     fn wrong_version_header_or_field_is_rejected_with_its_place() {
         let buf = write(&[tick(0, true, Some(1.0)), tick(1, true, Some(2.0))]);
         let text = String::from_utf8(buf).unwrap_or_default();
-        let v2 = text.replacen("v1", "v2", 1);
+        // A v1 file (10 observation entries) is refused by its version line, which the
+        // error quotes.
+        let v1 = text.replacen("v2", "v1", 1);
+        let e = read_transitions(v1.as_bytes());
         assert!(
-            matches!(read_transitions(v2.as_bytes()), Err(DatasetError::Version(v)) if v == "# phagent-transitions v2")
+            matches!(&e, Err(DatasetError::Version(v)) if v == "# phagent-transitions v1"),
+            "{e:?}"
         );
         let bad_header = text.replacen("o.irradiance_w_m2", "o.irr", 1);
         assert!(matches!(

@@ -95,6 +95,10 @@ struct StudyArgs {
     /// this band, pH (0 = the agent acts from the activation on); default the study's.
     #[arg(long)]
     rl_handover_band: Option<f64>,
+    /// `rl` / `rl-ft`: the actor is a residual of at most this many L/min on the observation's
+    /// reference PI (filtered error, irradiance feedforward); 0: the actor's output is the action
+    #[arg(long)]
+    rl_residual: Option<f64>,
     /// Fine-tuning epochs per night of `rl-ft`.
     #[arg(long)]
     ft_epochs: Option<usize>,
@@ -176,6 +180,13 @@ impl StudyArgs {
         if let Some(b) = self.rl_handover_band {
             options.handover_band_ph = b;
         }
+        if let Some(r) = self.rl_residual {
+            anyhow::ensure!(
+                r >= 0.0 && r.is_finite(),
+                "--rl-residual: value {r} must be finite and at least 0"
+            );
+            options.residual_range_l_min = r;
+        }
         if let Some(e) = self.ft_epochs {
             options.fine_tune_epochs = e;
         }
@@ -209,7 +220,7 @@ enum DatasetCommand {
         /// Weather and noise seed.
         #[arg(long, default_value_t = 1)]
         seed: u64,
-        /// Output file (phagent-transitions v1 CSV).
+        /// Output file (phagent-transitions v2 CSV).
         #[arg(long)]
         out: PathBuf,
     },
@@ -227,7 +238,7 @@ enum DatasetCommand {
         /// Dilution pump flow when on, L/min.
         #[arg(long, default_value_t = 35.0)]
         dilution_pump_l_min: f64,
-        /// Output file (phagent-transitions v1 CSV).
+        /// Output file (phagent-transitions v2 CSV).
         #[arg(long)]
         out: PathBuf,
     },
@@ -306,7 +317,7 @@ enum Command {
     },
     /// Train a policy offline on a transition file (Step 2 of the paper); writes an artifact.
     Train {
-        /// Transition file (phagent-transitions v1); only usable rows train.
+        /// Transition file (phagent-transitions v2); only usable rows train.
         #[arg(long)]
         dataset: PathBuf,
         /// Output artifact directory (must not hold an artifact).
@@ -324,7 +335,7 @@ enum Command {
         /// Parent artifact directory.
         #[arg(long)]
         policy: PathBuf,
-        /// Recent transitions (phagent-transitions v1).
+        /// Recent transitions (phagent-transitions v2).
         #[arg(long)]
         recent: PathBuf,
         /// Historical transitions filling the replay buffer first.
@@ -631,8 +642,10 @@ fn run(command: Command) -> anyhow::Result<()> {
                 }
             }
             let options = args.options();
-            let learned_options = args.learned_options()?;
-            let report = study::run_study(&options, &baselines, print_point)?;
+            let mut learned_options = args.learned_options()?;
+            // The learned rows run with the tuned pi-ff constants: tune whenever they run.
+            let report = study::run_study(&options, &baselines, !learned.is_empty(), print_point)?;
+            learned_options.reference = report.tuning.as_ref().map(|t| t.tuning);
             if report.tuning.as_ref().is_some_and(|t| t.at_grid_edge) {
                 eprintln!("warning: a tuned constant is at the edge of its grid");
             }

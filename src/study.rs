@@ -57,6 +57,9 @@ pub enum StudyError {
     /// Training or fine-tuning a learned controller failed.
     #[error(transparent)]
     Train(#[from] crate::agent::TrainError),
+    /// The learned rows' training config is out of range.
+    #[error(transparent)]
+    TrainConfig(#[from] crate::agent::ConfigError),
     /// A trained artifact cannot drive the control step.
     #[error(transparent)]
     Policy(#[from] crate::agent::LearnedPolicyError),
@@ -259,7 +262,7 @@ pub fn filter_grid_s(quick: bool) -> Vec<f64> {
 /// The feedforward grid, L/min per W/m².
 pub fn feedforward_grid(quick: bool) -> Vec<f64> {
     if quick {
-        vec![0.0, 0.003, 0.006, 0.009, 0.012]
+        vec![0.0, 0.002, 0.004, 0.006, 0.008, 0.012]
     } else {
         vec![0.0, 0.002, 0.004, 0.006, 0.008, 0.010, 0.012, 0.014, 0.016]
     }
@@ -447,13 +450,15 @@ pub struct StudyReport {
     pub results: Vec<ControllerResult>,
 }
 
-/// Runs the study: tunes if `pi-filt` or `pi-ff` is requested, then evaluates.
+/// Runs the study: tunes if `pi-filt` or `pi-ff` is requested or `tune` says so, then
+/// evaluates the baselines.
 pub fn run_study(
     options: &StudyOptions,
     baselines: &[Baseline],
+    tune: bool,
     progress: impl FnMut(&GridPoint),
 ) -> Result<StudyReport, StudyError> {
-    let needs_tuning = baselines.iter().any(|b| *b != Baseline::Pid);
+    let needs_tuning = tune || baselines.iter().any(|b| *b != Baseline::Pid);
     let tuning = if needs_tuning {
         Some(tune_baselines(options, progress)?)
     } else {

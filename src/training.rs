@@ -1,7 +1,7 @@
 //! The training commands the daemon runs as child processes (`phagent train`, `phagent
 //! finetune`): transition files in, a policy artifact directory out.
 //!
-//! Training reads only the `phagent-transitions v1` format, through the one conversion
+//! Training reads only the `phagent-transitions v2` format, through the one conversion
 //! [`crate::dataset::training_dataset`] (usable rows only). Fine-tuning writes a new candidate
 //! directory and never writes into its parent's: the output must be a different directory and
 //! the artifact store refuses to overwrite an existing artifact.

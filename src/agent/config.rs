@@ -100,6 +100,28 @@ impl Default for FineTuneConfig {
     }
 }
 
+/// A residual actor's settings.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Residual {
+    /// The actor's output moves the action at most this far from the reference, L/min.
+    pub residual_range_l_min: f64,
+}
+
+/// What the actor's output is.
+#[derive(Clone, Copy, Debug, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "snake_case", deny_unknown_fields)]
+pub enum ActorBase {
+    /// The action itself (the paper): the tanh output scaled to the action bounds.
+    #[default]
+    Absolute,
+    /// A residual on the observation's reference PI (`reference_co2_l_min`):
+    /// `clamp(u_ref + range·tanh(·), bounds)`. The BC term then pulls the actor towards the
+    /// reference (a residual of 0), not towards the logged action; the critics still learn
+    /// from the logged actions.
+    Residual(Residual),
+}
+
 /// Everything a training or fine-tuning run needs besides data.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -149,6 +171,8 @@ pub struct TrainConfig {
     /// maps them to 0 ([`crate::agent::normalise::ObservationNormaliser::mask`]). Empty: all
     /// are seen (the paper).
     pub masked_observations: Vec<String>,
+    /// What the actor's output is (default: the action itself).
+    pub actor_base: ActorBase,
     /// The fine-tuning schedule.
     pub fine_tune: FineTuneConfig,
     /// Seed of every random draw of a run.
@@ -207,6 +231,7 @@ impl TrainConfig {
             bc_weight: 1.0,
             bc_relative_to_action_variance: true,
             masked_observations: Vec::new(),
+            actor_base: ActorBase::Absolute,
             fine_tune: FineTuneConfig::default(),
             seed: 0,
             print_epochs: false,
@@ -341,6 +366,16 @@ impl TrainConfig {
                 value: 0.0,
                 range: "[1, ∞)",
             });
+        }
+        if let ActorBase::Residual(r) = self.actor_base {
+            let range = r.residual_range_l_min;
+            if !(range > 0.0 && range.is_finite()) {
+                return Err(ConfigError::OutOfRange {
+                    key: "actor_base.residual.residual_range_l_min",
+                    value: range,
+                    range: "(0, ∞)",
+                });
+            }
         }
         Ok(())
     }

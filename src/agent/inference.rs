@@ -9,6 +9,7 @@
 //! L/min is tested).
 
 use crate::agent::artifact::PolicyArtifact;
+use crate::agent::head::ActionHead;
 use crate::agent::networks::ActionBounds;
 use crate::agent::weights::WeightsError;
 
@@ -38,6 +39,14 @@ pub enum InferenceError {
         index: usize,
         /// The value.
         value: f32,
+    },
+    /// The actor's head does not fit the observation.
+    #[error("inference policy {version}: {source}")]
+    Head {
+        /// The artifact's version id.
+        version: String,
+        /// What is wrong.
+        source: crate::agent::head::HeadError,
     },
     /// The network produced a NaN or infinite output.
     #[error("inference policy: actor output is {0}")]
@@ -133,6 +142,7 @@ pub struct InferencePolicy {
     std: Vec<f32>,
     layers: [Dense; 3],
     bounds: ActionBounds,
+    head: ActionHead,
 }
 
 impl InferencePolicy {
@@ -165,9 +175,19 @@ impl InferencePolicy {
                 )),
             });
         }
+        let head = ActionHead::new(
+            manifest.action_bounds,
+            &manifest.hyperparameters.actor_base,
+            &manifest.observation.names,
+        )
+        .map_err(|source| InferenceError::Head {
+            version: manifest.version_id.clone(),
+            source,
+        })?;
         Ok(Self {
             version_id: manifest.version_id.clone(),
             observation_size: n,
+            head,
             hidden_units: h,
             mean: normalisation.mean.clone(),
             std: normalisation.std.clone(),
@@ -223,7 +243,7 @@ impl InferencePolicy {
         if !normalised.is_finite() {
             return Err(InferenceError::NonFiniteOutput(normalised));
         }
-        Ok(self.bounds.to_l_min(normalised))
+        Ok(self.head.action_l_min(observation, normalised))
     }
 
     /// [`Self::decide`] with failures as NaN: the caller checks `is_finite()` and falls back to

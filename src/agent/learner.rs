@@ -7,7 +7,9 @@
 //! - critics: Σ_k MSE(Q_k(s, a), y);
 //! - every `policy_delay` critic steps (after pre-training): actor loss
 //!   −λ·mean Q_1(s, π(s)) + w_bc · MSE(π(s), a), with λ = 1 (DDPG) or α / mean|Q_1(s, π(s))|
-//!   (TD3+BC, λ treated as a constant), then a soft update of every target with τ.
+//!   (TD3+BC, λ treated as a constant), then a soft update of every target with τ. π is the
+//!   actor through its head (`agent::head`); for a residual actor the BC target `a` is the
+//!   reference's action instead of the dataset's.
 //!
 //! Invariants: targets start as copies of the online networks; optimisers start fresh; the
 //! only random draw (smoothing noise) comes from the seeded smoothing stream.
@@ -16,6 +18,7 @@ use tch::nn::{self, OptimizerConfig, VarStore};
 use tch::{Device, Kind, Reduction, Tensor};
 
 use crate::agent::config::{Algorithm, TrainConfig};
+use crate::agent::head::ActionHead;
 use crate::agent::networks::{
     observation_tensor, ActionBounds, ActorNet, Architecture, CriticNet, NetworkError, Source,
     TensorNormaliser,
@@ -40,6 +43,7 @@ pub(crate) struct Learner {
     config: TrainConfig,
     architecture: Architecture,
     bounds: ActionBounds,
+    head: ActionHead,
     normaliser: TensorNormaliser,
     _actor_store: VarStore,
     _critic_store: VarStore,
@@ -64,15 +68,17 @@ fn scalar(tensor: &Tensor) -> Result<f64, NetworkError> {
 }
 
 impl Learner {
-    /// A learner starting from `weights` (which must fit `architecture`).
+    /// A learner starting from `weights` (which must fit `architecture`), its actor's output
+    /// turned into actions by `head` (whose bounds are the learner's).
     pub(crate) fn new(
         config: &TrainConfig,
         architecture: Architecture,
-        bounds: ActionBounds,
+        head: ActionHead,
         normaliser: &ObservationNormaliser,
         weights: &NamedWeights,
     ) -> Result<Self, NetworkError> {
         architecture.check(weights)?;
+        let bounds = head.bounds();
         let actor_store = VarStore::new(Device::Cpu);
         let critic_store = VarStore::new(Device::Cpu);
         let actor = ActorNet::new(&architecture, weights, &Source::Trainable(&actor_store))?;
@@ -101,6 +107,7 @@ impl Learner {
             config: config.clone(),
             architecture,
             bounds,
+            head,
             normaliser: TensorNormaliser::new(normaliser)?,
             _actor_store: actor_store,
             _critic_store: critic_store,
@@ -136,12 +143,10 @@ impl Learner {
         actor_allowed: bool,
     ) -> Result<StepStats, NetworkError> {
         let n = self.architecture.observation_size;
-        let observations = self
-            .normaliser
-            .apply(&observation_tensor(&batch.observations, n)?);
-        let next_observations = self
-            .normaliser
-            .apply(&observation_tensor(&batch.next_observations, n)?);
+        let raw_observations = observation_tensor(&batch.observations, n)?;
+        let raw_next_observations = observation_tensor(&batch.next_observations, n)?;
+        let observations = self.normaliser.apply(&raw_observations);
+        let next_observations = self.normaliser.apply(&raw_next_observations);
         let actions_normalised: Vec<f32> = batch
             .actions_l_min
             .iter()
@@ -154,7 +159,10 @@ impl Learner {
 
         let gamma = self.config.discount_gamma;
         let target = tch::no_grad(|| {
-            let mut next_actions = self.target_actor.forward(&next_observations);
+            let mut next_actions = self.head.normalised_tensor(
+                &raw_next_observations,
+                &self.target_actor.forward(&next_observations),
+            );
             if let Some(noise) = &noise {
                 next_actions = (next_actions + noise).clamp(-1.0, 1.0);
             }
@@ -180,7 +188,7 @@ impl Learner {
         let mean_q = scalar(&q_values[0].detach().mean(Kind::Float))?;
 
         let actor = if actor_allowed && self.critic_steps % self.config.policy_delay == 0 {
-            Some(self.actor_step(&observations, &actions)?)
+            Some(self.actor_step(&raw_observations, &observations, &actions)?)
         } else {
             None
         };
@@ -191,8 +199,11 @@ impl Learner {
         })
     }
 
+    /// The actor's update; the BC term compares with the dataset's `actions`, or for a
+    /// residual actor with its reference's action.
     fn actor_step(
         &mut self,
+        raw_observations: &Tensor,
         observations: &Tensor,
         actions: &Tensor,
     ) -> Result<(f64, f64), NetworkError> {
@@ -201,9 +212,15 @@ impl Learner {
         for tensor in self.critics[0].tensors() {
             let _ = tensor.set_requires_grad(false);
         }
-        let policy_actions = self.actor.forward(observations);
+        let policy_actions = self
+            .head
+            .normalised_tensor(raw_observations, &self.actor.forward(observations));
         let q = self.critics[0].forward(observations, &policy_actions);
-        let bc = policy_actions.mse_loss(actions, Reduction::Mean);
+        let bc_target = self
+            .head
+            .reference_normalised_tensor(raw_observations)
+            .unwrap_or_else(|| actions.shallow_clone());
+        let bc = policy_actions.mse_loss(&bc_target, Reduction::Mean);
         let q_term = match self.config.algorithm {
             Algorithm::Ddpg => -q.mean(Kind::Float),
             Algorithm::Td3Bc => {

@@ -12,6 +12,8 @@
 //! - [`config`]: [`TrainConfig`], its documented defaults and named [`Preset`]s.
 //! - [`normalise`]: observation mean/std taken from the dataset and frozen into the artifact.
 //! - [`networks`]: the tch actor and critics, their initial weights and their export.
+//! - [`head`]: the actor's output as an action (absolute, or a bounded residual on a reference
+//!   PI of the observation), in tch and in plain f32.
 //! - [`dataset`]: [`Dataset`] (names, transitions, window) and its SHA-256 fingerprint.
 //! - `learner`: the gradient step of DDPG / TD3+BC.
 //! - [`trainer`]: [`train`] (offline) and [`fine_tune`] (Step 3 of the paper).
@@ -39,6 +41,7 @@ pub mod artifact;
 pub mod config;
 pub mod dataset;
 pub mod gate;
+pub mod head;
 pub mod inference;
 pub mod learned_policy;
 mod learner;
@@ -50,7 +53,9 @@ pub mod trainer;
 pub mod weights;
 
 pub use artifact::{ArtifactError, Manifest, PolicyArtifact};
-pub use config::{Algorithm, ConfigError, FineTuneConfig, Preset, TrainConfig};
+pub use config::{
+    ActorBase, Algorithm, ConfigError, FineTuneConfig, Preset, Residual, TrainConfig,
+};
 pub use dataset::{Dataset, DatasetError, DatasetWindow};
 pub use gate::{validate_candidate, CostEstimate, GateConfig, GateEvidence, GateRejection};
 pub use inference::{InferenceError, InferencePolicy};

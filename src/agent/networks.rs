@@ -82,6 +82,9 @@ pub enum NetworkError {
     /// libtorch refused an operation.
     #[error("networks: libtorch: {0}")]
     Torch(#[from] tch::TchError),
+    /// The actor's head does not fit the observation.
+    #[error("networks: {0}")]
+    Head(#[from] crate::agent::head::HeadError),
     /// Observations whose length is not a multiple of the observation size.
     #[error("networks: {values} observation values are not a whole number of {observation_size}-value observations")]
     ObservationValues {
@@ -377,8 +380,14 @@ pub fn reference_actions_l_min(
     let architecture = manifest.architecture;
     let actor = ActorNet::new(&architecture, &artifact.weights, &Source::Constant)?;
     let normaliser = TensorNormaliser::new(&manifest.observation.normalisation)?;
+    let head = crate::agent::head::ActionHead::new(
+        manifest.action_bounds,
+        &manifest.hyperparameters.actor_base,
+        &manifest.observation.names,
+    )?;
     let input = observation_tensor(observations, architecture.observation_size)?;
-    let normalised = tch::no_grad(|| actor.forward(&normaliser.apply(&input)));
+    let normalised =
+        tch::no_grad(|| head.normalised_tensor(&input, &actor.forward(&normaliser.apply(&input))));
     let flat = normalised
         .to_kind(Kind::Float)
         .to_device(Device::Cpu)

@@ -12,6 +12,9 @@
 //! | 7 | `time_of_day_cos` = cos(2π·s/86400) | – |
 //! | 8 | `error_ph` = pH_SP − pH (measured, unfiltered) | pH |
 //! | 9 | `error_integral_ph_s`, clipped (anti-windup) | pH·s |
+//! | 10 | `error_filtered_ph` = pH_SP − pH through a 90 s first-order filter | pH |
+//! | 11 | `irradiance_filtered_w_m2`, through the same filter | W/m² |
+//! | 12 | `reference_co2_l_min`: what the reference PI would request (below) | L/min |
 //!
 //! Time of day is encoded as a point on the unit circle, so 23:59:59 and 00:00:00 are
 //! neighbours (no jump at midnight). The error integral is the one the nominal PI would hold:
@@ -20,12 +23,32 @@
 //! is inactive. Starting empty at each activation and never bumpless-initialised, it stays in
 //! `[−375, 0]` pH·s (where `Kp·I/Ti` lies inside 0–10 L/min). With it, the nominal PI is a pure
 //! function of the observation (`agent::policy::PiPolicy`), which is what behaviour cloning
-//! learns from. Values are raw (not normalised: normalisation travels with the policy).
+//! learns from. The filtered entries see through the pH sensor's noise and quantisation (the
+//! raw PI's control effort is mostly that noise, amplified by its gain): the filter's time
+//! constant, [`OBSERVATION_FILTER_TIME_CONSTANT_S`], is part of the observation's definition
+//! (the one `pi-filt` and `pi-ff` are tuned to in the study), not a setting; the filters are
+//! fed every valid sample, active or not, and start at the first one.
+//!
+//! The reference PI runs in the shadow of whoever acts, like the error integral: the nominal
+//! gains on the filtered error, feedforward [`REFERENCE_FEEDFORWARD_L_MIN_PER_W_M2`] × filtered
+//! irradiance, output 0–10 L/min, its own integrator (conditional integration against its own
+//! saturation, feedforward included), emptied when the controller is inactive and at each
+//! activation, advanced on each active tick with a valid pH. It is the filtered PI with
+//! feedforward that `pi-ff` is in the study, with constants fixed by the observation's
+//! definition (the full study's tuned ones), and what a residual actor adds its correction to
+//! (`agent::config::ActorBase`). Values are raw (not normalised: normalisation travels with
+//! the policy).
 
 use crate::control::pid::{PiGains, PiLaw};
 
 /// Number of observation entries.
-pub const OBSERVATION_DIM: usize = 10;
+pub const OBSERVATION_DIM: usize = 13;
+
+/// Time constant of the filter behind the filtered entries, s.
+pub const OBSERVATION_FILTER_TIME_CONSTANT_S: f64 = 90.0;
+
+/// Feedforward gain of the reference PI, L/min per W/m² of filtered irradiance.
+pub const REFERENCE_FEEDFORWARD_L_MIN_PER_W_M2: f64 = 0.004;
 
 /// Names of the entries, in index order (CSV headers use them).
 pub const OBSERVATION_FIELDS: [&str; OBSERVATION_DIM] = [
@@ -39,12 +62,23 @@ pub const OBSERVATION_FIELDS: [&str; OBSERVATION_DIM] = [
     "time_of_day_cos",
     "error_ph",
     "error_integral_ph_s",
+    "error_filtered_ph",
+    "irradiance_filtered_w_m2",
+    "reference_co2_l_min",
 ];
 
 /// Index of the control error in the observation.
 pub const ERROR_INDEX: usize = 8;
 /// Index of the clipped error integral in the observation.
 pub const ERROR_INTEGRAL_INDEX: usize = 9;
+/// Index of the irradiance in the observation.
+pub const IRRADIANCE_INDEX: usize = 1;
+/// Index of the filtered control error in the observation.
+pub const ERROR_FILTERED_INDEX: usize = 10;
+/// Index of the filtered irradiance in the observation.
+pub const IRRADIANCE_FILTERED_INDEX: usize = 11;
+/// Index of the reference PI's request in the observation.
+pub const REFERENCE_INDEX: usize = 12;
 
 /// The law of the observation's error integral: the nominal PI (paper gains, 0–10 L/min) at
 /// sampling period `tick_period_s`. Fixed, not taken from the config: it is part of the
@@ -56,6 +90,12 @@ pub fn nominal_integral_law(tick_period_s: f64) -> PiLaw {
         output_min_l_min: 0.0,
         output_max_l_min: 10.0,
     }
+}
+
+/// The law of the reference PI (module docs) at sampling period `tick_period_s`: the nominal
+/// gains, 0–10 L/min. Fixed, like [`nominal_integral_law`].
+pub fn reference_pi_law(tick_period_s: f64) -> PiLaw {
+    nominal_integral_law(tick_period_s)
 }
 
 /// One observation vector (layout in the module docs).
@@ -75,7 +115,22 @@ impl Observation {
 
     /// The irradiance, W/m².
     pub fn irradiance_w_m2(&self) -> f64 {
-        self.0[1]
+        self.0[IRRADIANCE_INDEX]
+    }
+
+    /// The filtered control error, pH.
+    pub fn error_filtered_ph(&self) -> f64 {
+        self.0[ERROR_FILTERED_INDEX]
+    }
+
+    /// The filtered irradiance, W/m².
+    pub fn irradiance_filtered_w_m2(&self) -> f64 {
+        self.0[IRRADIANCE_FILTERED_INDEX]
+    }
+
+    /// What the reference PI requests, L/min.
+    pub fn reference_co2_l_min(&self) -> f64 {
+        self.0[REFERENCE_INDEX]
     }
 
     /// Whether every entry is finite.
@@ -105,6 +160,12 @@ pub struct ObservationInputs {
     pub error_ph: f64,
     /// Clipped error integral, pH·s.
     pub error_integral_ph_s: f64,
+    /// pH_SP − filtered pH, pH.
+    pub error_filtered_ph: f64,
+    /// Filtered irradiance, W/m².
+    pub irradiance_filtered_w_m2: f64,
+    /// The reference PI's request, L/min.
+    pub reference_co2_l_min: f64,
 }
 
 /// Time of day as (sin, cos) of its angle on a 24-hour circle.
@@ -127,6 +188,9 @@ pub fn build_observation(inputs: &ObservationInputs) -> Observation {
         cos,
         inputs.error_ph,
         inputs.error_integral_ph_s,
+        inputs.error_filtered_ph,
+        inputs.irradiance_filtered_w_m2,
+        inputs.reference_co2_l_min,
     ])
 }
 
@@ -180,6 +244,9 @@ mod tests {
             local_seconds_of_day: 6.0 * 3600.0,
             error_ph: -0.04,
             error_integral_ph_s: -120.0,
+            error_filtered_ph: -0.03,
+            irradiance_filtered_w_m2: 410.0,
+            reference_co2_l_min: 4.2,
         }
     }
 
@@ -187,7 +254,7 @@ mod tests {
     fn layout_follows_the_documented_indices() {
         let o = build_observation(&inputs());
         let expected = [
-            18.5, 420.0, 150.0, 35.0, 200.0, 3.1, 1.0, 0.0, -0.04, -120.0,
+            18.5, 420.0, 150.0, 35.0, 200.0, 3.1, 1.0, 0.0, -0.04, -120.0, -0.03, 410.0, 4.2,
         ];
         for (i, (got, want)) in o.0.iter().zip(expected).enumerate() {
             assert!(
@@ -199,6 +266,9 @@ mod tests {
         assert_eq!(o.error_ph(), -0.04);
         assert_eq!(o.error_integral_ph_s(), -120.0);
         assert_eq!(o.irradiance_w_m2(), 420.0);
+        assert_eq!(o.error_filtered_ph(), -0.03);
+        assert_eq!(o.irradiance_filtered_w_m2(), 410.0);
+        assert_eq!(o.reference_co2_l_min(), 4.2);
     }
 
     #[test]

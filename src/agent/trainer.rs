@@ -18,6 +18,7 @@ use crate::agent::artifact::{
 };
 use crate::agent::config::{ConfigError, TrainConfig};
 use crate::agent::dataset::{check_transitions, fingerprint, Dataset, DatasetError};
+use crate::agent::head::{ActionHead, HeadError};
 use crate::agent::learner::Learner;
 use crate::agent::networks::{ActionBounds, Architecture, NetworkError};
 use crate::agent::normalise::ObservationNormaliser;
@@ -93,6 +94,9 @@ pub enum TrainError {
     /// The artifact could not be assembled.
     #[error(transparent)]
     Artifact(#[from] ArtifactError),
+    /// The actor's head does not fit the observation.
+    #[error("train config actor_base: {0}")]
+    Head(#[from] HeadError),
     /// A loss became NaN or infinite.
     #[error("training diverged at epoch {epoch}: {what} is {value}")]
     Diverged {
@@ -155,7 +159,8 @@ pub fn train(dataset: &Dataset, config: &TrainConfig) -> Result<TrainOutcome, Tr
     let mut buffer = ReplayBuffer::new(dataset.transitions.len(), n, config.seed)?;
     buffer.extend(&dataset.transitions)?;
     let initial = architecture.initial_weights(config.seed);
-    let mut learner = Learner::new(config, architecture, bounds, &normaliser, &initial)?;
+    let head = ActionHead::new(bounds, &config.actor_base, &dataset.observation_names)?;
+    let mut learner = Learner::new(config, architecture, head, &normaliser, &initial)?;
     learner.scale_bc_by_actions(dataset.transitions.iter().map(|t| t.action_l_min));
     let started = Instant::now();
     let log = run(&mut learner, &mut buffer, config, config.epochs, None)?;
@@ -226,8 +231,15 @@ pub fn fine_tune(
     if tune.protected_historical_fraction > 0.0 && !historical.is_empty() {
         buffer.set_protected(historical, tune.protected_historical_fraction)?;
     }
+    if config.actor_base != manifest.hyperparameters.actor_base {
+        return Err(mismatch(format!(
+            "the parent's actor base is {:?}, the config asks for {:?}",
+            manifest.hyperparameters.actor_base, config.actor_base
+        )));
+    }
+    let head = ActionHead::new(bounds, &config.actor_base, &manifest.observation.names)?;
     let normaliser = manifest.observation.normalisation.clone();
-    let mut learner = Learner::new(config, architecture, bounds, &normaliser, &parent.weights)?;
+    let mut learner = Learner::new(config, architecture, head, &normaliser, &parent.weights)?;
     learner.scale_bc_by_actions(
         historical
             .iter()

@@ -4,7 +4,8 @@
 //! of one tick:
 //! 1. validate every channel ([`super::validity`]); remember the last good value of each;
 //! 2. feed a valid pH and irradiance to the PI's measurement filters (the feedforward uses the
-//!    irradiance through the same filter as the pH: its noise would otherwise reach the valve);
+//!    irradiance through the same filter as the pH: its noise would otherwise reach the valve)
+//!    and to the observation's (fixed time constant, part of the observation's definition);
 //! 3. activation ([`super::activation`]) on this tick's valid irradiance and pH (it holds its
 //!    state while they are invalid); on the first tick, take over a PLC that is dosing CO2;
 //! 4. inactive: CO2 at `idle_co2_flow_l_min`, the PI's and the observation's integrators
@@ -33,7 +34,8 @@ use super::snapshot::{Channel, Snapshot, TickTime};
 use super::validity::{check_snapshot, ChannelFault};
 use super::ControlError;
 use crate::agent::observation::{
-    build_observation, nominal_integral_law, ErrorIntegral, Observation, ObservationInputs,
+    build_observation, nominal_integral_law, reference_pi_law, ErrorIntegral, Observation,
+    ObservationInputs, OBSERVATION_FILTER_TIME_CONSTANT_S, REFERENCE_FEEDFORWARD_L_MIN_PER_W_M2,
 };
 use crate::agent::policy::{Policy, PolicyError};
 use crate::agent::reward::reward;
@@ -154,6 +156,10 @@ pub struct Controller {
     pi: PiController,
     ph_filter: FirstOrderFilter,
     irradiance_filter: FirstOrderFilter,
+    /// The observation's filters of pH and irradiance.
+    observation_filters: [FirstOrderFilter; 2],
+    /// The observation's reference PI (`agent::observation`), run whoever acts.
+    reference_pi: PiController,
     activation: Activation,
     error_integral: ErrorIntegral,
     policy: Option<Arc<dyn Policy>>,
@@ -192,6 +198,8 @@ impl Controller {
             pi: PiController::new(law),
             ph_filter: FirstOrderFilter::new(config.pi.ph_filter_time_constant_s),
             irradiance_filter: FirstOrderFilter::new(config.pi.ph_filter_time_constant_s),
+            observation_filters: [FirstOrderFilter::new(OBSERVATION_FILTER_TIME_CONSTANT_S); 2],
+            reference_pi: PiController::new(reference_pi_law(config.tick_period_s)),
             activation: Activation::new(config.activation),
             error_integral: ErrorIntegral::new(nominal_integral_law(config.tick_period_s)),
             policy: None,
@@ -247,9 +255,11 @@ impl Controller {
         let ph_now = current(Channel::Ph);
         if let Some(ph) = ph_now {
             self.ph_filter.update(ph, cfg.tick_period_s);
+            self.observation_filters[0].update(ph, cfg.tick_period_s);
         }
         if let Some(irradiance) = current(Channel::Irradiance) {
             self.irradiance_filter.update(irradiance, cfg.tick_period_s);
+            self.observation_filters[1].update(irradiance, cfg.tick_period_s);
         }
 
         let transition = self.update_activation(
@@ -265,19 +275,43 @@ impl Controller {
         if !active {
             self.pi.reset();
             self.error_integral.reset();
+            self.reference_pi.reset();
             self.last_actor = Actor::Idle;
-        } else if transition == Transition::Activated && self.last_actor != Actor::Plc {
-            self.pi.reset();
-            self.error_integral.reset();
-            self.last_actor = Actor::Fresh;
+        } else if transition == Transition::Activated {
+            self.reference_pi.reset();
+            if self.last_actor != Actor::Plc {
+                self.pi.reset();
+                self.error_integral.reset();
+                self.last_actor = Actor::Fresh;
+            }
         }
 
         let error_now = ph_now.map(|ph| cfg.setpoint_ph - ph);
+        let error_filtered = self.observation_filters[0]
+            .value()
+            .map_or(f64::NAN, |ph| cfg.setpoint_ph - ph);
+        let irradiance_filtered = self.observation_filters[1].value().unwrap_or(f64::NAN);
+        let reference_feedforward = REFERENCE_FEEDFORWARD_L_MIN_PER_W_M2 * irradiance_filtered;
         if active {
             if let Some(e) = error_now {
                 self.error_integral.update(e);
+                if error_filtered.is_finite() && reference_feedforward.is_finite() {
+                    self.reference_pi
+                        .update(error_filtered, reference_feedforward);
+                }
             }
         }
+        let reference_co2_l_min = if error_filtered.is_finite() && reference_feedforward.is_finite()
+        {
+            let law = self.reference_pi.law();
+            law.output(
+                error_filtered,
+                self.reference_pi.integral_ph_s(),
+                reference_feedforward,
+            )
+        } else {
+            f64::NAN
+        };
         let last = |c: Channel| self.last_good[c.index()].unwrap_or(f64::NAN);
         let observation = build_observation(&ObservationInputs {
             culture_temperature_c: last(Channel::CultureTemperature),
@@ -289,6 +323,9 @@ impl Controller {
             local_seconds_of_day: now.local_seconds_of_day(),
             error_ph: cfg.setpoint_ph - last(Channel::Ph),
             error_integral_ph_s: self.error_integral.value_ph_s(),
+            error_filtered_ph: error_filtered,
+            irradiance_filtered_w_m2: irradiance_filtered,
+            reference_co2_l_min,
         });
         let reward = error_now.map(reward);
 

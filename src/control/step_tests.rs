@@ -91,6 +91,80 @@ fn the_nominal_pi_is_a_policy_of_the_observation() {
 }
 
 #[test]
+fn the_reference_is_the_filtered_pi_with_feedforward_whoever_acts() {
+    use crate::agent::observation::{
+        OBSERVATION_FILTER_TIME_CONSTANT_S, REFERENCE_FEEDFORWARD_L_MIN_PER_W_M2,
+    };
+    // The PI configured with the reference's constants acts: the observation's reference is
+    // its output, tick by tick, through the transient and a cloud (irradiance 500 → 150).
+    let pi_ff = |primary: Primary| ControlConfig {
+        primary,
+        pi: crate::control::config::PiConfig {
+            ph_filter_time_constant_s: OBSERVATION_FILTER_TIME_CONSTANT_S,
+            feedforward_l_min_per_w_m2: REFERENCE_FEEDFORWARD_L_MIN_PER_W_M2,
+            ..Default::default()
+        },
+        ..paper_config()
+    };
+    let irradiance = |k: i64| {
+        if (200..260).contains(&k) {
+            150.0
+        } else {
+            500.0
+        }
+    };
+    let mut c = controller(pi_ff(Primary::Pi));
+    let mut reference = Vec::new();
+    for k in 0..400 {
+        let d = c.step(
+            &snap(
+                k,
+                ph_trace(k),
+                irradiance(k),
+                if k == 0 { 0.0 } else { 3.0 },
+            ),
+            at(k),
+        );
+        assert_eq!(d.mode, Mode::Pid, "tick {k}");
+        let r = d.observation.reference_co2_l_min();
+        assert!(
+            (r - d.co2_setpoint_l_min).abs() < 1e-12,
+            "tick {k}: reference {r} vs PI {}",
+            d.co2_setpoint_l_min
+        );
+        reference.push(r);
+    }
+    // With another actor the reference runs the same (it depends on the measurements only).
+    let mut c = controller(pi_ff(Primary::Agent));
+    c.set_policy(Some(Arc::new(Constant(9.0))));
+    for (k, want) in (0..400).zip(&reference) {
+        let d = c.step(
+            &snap(
+                k,
+                ph_trace(k),
+                irradiance(k),
+                if k == 0 { 0.0 } else { 3.0 },
+            ),
+            at(k),
+        );
+        assert_eq!(d.mode, Mode::Agent, "tick {k}");
+        assert_eq!(d.observation.reference_co2_l_min(), *want, "tick {k}");
+    }
+    // Inactive (night): the reference restarts empty at the next activation.
+    let d = c.step(&snap(400, 8.2, 20.0, 9.0), at(400));
+    assert!(!d.active);
+    let d = c.step(&snap(401, 8.2, 500.0, 0.0), at(401));
+    assert!(d.active);
+    let law = crate::agent::observation::reference_pi_law(10.0);
+    let (e, ff) = (
+        d.observation.error_filtered_ph(),
+        REFERENCE_FEEDFORWARD_L_MIN_PER_W_M2 * d.observation.irradiance_filtered_w_m2(),
+    );
+    let one_tick = law.output(e, law.next_integral(0.0, e, ff), ff);
+    assert_eq!(d.observation.reference_co2_l_min(), one_tick);
+}
+
+#[test]
 fn inactive_means_idle_flow_and_empty_integrators() {
     let mut c = controller(paper_config());
     let night = c.step(&snap(0, 8.3, 20.0, 0.0), at(0));

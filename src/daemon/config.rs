@@ -95,7 +95,7 @@ pub struct AgentConfig {
     /// A trained artifact directory imported into the policy store when the store has no
     /// current policy (it goes through the validation gate like any candidate).
     pub initial_policy: Option<PathBuf>,
-    /// Historical transitions (`phagent-transitions v1`): the first filling of the nightly
+    /// Historical transitions (`phagent-transitions v2`): the first filling of the nightly
     /// replay buffer and its protected share.
     pub historical_dataset: Option<PathBuf>,
 }

@@ -291,7 +291,7 @@ fn train_args(job: &NightlyJob, dataset: &Path, out: &Path) -> Vec<String> {
 }
 
 /// The first training's data: the historical transitions (when configured) followed by the
-/// recent ones, in one v1 file (same header; the recent file's two header lines dropped).
+/// recent ones, in one v2 file (same header; the recent file's two header lines dropped).
 fn training_dataset_file(job: &NightlyJob, recent: &Path) -> Result<PathBuf, String> {
     let Some(historical) = &job.historical else {
         return Ok(recent.to_owned());

@@ -1,4 +1,4 @@
-//! What leaves the historian: the `phagent-transitions v1` file that fine-tuning reads, and the
+//! What leaves the historian: the `phagent-transitions v2` file that fine-tuning reads, and the
 //! operator's CSV export of every column.
 //!
 //! Transitions pair consecutive ticks only: a gap of more than 1.5 tick periods between two
@@ -61,7 +61,7 @@ fn optional(text: &Option<String>) -> String {
 }
 
 impl Historian {
-    /// Writes the `phagent-transitions v1` file of the ticks of [from, to) to `out`: consecutive
+    /// Writes the `phagent-transitions v2` file of the ticks of [from, to) to `out`: consecutive
     /// ticks only, a gap longer than 1.5 × `tick_period_s` between two rows starts a new
     /// segment, and so does a tick time that repeats or goes back (a plant clock jump). Returns
     /// the transitions written.

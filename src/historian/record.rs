@@ -140,7 +140,8 @@ pub fn columns() -> Vec<String> {
             .iter()
             .map(|s| (*s).to_owned()),
     );
-    c.extend(OBSERVATION_FIELDS.iter().map(|f| format!("o_{f}")));
+    let (first, later) = OBSERVATION_FIELDS.split_at(LATER_OBSERVATION_ENTRIES_FROM);
+    c.extend(first.iter().map(|f| format!("o_{f}")));
     c.extend(
         [
             "co2_setpoint_l_min",
@@ -153,8 +154,14 @@ pub fn columns() -> Vec<String> {
         .iter()
         .map(|s| (*s).to_owned()),
     );
+    c.extend(later.iter().map(|f| format!("o_{f}")));
     c
 }
+
+/// Observation entries from this index on were added by schema 4 and sit at the end of a row
+/// (`ALTER TABLE … ADD COLUMN` appends); rows recorded before hold NULL there (NaN: such a row's
+/// observation is not finite, so it is never a training transition).
+pub const LATER_OBSERVATION_ENTRIES_FROM: usize = 10;
 
 /// Nanoseconds since the Unix epoch, or an error naming `what`.
 pub fn nanos(time: DateTime<Utc>, what: &'static str) -> Result<i64, HistorianError> {
@@ -205,7 +212,8 @@ pub fn to_values(tick: &TickRecord) -> Result<Vec<Value>, HistorianError> {
     v.push(Value::Text(tick.mode.name().to_owned()));
     v.push(Value::Integer(i64::from(tick.active)));
     v.push(Value::Integer(i64::from(tick.usable)));
-    v.extend(tick.observation.0.iter().map(|o| real(*o)));
+    let (first, later) = tick.observation.0.split_at(LATER_OBSERVATION_ENTRIES_FROM);
+    v.extend(first.iter().map(|o| real(*o)));
     v.push(real(tick.co2_setpoint_l_min));
     v.push(tick.reward.map_or(Value::Null, real));
     v.push(text(&tick.policy_version));
@@ -221,6 +229,7 @@ pub fn to_values(tick: &TickRecord) -> Result<Vec<Value>, HistorianError> {
             })?,
         )
     });
+    v.extend(later.iter().map(|o| real(*o)));
     Ok(v)
 }
 
@@ -309,7 +318,7 @@ pub fn from_row(row: &Row<'_>) -> Result<TickRecord, HistorianError> {
     let active = c.flag()?;
     let usable = c.flag()?;
     let mut observation = [0.0; OBSERVATION_DIM];
-    for o in &mut observation {
+    for o in &mut observation[..LATER_OBSERVATION_ENTRIES_FROM] {
         *o = c.real()?;
     }
     let co2_setpoint_l_min = c.real()?;
@@ -326,6 +335,9 @@ pub fn from_row(row: &Row<'_>) -> Result<TickRecord, HistorianError> {
             )
         })?,
     };
+    for o in &mut observation[LATER_OBSERVATION_ENTRIES_FROM..] {
+        *o = c.real()?;
+    }
     Ok(TickRecord {
         time: TickTime::new(DateTime::<Utc>::from_timestamp_nanos(tick_ns), utc_offset_s),
         wall_time,

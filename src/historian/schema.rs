@@ -139,10 +139,19 @@ ALTER TABLE ticks_v3 RENAME TO ticks;
 CREATE INDEX ticks_time ON ticks (time_utc_ns);
 ",
     },
+    Migration {
+        version: 4,
+        summary: "observation entries 10–12: the filtered control error and irradiance, the reference PI's request (NULL, read as NaN, in rows recorded before)",
+        sql: "
+ALTER TABLE ticks ADD COLUMN o_error_filtered_ph REAL;
+ALTER TABLE ticks ADD COLUMN o_irradiance_filtered_w_m2 REAL;
+ALTER TABLE ticks ADD COLUMN o_reference_co2_l_min REAL;
+",
+    },
 ];
 
 /// The schema version this build writes and the newest it reads.
-pub const CURRENT_VERSION: u32 = 3;
+pub const CURRENT_VERSION: u32 = 4;
 
 /// What the checks found in an existing file.
 pub enum Found {

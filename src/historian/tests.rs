@@ -6,10 +6,10 @@ use chrono::{DateTime, Duration, TimeZone, Utc};
 use rusqlite::Connection;
 
 use super::export::csv_header;
-use super::record::{columns, to_values};
+use super::record::{columns, to_values, LATER_OBSERVATION_ENTRIES_FROM};
 use super::schema::{self, CURRENT_VERSION};
 use super::*;
-use crate::agent::observation::Observation;
+use crate::agent::observation::{Observation, OBSERVATION_DIM};
 use crate::control::{Mode, Quality, Sample, TickTime};
 use crate::dataset::read_transitions;
 
@@ -387,9 +387,12 @@ fn a_version_1_file_is_migrated_and_keeps_its_rows() {
     {
         let mut connection = Connection::open(&path).unwrap();
         schema::migrate(&mut connection, &path, 0, 1).unwrap();
-        let v1_columns = &columns()[..columns().len() - 1];
+        // Version 1 lacks the faults column (2) and the later observation entries (4), which
+        // sit at the end of a row.
+        let v1 = columns().len() - 1 - (OBSERVATION_DIM - LATER_OBSERVATION_ENTRIES_FROM);
+        let v1_columns = &columns()[..v1];
         let mut values = to_values(&old).unwrap();
-        values.pop();
+        values.truncate(v1);
         let sql = format!(
             "INSERT INTO ticks ({}) VALUES ({})",
             v1_columns.join(", "),
@@ -410,11 +413,25 @@ fn a_version_1_file_is_migrated_and_keeps_its_rows() {
     let (mut h, report) = open(&path);
     assert_eq!((report.created, report.migrated_from), (false, Some(1)));
     let back = h.last_tick().unwrap().unwrap();
-    assert!(same(&back, &old), "{back:?}");
+    // The entries schema 4 added read back as NaN: such a row is never a training transition.
+    let mut expected = old.clone();
+    for o in &mut expected.observation.0[LATER_OBSERVATION_ENTRIES_FROM..] {
+        *o = f64::NAN;
+    }
+    assert!(same(&back, &expected), "{back:?}");
+    assert!(!back.observation.is_finite());
     let mut new = tick(1, Mode::Fallback);
     new.faults = vec!["tag ph: quality Bad".into()];
     h.record(&new).unwrap();
     assert!(same(&h.last_tick().unwrap().unwrap(), &new));
+    // The transition from the migrated row to the new one is exported, marked not usable.
+    let mut file = Vec::new();
+    let written = h
+        .write_transitions(start(), start() + Duration::hours(1), 10.0, &mut file)
+        .unwrap();
+    let rows = read_transitions(file.as_slice()).unwrap();
+    assert_eq!((written, rows.len()), (1, 1));
+    assert!(!rows[0].usable, "{:?}", rows[0]);
     drop(h);
     let (_, report) = open(&path);
     assert_eq!(report.migrated_from, None);

@@ -22,15 +22,18 @@ use std::sync::Arc;
 use serde::Serialize;
 
 use crate::agent::gate::{check_actions, check_cost, CostEstimate, GateConfig};
+use crate::agent::observation::{ERROR_FILTERED_INDEX, OBSERVATION_FIELDS};
 use crate::agent::{
-    fine_tune, train, Dataset, FineTuneConfig, LearnedPolicy, PolicyArtifact, Preset, TrainConfig,
-    Transition,
+    fine_tune, train, ActorBase, Dataset, FineTuneConfig, LearnedPolicy, PolicyArtifact, Preset,
+    Residual, TrainConfig, Transition,
 };
 use crate::closed_loop::{self, Indices, PhInput, TickRecord};
 use crate::control::{ControlConfig, Controller, Primary};
 use crate::dataset::{read_transitions, training_dataset, DatasetTick, TransitionWriter};
 use crate::study::plots::{trace_of_first_day, ControllerTrace};
-use crate::study::{generate_dataset, mean_indices, sim_config, StudyError, StudyOptions};
+use crate::study::{
+    generate_dataset, mean_indices, sim_config, Baseline, StudyError, StudyOptions, Tuning,
+};
 
 /// A learned controller of the study.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -86,18 +89,26 @@ pub struct LearnedOptions {
     /// The controller's `agent_handover_band_ph` for the learned rows (0: the policy acts from
     /// each activation; > 0: the PI owns the activation transient until |e| first enters it).
     pub handover_band_ph: f64,
+    /// 0: the actor's output is the action (the paper); > 0: the actor is a residual of at most
+    /// this many L/min on the observation's reference PI (`agent::head`).
+    pub residual_range_l_min: f64,
+    /// The tuned constants of `pi-ff`, when the study tuned them: the learned rows' PI (which
+    /// owns the activation transient and is the fallback) runs with them.
+    pub reference: Option<Tuning>,
 }
 
 impl LearnedOptions {
-    /// Defaults, from the measurements in the README (study section): TD3+BC with α = 0.5 and
-    /// the BC term relative to the data's action variance, the measured CO2 flow masked (with
-    /// it, behaviour cloning copies the valve's last value and never opens it from 0 after an
-    /// activation), γ = 0.9, learning rates 3e−4 (the paper's 1e−5 / 1e−4 need far more steps
-    /// than a study run affords), 64 hidden units, a handover band of 0.05 pH (the PI owns the
-    /// activation transient); quick: 2 training seeds, 1 000 steps, 1 data seed; full: 5
-    /// training seeds, 6 000 steps, 2 data seeds. Fine-tuning: 2 × 100 steps a night. Gate:
-    /// mean deviation ≤ 1.5 L/min, cost not worse than the current policy's on one `april-15`
-    /// day.
+    /// Defaults, from the measurements in the README (study section): a residual actor of at
+    /// most ±2 L/min on the observation's reference PI, TD3+BC with α = 10 and the BC term
+    /// (towards the reference) relative to the data's action variance, 1 000 critic-only steps
+    /// first, the measured CO2 flow masked (with it, behaviour cloning copies the valve's last
+    /// value) and the raw error masked (the actor sees the filtered one: the raw error's
+    /// quantisation noise would reach the valve), γ = 0.9, learning rates 3e−4 (the paper's
+    /// 1e−5 / 1e−4 need far more steps than a study run affords), 64 hidden units, a handover
+    /// band of 0.05 pH (the PI owns the activation transient); quick: 2 training seeds, 1 000
+    /// steps, 1 data seed; full: 5 training seeds, 6 000 steps, 2 data seeds. Fine-tuning:
+    /// 2 × 100 steps a night. Gate: mean deviation ≤ 1.5 L/min, cost not worse than the
+    /// current policy's on one `april-15` day.
     pub fn new(quick: bool) -> LearnedOptions {
         let (train_seeds, epochs, data_seeds) = if quick {
             (vec![0, 1], 2, vec![11])
@@ -114,8 +125,9 @@ impl LearnedOptions {
                 critic_learning_rate: 3e-4,
                 gradient_steps_per_epoch: 500,
                 epochs,
-                td3_bc_alpha: 0.5,
-                masked_observations: vec!["co2_flow_l_min".into()],
+                td3_bc_alpha: 10.0,
+                critic_pretraining_steps: 1000,
+                masked_observations: vec!["co2_flow_l_min".into(), "error_ph".into()],
                 progress_bar: false,
                 ..TrainConfig::preset(Preset::Td3Bc)
             },
@@ -125,6 +137,34 @@ impl LearnedOptions {
             validation_scenario: "april-15".into(),
             validation_seed: 201,
             handover_band_ph: 0.05,
+            residual_range_l_min: 2.0,
+            reference: None,
+        }
+    }
+
+    /// The training config with the actor's base set from `residual_range_l_min`.
+    pub fn train_config(&self) -> Result<TrainConfig, StudyError> {
+        let mut config = self.train.clone();
+        if self.residual_range_l_min > 0.0 {
+            config.actor_base = ActorBase::Residual(Residual {
+                residual_range_l_min: self.residual_range_l_min,
+            });
+        }
+        config.validate()?;
+        Ok(config)
+    }
+
+    /// The controller config of the learned rows: the study's base, with the tuned `pi-ff`
+    /// constants when there are some, the agent primary.
+    pub fn controller_config(&self, options: &StudyOptions) -> ControlConfig {
+        let base = options.base_config();
+        let pi = self
+            .reference
+            .map_or(base, |t| Baseline::PiFf.config(&base, &t));
+        ControlConfig {
+            primary: Primary::Agent,
+            agent_handover_band_ph: self.handover_band_ph,
+            ..pi
         }
     }
 }
@@ -132,7 +172,8 @@ impl LearnedOptions {
 impl LearnedOptions {
     /// These options with the settings of `preset`. `paper`: every setting the paper states
     /// (plain DDPG, one critic, 256 units, Adam 1e−5 / 1e−4, γ 0.9, τ 0.01, batch 64, no
-    /// normalisation, no mask, the agent acting from each activation); only the step budget
+    /// normalisation, the paper's inputs: the filtered entries and the reference masked, the
+    /// actor's output the action, the agent acting from each activation); only the step budget
     /// and the seeds stay. The others: their algorithm settings (algorithm, critics, target
     /// noise, policy delay, normalisation, α, BC weight); width, rates, discount, budget stay.
     pub fn with_preset(mut self, preset: Preset) -> LearnedOptions {
@@ -144,9 +185,14 @@ impl LearnedOptions {
                 seed: self.train.seed,
                 progress_bar: self.train.progress_bar,
                 fine_tune: FineTuneConfig::default(),
+                masked_observations: OBSERVATION_FIELDS[ERROR_FILTERED_INDEX..]
+                    .iter()
+                    .map(|s| (*s).to_owned())
+                    .collect(),
                 ..p
             };
             self.handover_band_ph = 0.0;
+            self.residual_range_l_min = 0.0;
             self.data_pi_gain_factors = vec![1.0];
             return self;
         }
@@ -263,11 +309,7 @@ fn agent_controller(
     learned: &LearnedOptions,
     artifact: &PolicyArtifact,
 ) -> Result<Controller, StudyError> {
-    let mut controller = Controller::new(ControlConfig {
-        primary: Primary::Agent,
-        agent_handover_band_ph: learned.handover_band_ph,
-        ..options.base_config()
-    })?;
+    let mut controller = Controller::new(learned.controller_config(options))?;
     controller.set_policy(Some(Arc::new(LearnedPolicy::from_artifact(artifact)?)));
     Ok(controller)
 }
@@ -390,11 +432,12 @@ pub fn evaluate_learned(
         "training data: {} usable transitions",
         dataset.transitions.len()
     ));
+    let train_config = learned.train_config()?;
     let mut policies = Vec::new();
     for seed in &learned.train_seeds {
         let config = TrainConfig {
             seed: *seed,
-            ..learned.train.clone()
+            ..train_config.clone()
         };
         let outcome = train(&dataset, &config)?;
         progress(&format!(

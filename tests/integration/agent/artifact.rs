@@ -9,8 +9,9 @@ use phagent::agent::artifact::{
     DatasetRecord, Manifest, ObservationRecord, TrainingMetrics, MANIFEST_FILE, WEIGHTS_FILE,
 };
 use phagent::agent::{
-    reference_actions_l_min, ActionBounds, Architecture, ArtifactError, InferenceError,
-    InferencePolicy, NamedWeights, ObservationNormaliser, PolicyArtifact, Preset, TrainConfig,
+    reference_actions_l_min, ActionBounds, ActorBase, Architecture, ArtifactError, InferenceError,
+    InferencePolicy, NamedWeights, ObservationNormaliser, PolicyArtifact, Preset, Residual,
+    TrainConfig,
 };
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -21,6 +22,11 @@ use super::support::{assert_same_artifact, observation_names, window};
 /// An artifact with freshly initialised weights of `hidden_units`, the actor's output layer
 /// scaled up so actions spread over the whole range, and non-trivial normalisation.
 fn artifact(hidden_units: usize) -> PolicyArtifact {
+    artifact_with(hidden_units, ActorBase::Absolute, observation_names())
+}
+
+/// [`artifact`] with the actor's base `actor_base` and observation `names`.
+fn artifact_with(hidden_units: usize, actor_base: ActorBase, names: Vec<String>) -> PolicyArtifact {
     let architecture = Architecture {
         observation_size: 4,
         hidden_units,
@@ -36,11 +42,12 @@ fn artifact(hidden_units: usize) -> PolicyArtifact {
         Utc::now(),
         TrainConfig {
             hidden_units,
+            actor_base,
             ..TrainConfig::preset(Preset::Td3Bc)
         },
         architecture,
         ObservationRecord {
-            names: observation_names(),
+            names,
             normalisation: ObservationNormaliser {
                 mean: vec![0.0, 0.1, 25.0, 500.0],
                 std: vec![0.05, 0.3, 3.0, 290.0],
@@ -122,6 +129,57 @@ fn inference_policy_matches_the_tch_actor() {
         "inference policy: observation value 1 is NaN"
     );
     assert!(policy.act(&[0.0, 0.0, f32::INFINITY, 0.0]).is_nan());
+}
+
+#[test]
+fn a_residual_policy_matches_the_tch_actor_and_stays_within_its_range() {
+    tch::set_num_threads(1);
+    // The last entry is the reference (normalised with `artifact`'s irradiance statistics for
+    // the network; the residual is added to its raw value).
+    let names: Vec<String> = [
+        "error_ph",
+        "integral",
+        "temperature_c",
+        "reference_co2_l_min",
+    ]
+    .iter()
+    .map(|s| (*s).to_owned())
+    .collect();
+    let base = ActorBase::Residual(Residual {
+        residual_range_l_min: 2.0,
+    });
+    let artifact = artifact_with(256, base, names);
+    let policy = InferencePolicy::from_artifact(&artifact).unwrap();
+    let mut observations = random_observations(1000, 5);
+    for o in observations.chunks_mut(4) {
+        // A reference from 0 to 17 L/min: inside the valve's range and beyond it.
+        o[3] = (o[3] + 100.0) / 70.0;
+    }
+    let reference = reference_actions_l_min(&artifact, &observations).unwrap();
+    let (mut max_difference, mut max_residual, mut moved) = (0.0_f32, 0.0_f32, 0);
+    for (observation, expected) in observations.chunks(4).zip(&reference) {
+        let action = policy.decide(observation).unwrap();
+        assert!((0.0..=10.0).contains(&action));
+        max_difference = max_difference.max((action - expected).abs());
+        let u_ref = observation[3].clamp(0.0, 10.0);
+        max_residual = max_residual.max((action - u_ref).abs());
+        moved += usize::from((action - u_ref).abs() > 0.5);
+    }
+    eprintln!("residual parity: max |difference| {max_difference:e} L/min, max |residual| {max_residual}, {moved} of 1000 moved > 0.5 L/min");
+    assert!(max_difference <= 1e-5, "max |difference| {max_difference}");
+    assert!(max_residual <= 2.0 + 1e-5, "residual {max_residual}");
+    assert!(
+        moved > 300,
+        "only {moved} of 1000 actions off the reference"
+    );
+
+    // An observation without the reference entry cannot carry a residual actor.
+    let e =
+        InferencePolicy::from_artifact(&artifact_with(8, base, observation_names())).unwrap_err();
+    assert!(
+        e.to_string().contains("no entry \"reference_co2_l_min\""),
+        "{e}"
+    );
 }
 
 #[test]

@@ -44,6 +44,9 @@ fn write_pi_like_file(path: &Path, count: i64, seed_phase: f64) {
             angle.cos(),
             error,
             integral,
+            0.8 * error,
+            600.0,
+            action,
         ]);
         writer
             .push(DatasetTick {

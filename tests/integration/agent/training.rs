@@ -3,8 +3,8 @@
 //! parent.
 
 use phagent::agent::{
-    fine_tune, train, Dataset, InferencePolicy, Phase, PolicyArtifact, Preset, TrainError,
-    Transition,
+    fine_tune, train, ActorBase, Dataset, InferencePolicy, Phase, PolicyArtifact, Preset, Residual,
+    TrainError, Transition,
 };
 
 use super::support::{
@@ -268,5 +268,81 @@ fn a_masked_observation_never_moves_the_action_and_an_unknown_one_is_refused() {
     assert!(
         matches!(refused, TrainError::UnknownObservation { ref name, .. } if name == "co2"),
         "{refused}"
+    );
+}
+
+/// [`pi_like_dataset`] whose last entry is a reference controller: the law's noise-free action.
+fn dataset_with_reference(count: usize, seed: u64) -> Dataset {
+    let mut dataset = pi_like_dataset(count, seed, GAIN_L_MIN_PER_PH);
+    dataset.observation_names[3] = "reference_co2_l_min".into();
+    let law = |o: &[f32]| (CENTRE_L_MIN + GAIN_L_MIN_PER_PH * o[0] - 2.0 * o[1]).clamp(0.0, 10.0);
+    for t in &mut dataset.transitions {
+        t.observation[3] = law(&t.observation);
+        t.next_observation[3] = law(&t.next_observation);
+    }
+    dataset
+}
+
+#[test]
+fn a_residual_actor_starts_at_its_reference_and_is_regularised_towards_it() {
+    setup();
+    let dataset = dataset_with_reference(2000, 8);
+    let residual = ActorBase::Residual(Residual {
+        residual_range_l_min: 2.0,
+    });
+    let deviation = |artifact: &PolicyArtifact| -> (f32, f32) {
+        let policy = InferencePolicy::from_artifact(artifact).unwrap();
+        let deviations: Vec<f32> = dataset
+            .transitions
+            .iter()
+            .map(|t| (policy.act(&t.observation) - t.observation[3]).abs())
+            .collect();
+        let mean = deviations.iter().sum::<f32>() / deviations.len() as f32;
+        (mean, deviations.iter().copied().fold(0.0, f32::max))
+    };
+    // Before any actor update (critic pre-training only) the actor is the reference: its
+    // output layer starts within ±3e−3, a residual of a few hundredths of a L/min at most.
+    let mut config = tiny_config(Preset::Td3Bc, 16, 100, 0);
+    config.actor_base = residual;
+    config.critic_pretraining_steps = 100;
+    let (mean, max) = deviation(&train(&dataset, &config).unwrap().artifact);
+    assert!(
+        max < 0.05,
+        "untrained residual: mean {mean}, max {max} L/min"
+    );
+
+    // TD3+BC with a critic term: the BC term pulls towards the reference, not towards the
+    // noisy logged action, and the action never leaves the residual's range.
+    let mut config = tiny_config(Preset::Td3Bc, 16, 200, 3);
+    config.actor_base = residual;
+    config.td3_bc_alpha = 10.0;
+    let trained = train(&dataset, &config).unwrap().artifact;
+    let (mean, max) = deviation(&trained);
+    eprintln!("residual td3+bc: mean |a − ref| {mean:.3}, max {max:.3} L/min");
+    assert!(max <= 2.0 + 1e-5, "the residual left its range: {max}");
+    assert_eq!(trained.manifest.hyperparameters.actor_base, residual);
+    // Without the critic term (pure BC) the same training holds the reference.
+    config.td3_bc_alpha = 0.0;
+    let (bc_mean, bc_max) = deviation(&train(&dataset, &config).unwrap().artifact);
+    eprintln!("residual bc: mean |a − ref| {bc_mean:.3}, max {bc_max:.3} L/min");
+    assert!(
+        bc_mean < 0.1 && bc_mean < mean / 3.0,
+        "pure BC residual: mean {bc_mean} (with the critic {mean})"
+    );
+    config.td3_bc_alpha = 10.0;
+
+    // Fine-tuning keeps the parent's base: a config asking for another one is refused.
+    let mut absolute = tiny_config(Preset::Td3Bc, 16, 10, 1);
+    absolute.fine_tune.epochs = 1;
+    let error = fine_tune(&trained, &dataset, &[], &absolute).unwrap_err();
+    assert!(error.to_string().contains("actor base"), "{error}");
+    // A residual actor needs the reference entry in the data.
+    let plain = pi_like_dataset(200, 9, GAIN_L_MIN_PER_PH);
+    let error = train(&plain, &config).unwrap_err();
+    assert!(
+        error
+            .to_string()
+            .contains("no entry \"reference_co2_l_min\""),
+        "{error}"
     );
 }

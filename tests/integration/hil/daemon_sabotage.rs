@@ -44,7 +44,7 @@ fn install_policy(dir: &Path) -> (PathBuf, String) {
     (data, id)
 }
 
-/// `data` with every reward NaN (the phagent-transitions v1 column `reward`).
+/// `data` with every reward NaN (the phagent-transitions v2 column `reward`).
 fn with_nan_rewards(data: &Path, out: &Path) {
     let text = std::fs::read_to_string(data).unwrap();
     let mut lines = text.lines();

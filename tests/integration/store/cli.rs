@@ -5,7 +5,7 @@ use std::process::{Command, Output};
 
 use chrono::{Duration, TimeZone, Utc};
 use phagent::agent::artifact::Manifest;
-use phagent::agent::observation::Observation;
+use phagent::agent::observation::{Observation, OBSERVATION_DIM};
 use phagent::control::{Mode, Sample, TickTime};
 use phagent::historian::{Historian, TickRecord};
 
@@ -116,7 +116,7 @@ fn export_writes_the_ticks_of_the_range_as_csv() {
                 mode: Mode::Pid,
                 active: true,
                 usable: true,
-                observation: Observation([0.5; 10]),
+                observation: Observation([0.5; OBSERVATION_DIM]),
                 co2_setpoint_l_min: 3.0,
                 reward: Some(4.0),
                 policy_version: None,
