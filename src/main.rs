@@ -50,7 +50,8 @@ struct StudyArgs {
     /// Training seeds of `rl` / `rl-ft` (comma-separated); default 0,1 (quick) or 0,1,2,3,4.
     #[arg(long, value_delimiter = ',')]
     train_seeds: Option<Vec<u64>>,
-    /// Hyperparameter preset of `rl` / `rl-ft` (paper, td3-bc, behaviour-cloning). `paper`
+    /// Hyperparameter preset of `rl` / `rl-ft` (paper, td3-bc, behaviour-cloning, residual;
+    /// default residual). `paper`
     /// takes every setting the paper states (DDPG, 256 units, Adam 1e−5 / 1e−4, γ 0.9, τ 0.01,
     /// batch 64, the raw observation); the others keep the study's width, rates and budget.
     #[arg(long = "preset", alias = "rl-preset")]
@@ -323,7 +324,7 @@ enum Command {
         /// Output artifact directory (must not hold an artifact).
         #[arg(long)]
         out: PathBuf,
-        /// Hyperparameter preset: paper, td3-bc, behaviour-cloning.
+        /// Hyperparameter preset: paper, td3-bc, behaviour-cloning, residual.
         #[arg(long, default_value = "td3-bc")]
         preset: String,
         #[command(flatten)]

@@ -36,11 +36,21 @@ pub enum Preset {
     Td3Bc,
     /// Pure behaviour cloning: TD3+BC with α = 0 (the critic is trained but never used).
     BehaviourCloning,
+    /// The study's measured best: TD3+BC as a ±2 L/min residual on the observation's
+    /// reference PI, α = 10, 1 000 critic-only steps first, the raw error and the measured CO2
+    /// flow masked, 64 units, learning rates 3e−4, 12 epochs of 500 steps, half of each
+    /// fine-tuning batch from the historical data.
+    Residual,
 }
 
 impl Preset {
     /// Every preset, for help texts.
-    pub const ALL: [Preset; 3] = [Preset::Paper, Preset::Td3Bc, Preset::BehaviourCloning];
+    pub const ALL: [Preset; 4] = [
+        Preset::Paper,
+        Preset::Td3Bc,
+        Preset::BehaviourCloning,
+        Preset::Residual,
+    ];
 
     /// The preset's name as the command line and config files spell it.
     pub fn name(self) -> &'static str {
@@ -48,6 +58,7 @@ impl Preset {
             Preset::Paper => "paper",
             Preset::Td3Bc => "td3_bc",
             Preset::BehaviourCloning => "behaviour_cloning",
+            Preset::Residual => "residual",
         }
     }
 }
@@ -204,7 +215,9 @@ pub enum ConfigError {
         range: &'static str,
     },
     /// No preset has this name.
-    #[error("train config: unknown preset {0:?} (known: paper, td3_bc, behaviour_cloning)")]
+    #[error(
+        "train config: unknown preset {0:?} (known: paper, td3_bc, behaviour_cloning, residual)"
+    )]
     UnknownPreset(String),
 }
 
@@ -253,6 +266,23 @@ impl TrainConfig {
             },
             Preset::BehaviourCloning => Self {
                 td3_bc_alpha: 0.0,
+                ..td3_bc
+            },
+            Preset::Residual => Self {
+                hidden_units: 64,
+                actor_learning_rate: 3e-4,
+                critic_learning_rate: 3e-4,
+                epochs: 12,
+                td3_bc_alpha: 10.0,
+                critic_pretraining_steps: 1000,
+                masked_observations: vec!["co2_flow_l_min".into(), "error_ph".into()],
+                actor_base: ActorBase::Residual(Residual {
+                    residual_range_l_min: 2.0,
+                }),
+                fine_tune: FineTuneConfig {
+                    protected_historical_fraction: 0.5,
+                    ..FineTuneConfig::default()
+                },
                 ..td3_bc
             },
         }
@@ -439,7 +469,15 @@ mod tests {
         );
         assert_eq!(
             "ppo".parse::<Preset>().unwrap_err().to_string(),
-            "train config: unknown preset \"ppo\" (known: paper, td3_bc, behaviour_cloning)"
+            "train config: unknown preset \"ppo\" (known: paper, td3_bc, behaviour_cloning, residual)"
+        );
+        check(
+            |c| {
+                c.actor_base = ActorBase::Residual(Residual {
+                    residual_range_l_min: 0.0,
+                })
+            },
+            "train config actor_base.residual.residual_range_l_min: 0 is outside (0, ∞)",
         );
     }
 

@@ -148,7 +148,7 @@ impl Default for NightlyConfig {
             steps_per_epoch: None,
             learning_rate: None,
             train_epochs: None,
-            train_preset: "td3-bc".to_string(),
+            train_preset: "residual".to_string(),
             train_when_no_policy: true,
             recent_days: 1,
             seed: 1,

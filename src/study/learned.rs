@@ -98,16 +98,17 @@ pub struct LearnedOptions {
 }
 
 impl LearnedOptions {
-    /// Defaults, from the measurements in the README (study section): a residual actor of at
-    /// most ±2 L/min on the observation's reference PI, TD3+BC with α = 10 and the BC term
-    /// (towards the reference) relative to the data's action variance, 1 000 critic-only steps
-    /// first, the measured CO2 flow masked (with it, behaviour cloning copies the valve's last
-    /// value) and the raw error masked (the actor sees the filtered one: the raw error's
-    /// quantisation noise would reach the valve), γ = 0.9, learning rates 3e−4 (the paper's
-    /// 1e−5 / 1e−4 need far more steps than a study run affords), 64 hidden units, a handover
-    /// band of 0.05 pH (the PI owns the activation transient); quick: 2 training seeds, 1 000
+    /// Defaults, from the measurements in the README (study section): the `residual` preset —
+    /// a residual actor of at most ±2 L/min on the observation's reference PI, TD3+BC with
+    /// α = 10 and the BC term (towards the reference) relative to the data's action variance,
+    /// 1 000 critic-only steps first, the measured CO2 flow masked (with it, behaviour cloning
+    /// copies the valve's last value) and the raw error masked (the actor sees the filtered
+    /// one: the raw error's quantisation noise would reach the valve), γ = 0.9, learning rates
+    /// 3e−4 (the paper's 1e−5 / 1e−4 need far more steps than a study run affords), 64 hidden
+    /// units — and a handover band of 0.05 pH (the PI owns the activation transient); quick: 2 training seeds, 1 000
     /// steps, 1 data seed; full: 5 training seeds, 6 000 steps, 2 data seeds. Fine-tuning:
-    /// 2 × 100 steps a night. Gate: mean deviation ≤ 1.5 L/min, cost not worse than the
+    /// 50 epochs × 20 steps a night after the 1 000 critic-only steps, half of each batch from
+    /// the historical data. Gate: mean deviation ≤ 1.5 L/min, cost not worse than the
     /// current policy's on one `april-15` day.
     pub fn new(quick: bool) -> LearnedOptions {
         let (train_seeds, epochs, data_seeds) = if quick {
@@ -120,19 +121,12 @@ impl LearnedOptions {
             data_seeds,
             data_pi_gain_factors: vec![1.0],
             train: TrainConfig {
-                hidden_units: 64,
-                actor_learning_rate: 3e-4,
-                critic_learning_rate: 3e-4,
-                gradient_steps_per_epoch: 500,
                 epochs,
-                td3_bc_alpha: 10.0,
-                critic_pretraining_steps: 1000,
-                masked_observations: vec!["co2_flow_l_min".into(), "error_ph".into()],
                 progress_bar: false,
-                ..TrainConfig::preset(Preset::Td3Bc)
+                ..TrainConfig::preset(Preset::Residual)
             },
-            fine_tune_epochs: 2,
-            fine_tune_steps_per_epoch: 100,
+            fine_tune_epochs: 50,
+            fine_tune_steps_per_epoch: 20,
             gate: GateConfig::default(),
             validation_scenario: "april-15".into(),
             validation_seed: 201,
@@ -145,11 +139,13 @@ impl LearnedOptions {
     /// The training config with the actor's base set from `residual_range_l_min`.
     pub fn train_config(&self) -> Result<TrainConfig, StudyError> {
         let mut config = self.train.clone();
-        if self.residual_range_l_min > 0.0 {
-            config.actor_base = ActorBase::Residual(Residual {
+        config.actor_base = if self.residual_range_l_min > 0.0 {
+            ActorBase::Residual(Residual {
                 residual_range_l_min: self.residual_range_l_min,
-            });
-        }
+            })
+        } else {
+            ActorBase::Absolute
+        };
         config.validate()?;
         Ok(config)
     }
@@ -175,7 +171,8 @@ impl LearnedOptions {
     /// normalisation, the paper's inputs: the filtered entries and the reference masked, the
     /// actor's output the action, the agent acting from each activation); only the step budget
     /// and the seeds stay. The others: their algorithm settings (algorithm, critics, target
-    /// noise, policy delay, normalisation, α, BC weight); width, rates, discount, budget stay.
+    /// noise, policy delay, normalisation, α, BC weight, critic-only steps, the actor's base);
+    /// width, rates, discount, budget and mask stay.
     pub fn with_preset(mut self, preset: Preset) -> LearnedOptions {
         let p = TrainConfig::preset(preset);
         if preset == Preset::Paper {
@@ -205,6 +202,11 @@ impl LearnedOptions {
         t.normalise_observations = p.normalise_observations;
         t.td3_bc_alpha = p.td3_bc_alpha;
         t.bc_weight = p.bc_weight;
+        t.critic_pretraining_steps = p.critic_pretraining_steps;
+        self.residual_range_l_min = match p.actor_base {
+            ActorBase::Residual(r) => r.residual_range_l_min,
+            ActorBase::Absolute => 0.0,
+        };
         self
     }
 }
