@@ -29,6 +29,7 @@ use std::time::{Duration, Instant};
 
 use chrono::Timelike;
 use phagent::agent::artifact::PolicyArtifact;
+use phagent::daemon::config::NightlyConfig;
 use phagent::daemon::latency::LatencySummary;
 use phagent::daemon::{self, DaemonConfig, RunOptions, RunReport, TickSummary};
 use phagent::field::NodeIds;
@@ -193,7 +194,7 @@ struct Prepared {
 fn prepare(work: &Path) -> BenchResult<Prepared> {
     std::fs::create_dir_all(work).map_err(|e| format!("{}: {e}", work.display()))?;
     let historical = work.join("historical.csv");
-    if !historical.is_file() {
+    if !current_dataset(&historical) {
         let out = phagent(&[
             "dataset",
             "generate",
@@ -207,7 +208,7 @@ fn prepare(work: &Path) -> BenchResult<Prepared> {
         eprint!("bench: {out}");
     }
     let recent_day = work.join("recent-day.csv");
-    if !recent_day.is_file() {
+    if !current_dataset(&recent_day) {
         let out = phagent(&[
             "dataset",
             "generate",
@@ -221,18 +222,23 @@ fn prepare(work: &Path) -> BenchResult<Prepared> {
         eprint!("bench: {out}");
     }
     let parent = work.join("parent-policy");
-    if !parent.join("manifest.json").is_file() {
+    let parent_fits = PolicyArtifact::load(&parent)
+        .is_ok_and(|a| phagent::agent::LearnedPolicy::from_artifact(&a).is_ok());
+    if !parent_fits || daemon_preset_changed(&parent) {
         if parent.exists() {
             std::fs::remove_dir_all(&parent).map_err(|e| format!("{}: {e}", parent.display()))?;
         }
-        // One epoch of the default preset: the parent's quality does not change the timings,
-        // and its steps per epoch (500) are what a fine-tune of it uses by default.
+        // One epoch of the daemon's first-training preset: the parent's quality does not
+        // change the timings, and its steps per epoch (500) are what a fine-tune of it uses by
+        // default.
         let out = phagent(&[
             "train",
             "--dataset",
             path_str(&historical)?,
             "--out",
             path_str(&parent)?,
+            "--preset",
+            &NightlyConfig::default().train_preset,
             "--epochs",
             "1",
             "--seed",
@@ -245,6 +251,36 @@ fn prepare(work: &Path) -> BenchResult<Prepared> {
         recent_day,
         parent,
     })
+}
+
+/// Whether `path` holds a transition file this build reads (a file of an older format is
+/// generated again).
+fn current_dataset(path: &Path) -> bool {
+    std::fs::File::open(path)
+        .ok()
+        .is_some_and(|f| phagent::dataset::read_transitions(std::io::BufReader::new(f)).is_ok())
+}
+
+/// Whether the kept parent was trained with another preset than the daemon's first training
+/// uses now (its manifest records the settings, not the preset's name: compared through them).
+fn daemon_preset_changed(parent: &Path) -> bool {
+    let Ok(artifact) = PolicyArtifact::load(parent) else {
+        return true;
+    };
+    let Ok(preset) = phagent::training::parse_preset(&NightlyConfig::default().train_preset) else {
+        return true;
+    };
+    let wanted = phagent::agent::TrainConfig::preset(preset);
+    let got = &artifact.manifest.hyperparameters;
+    (
+        got.actor_base,
+        got.hidden_units,
+        got.critic_pretraining_steps,
+    ) != (
+        wanted.actor_base,
+        wanted.hidden_units,
+        wanted.critic_pretraining_steps,
+    )
 }
 
 /// A policy store in `state_dir/policies` whose current version is the parent.
@@ -810,9 +846,8 @@ fn finetune(args: &Args, prepared: &Prepared, json_out: &mut Value) -> BenchResu
         .count()
         .saturating_sub(2);
     let size = format!(
-        "{} epochs × {} steps, {recent_rows} recent rows, 1 thread",
-        args.epochs,
-        steps_total / args.epochs.max(1)
+        "{} epochs, {steps_total} gradient steps (critic-only ones included), {recent_rows} recent rows, 1 thread",
+        args.epochs
     );
     json_out["finetune"] = json!({
         "epochs": args.epochs, "gradient_steps": steps_total, "recent_rows": recent_rows,

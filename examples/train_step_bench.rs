@@ -1,19 +1,21 @@
-//! Measures one gradient step (sampling included) of the default TD3+BC config (actor + twin
-//! critics, 256 units, batch 64) and of the paper's DDPG (one critic), on one libtorch thread,
-//! and the inference policy's time per decision (normalisation included).
+//! Measures one gradient step (sampling included) of the TD3+BC preset (actor + twin critics,
+//! 256 units, batch 64), of the paper's DDPG (one critic) and of the residual preset (twin
+//! critics, 64 units, the study's and the daemon's default), on one libtorch thread, and the
+//! inference policy's time per decision (normalisation included) for the paper's network.
 //!
 //! `cargo run --example train_step_bench [gradient steps, default 1000] [decisions, default 20000]`
 
 use std::time::Instant;
 
 use chrono::{TimeZone, Utc};
+use phagent::agent::observation::{OBSERVATION_DIM, OBSERVATION_FIELDS};
 use phagent::agent::{
     train, Dataset, DatasetWindow, InferencePolicy, Preset, TrainConfig, Transition,
 };
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 
-const OBSERVATION_SIZE: usize = 10;
+const OBSERVATION_SIZE: usize = OBSERVATION_DIM;
 
 fn dataset(count: usize) -> Dataset {
     let mut rng = ChaCha8Rng::seed_from_u64(1);
@@ -38,7 +40,7 @@ fn dataset(count: usize) -> Dataset {
     let start = Utc.with_ymd_and_hms(2023, 4, 10, 7, 0, 0).single();
     let start = start.unwrap_or_else(Utc::now);
     Dataset {
-        observation_names: (0..OBSERVATION_SIZE).map(|i| format!("x{i}")).collect(),
+        observation_names: OBSERVATION_FIELDS.iter().map(|s| (*s).to_owned()).collect(),
         transitions,
         window: DatasetWindow { start, end: start },
     }
@@ -88,15 +90,18 @@ fn main() -> anyhow::Result<()> {
     let data = dataset(20_000);
     let mut last = None;
     for (preset, what) in [
+        (Preset::Residual, "residual: actor + twin critics"),
         (Preset::Td3Bc, "td3_bc: actor + twin critics"),
         (Preset::Paper, "paper ddpg: actor + one critic"),
     ] {
         let config = |steps| TrainConfig {
             gradient_steps_per_epoch: steps,
             epochs: 1,
+            critic_pretraining_steps: 0,
             progress_bar: false,
             ..TrainConfig::preset(preset)
         };
+        let units = config(1).hidden_units;
         train(&data, &config(short_steps))?; // warm-up: allocator, libtorch kernels
         let (mut best_wall_ms, mut best_cpu_ms) = (f64::INFINITY, None::<f64>);
         for _ in 0..REPEATS {
@@ -114,7 +119,7 @@ fn main() -> anyhow::Result<()> {
             }
         }
         println!(
-            "{what}, 256 units, batch 64, 1 thread: {best_wall_ms:.3} ms wall, {} ms on-CPU per gradient step (sampling included; best of {REPEATS}, {steps} − {short_steps} steps)",
+            "{what}, {units} units, batch 64, 1 thread: {best_wall_ms:.3} ms wall, {} ms on-CPU per gradient step (sampling included; best of {REPEATS}, {steps} − {short_steps} steps)",
             format_ms(best_cpu_ms)
         );
     }

@@ -115,6 +115,10 @@ struct StudyArgs {
     /// Floor of the decaying BC weight.
     #[arg(long)]
     ft_bc_floor: Option<f64>,
+    /// Scenario of the gate's simulated check day in `rl-ft` (default april-15, a training-season
+    /// day; never use a test scenario)
+    #[arg(long)]
+    ft_check_scenario: Option<String>,
     /// Write PNG plots of the first test day (pH, CO2 flows, irradiance and dilution, reward)
     /// into this directory.
     #[arg(long)]
@@ -193,6 +197,9 @@ impl StudyArgs {
         }
         if let Some(s) = self.ft_steps_per_epoch {
             options.fine_tune_steps_per_epoch = s;
+        }
+        if let Some(s) = &self.ft_check_scenario {
+            options.validation_scenario.clone_from(s);
         }
         options.train.validate()?;
         Ok(options)
@@ -644,6 +651,11 @@ fn run(command: Command) -> anyhow::Result<()> {
             }
             let options = args.options();
             let mut learned_options = args.learned_options()?;
+            anyhow::ensure!(
+                learned_options.validation_scenario != options.test_scenario,
+                "--ft-check-scenario: value {:?} is the test scenario: the gate must not see the test days",
+                learned_options.validation_scenario
+            );
             // The learned rows run with the tuned pi-ff constants: tune whenever they run.
             let report = study::run_study(&options, &baselines, !learned.is_empty(), print_point)?;
             learned_options.reference = report.tuning.as_ref().map(|t| t.tuning);

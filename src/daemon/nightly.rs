@@ -225,15 +225,24 @@ pub fn version_dir(store: &PolicyStore, version: &str) -> Result<PathBuf, String
         .ok_or_else(|| format!("policy store: no version {version:?}"))
 }
 
-/// The newest stored version that loads, whatever its status (the parent of a night's
-/// fine-tune when no policy is installed).
+/// The newest stored version that loads and can drive the control step, whatever its status
+/// (the parent of a night's fine-tune when no policy is installed). A version trained on
+/// another observation layout (before the observation grew) is passed over: fine-tuning it on
+/// today's data would fail every night; with none left, the night trains a new policy.
 pub fn newest_loadable(store: &PolicyStore) -> Option<String> {
-    store
+    let mut versions: Vec<_> = store
         .list()
         .ok()?
         .into_iter()
         .filter(|v| v.problem.is_none())
-        .max_by_key(|v| v.created)
+        .collect();
+    versions.sort_by_key(|v| std::cmp::Reverse(v.created));
+    versions
+        .into_iter()
+        .find(|v| {
+            PolicyArtifact::load(&v.dir)
+                .is_ok_and(|a| crate::agent::LearnedPolicy::from_artifact(&a).is_ok())
+        })
         .map(|v| v.version_id)
 }
 

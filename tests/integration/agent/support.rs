@@ -178,8 +178,13 @@ pub fn assert_same_artifact(
 /// A tiny valid artifact of the daemon's observation layout (3 hidden units, initial weights
 /// from seed `k`, no training) created `k` minutes after a fixed time, saved in `dir/artifact-k`.
 pub fn tiny_artifact(dir: &Path, k: u64) -> (PathBuf, String) {
+    tiny_artifact_of(dir, k, &OBSERVATION_FIELDS)
+}
+
+/// [`tiny_artifact`] with the observation entries `names`.
+pub fn tiny_artifact_of(dir: &Path, k: u64, names: &[&str]) -> (PathBuf, String) {
     let architecture = Architecture {
-        observation_size: OBSERVATION_FIELDS.len(),
+        observation_size: names.len(),
         hidden_units: 3,
         critic_count: 2,
     };
@@ -197,8 +202,8 @@ pub fn tiny_artifact(dir: &Path, k: u64) -> (PathBuf, String) {
         },
         architecture,
         ObservationRecord {
-            names: OBSERVATION_FIELDS.iter().map(|s| (*s).to_owned()).collect(),
-            normalisation: ObservationNormaliser::identity(OBSERVATION_FIELDS.len()),
+            names: names.iter().map(|s| (*s).to_owned()).collect(),
+            normalisation: ObservationNormaliser::identity(names.len()),
         },
         ActionBounds::CO2_VALVE,
         DatasetRecord {
