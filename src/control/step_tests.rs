@@ -106,25 +106,19 @@ fn the_reference_is_the_filtered_pi_with_feedforward_whoever_acts() {
         },
         ..paper_config()
     };
-    let irradiance = |k: i64| {
-        if (200..260).contains(&k) {
+    let tick = |c: &mut Controller, k: i64| {
+        let irradiance = if (200..260).contains(&k) {
             150.0
         } else {
             500.0
-        }
+        };
+        let co2 = if k == 0 { 0.0 } else { 3.0 };
+        c.step(&snap(k, ph_trace(k), irradiance, co2), at(k))
     };
     let mut c = controller(pi_ff(Primary::Pi));
     let mut reference = Vec::new();
     for k in 0..400 {
-        let d = c.step(
-            &snap(
-                k,
-                ph_trace(k),
-                irradiance(k),
-                if k == 0 { 0.0 } else { 3.0 },
-            ),
-            at(k),
-        );
+        let d = tick(&mut c, k);
         assert_eq!(d.mode, Mode::Pid, "tick {k}");
         let r = d.observation.reference_co2_l_min();
         assert!(
@@ -138,15 +132,7 @@ fn the_reference_is_the_filtered_pi_with_feedforward_whoever_acts() {
     let mut c = controller(pi_ff(Primary::Agent));
     c.set_policy(Some(Arc::new(Constant(9.0))));
     for (k, want) in (0..400).zip(&reference) {
-        let d = c.step(
-            &snap(
-                k,
-                ph_trace(k),
-                irradiance(k),
-                if k == 0 { 0.0 } else { 3.0 },
-            ),
-            at(k),
-        );
+        let d = tick(&mut c, k);
         assert_eq!(d.mode, Mode::Agent, "tick {k}");
         assert_eq!(d.observation.reference_co2_l_min(), *want, "tick {k}");
     }
