@@ -272,8 +272,7 @@ fn prepare_agent(out: &Path, learned: &LearnedOptions) -> Result<(), DemoError> 
     let dataset =
         crate::training::read_training_file(&historical).map_err(err("historical dataset"))?;
     let started = Instant::now();
-    let config = learned.train_config().map_err(err("initial training"))?;
-    let outcome = train(&dataset, &config).map_err(err("initial training"))?;
+    let outcome = train(&dataset, &learned.train).map_err(err("initial training"))?;
     let dir = out.join("initial-policy");
     if dir.exists() {
         std::fs::remove_dir_all(&dir).map_err(err("initial policy"))?;

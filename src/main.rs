@@ -8,7 +8,7 @@ use std::process::ExitCode;
 use anyhow::Context;
 use chrono::{DateTime, NaiveDate, NaiveTime, Utc};
 use clap::{Parser, Subcommand};
-use phagent::agent::TrainOutcome;
+use phagent::agent::{ActorBase, Residual, TrainOutcome};
 use phagent::control::ControlConfig;
 use phagent::daemon::{self, DaemonConfig};
 use phagent::dataset::plant_import::{import_plant_csv, PlantImportOptions};
@@ -190,7 +190,13 @@ impl StudyArgs {
                 r >= 0.0 && r.is_finite(),
                 "--rl-residual: value {r} must be finite and at least 0"
             );
-            options.residual_range_l_min = r;
+            options.train.actor_base = if r > 0.0 {
+                ActorBase::Residual(Residual {
+                    residual_range_l_min: r,
+                })
+            } else {
+                ActorBase::Absolute
+            };
         }
         if let Some(e) = self.ft_epochs {
             options.fine_tune_epochs = e;
@@ -658,7 +664,7 @@ fn run(command: Command) -> anyhow::Result<()> {
             );
             // The learned rows run with the tuned pi-ff constants: tune whenever they run.
             let report = study::run_study(&options, &baselines, !learned.is_empty(), print_point)?;
-            learned_options.reference = report.tuning.as_ref().map(|t| t.tuning);
+            learned_options.pi_tuning = report.tuning.as_ref().map(|t| t.tuning);
             if report.tuning.as_ref().is_some_and(|t| t.at_grid_edge) {
                 eprintln!("warning: a tuned constant is at the edge of its grid");
             }

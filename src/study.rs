@@ -57,9 +57,6 @@ pub enum StudyError {
     /// Training or fine-tuning a learned controller failed.
     #[error(transparent)]
     Train(#[from] crate::agent::TrainError),
-    /// The learned rows' training config is out of range.
-    #[error(transparent)]
-    TrainConfig(#[from] crate::agent::ConfigError),
     /// A trained artifact cannot drive the control step.
     #[error(transparent)]
     Policy(#[from] crate::agent::LearnedPolicyError),

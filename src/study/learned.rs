@@ -24,8 +24,8 @@ use serde::Serialize;
 use crate::agent::gate::{check_actions, check_cost, CostEstimate, GateConfig};
 use crate::agent::observation::{ERROR_FILTERED_INDEX, OBSERVATION_FIELDS};
 use crate::agent::{
-    fine_tune, train, ActorBase, Dataset, FineTuneConfig, LearnedPolicy, PolicyArtifact, Preset,
-    Residual, TrainConfig, Transition,
+    fine_tune, train, Dataset, FineTuneConfig, LearnedPolicy, PolicyArtifact, Preset, TrainConfig,
+    Transition,
 };
 use crate::closed_loop::{self, Indices, PhInput, TickRecord};
 use crate::control::{ControlConfig, Controller, Primary};
@@ -89,12 +89,9 @@ pub struct LearnedOptions {
     /// The controller's `agent_handover_band_ph` for the learned rows (0: the policy acts from
     /// each activation; > 0: the PI owns the activation transient until |e| first enters it).
     pub handover_band_ph: f64,
-    /// 0: the actor's output is the action (the paper); > 0: the actor is a residual of at most
-    /// this many L/min on the observation's reference PI (`agent::head`).
-    pub residual_range_l_min: f64,
     /// The tuned constants of `pi-ff`, when the study tuned them: the learned rows' PI (which
     /// owns the activation transient and is the fallback) runs with them.
-    pub reference: Option<Tuning>,
+    pub pi_tuning: Option<Tuning>,
 }
 
 impl LearnedOptions {
@@ -131,23 +128,8 @@ impl LearnedOptions {
             validation_scenario: "april-15".into(),
             validation_seed: 201,
             handover_band_ph: 0.05,
-            residual_range_l_min: 2.0,
-            reference: None,
+            pi_tuning: None,
         }
-    }
-
-    /// The training config with the actor's base set from `residual_range_l_min`.
-    pub fn train_config(&self) -> Result<TrainConfig, StudyError> {
-        let mut config = self.train.clone();
-        config.actor_base = if self.residual_range_l_min > 0.0 {
-            ActorBase::Residual(Residual {
-                residual_range_l_min: self.residual_range_l_min,
-            })
-        } else {
-            ActorBase::Absolute
-        };
-        config.validate()?;
-        Ok(config)
     }
 
     /// The controller config of the learned rows: the study's base, with the tuned `pi-ff`
@@ -155,7 +137,7 @@ impl LearnedOptions {
     pub fn controller_config(&self, options: &StudyOptions) -> ControlConfig {
         let base = options.base_config();
         let pi = self
-            .reference
+            .pi_tuning
             .map_or(base, |t| Baseline::PiFf.config(&base, &t));
         ControlConfig {
             primary: Primary::Agent,
@@ -189,7 +171,6 @@ impl LearnedOptions {
                 ..p
             };
             self.handover_band_ph = 0.0;
-            self.residual_range_l_min = 0.0;
             self.data_pi_gain_factors = vec![1.0];
             return self;
         }
@@ -203,10 +184,7 @@ impl LearnedOptions {
         t.td3_bc_alpha = p.td3_bc_alpha;
         t.bc_weight = p.bc_weight;
         t.critic_pretraining_steps = p.critic_pretraining_steps;
-        self.residual_range_l_min = match p.actor_base {
-            ActorBase::Residual(r) => r.residual_range_l_min,
-            ActorBase::Absolute => 0.0,
-        };
+        t.actor_base = p.actor_base;
         self
     }
 }
@@ -434,12 +412,11 @@ pub fn evaluate_learned(
         "training data: {} usable transitions",
         dataset.transitions.len()
     ));
-    let train_config = learned.train_config()?;
     let mut policies = Vec::new();
     for seed in &learned.train_seeds {
         let config = TrainConfig {
             seed: *seed,
-            ..train_config.clone()
+            ..learned.train.clone()
         };
         let outcome = train(&dataset, &config)?;
         progress(&format!(
