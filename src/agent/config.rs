@@ -38,8 +38,9 @@ pub enum Preset {
     BehaviourCloning,
     /// The study's measured best: TD3+BC as a ±2 L/min residual on the observation's
     /// reference PI, α = 10, 1 000 critic-only steps first, the raw error and the measured CO2
-    /// flow masked, 64 units, learning rates 3e−4, 12 epochs of 500 steps, half of each
-    /// fine-tuning batch from the historical data.
+    /// flow masked, 64 units, learning rates 3e−4, 12 epochs of 500 steps; fine-tuning with
+    /// half of each batch from the historical data and the BC weight decaying by 0.95 per
+    /// epoch to a floor of 0.3.
     Residual,
 }
 
@@ -281,6 +282,8 @@ impl TrainConfig {
                 }),
                 fine_tune: FineTuneConfig {
                     protected_historical_fraction: 0.5,
+                    bc_weight_decay_per_epoch: 0.95,
+                    bc_weight_floor: 0.3,
                     ..FineTuneConfig::default()
                 },
                 ..td3_bc
