@@ -105,7 +105,7 @@ impl LearnedOptions {
     /// units — and a handover band of 0.05 pH (the PI owns the activation transient); quick: 2 training seeds, 1 000
     /// steps, 1 data seed; full: 5 training seeds, 6 000 steps, 2 data seeds. Fine-tuning:
     /// 50 epochs × 20 steps a night after the 1 000 critic-only steps, half of each batch from
-    /// the historical data. Gate: mean deviation ≤ 1.5 L/min, cost not worse than the
+    /// the historical data, the BC weight decaying by 0.95 per epoch to 0.3. Gate: mean deviation ≤ 1.5 L/min, cost not worse than the
     /// current policy's on one `april-15` day.
     pub fn new(quick: bool) -> LearnedOptions {
         let (train_seeds, epochs, data_seeds) = if quick {
