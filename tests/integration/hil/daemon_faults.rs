@@ -154,17 +154,8 @@ async fn a_five_minute_outage_goes_to_the_plc_and_back_without_a_bump() {
     server.stop().await.unwrap();
     let lost_at = server.with_plant(|p| p.simulation().time().utc);
     let outage = Duration::from_secs_f64(300.0 / SCALE);
-    let outage_end = Instant::now() + outage;
-    let mut takeover_after_s = None;
-    let mut worst_error_ph: f64 = 0.0;
-    while Instant::now() < outage_end {
-        let (local, t, ph) = plant_view(&server);
-        if local && takeover_after_s.is_none() {
-            takeover_after_s = Some((t - lost_at).num_seconds());
-        }
-        worst_error_ph = worst_error_ph.max((ph - 8.0).abs());
-        tokio::time::sleep(Duration::from_millis(50)).await;
-    }
+    let (takeover_after_s, worst_error_ph) =
+        watch_plant(&server, lost_at, outage, Duration::from_millis(50)).await;
     let takeover_after_s = takeover_after_s.expect("the PLC's local PI took over");
     // The heartbeat's last change is at most one period before the loss: 3 periods = 30 s.
     assert!(
@@ -214,6 +205,29 @@ async fn a_five_minute_outage_goes_to_the_plc_and_back_without_a_bump() {
 }
 
 /// The plant's view: PLC local control, plant time, true pH at S2.
+/// Watches the plant for `duration` of wall time, polling every `poll`: the plant seconds from
+/// `since` to the first sample with the PLC's local PI in control, if any, and the largest
+/// |pH − 8| seen.
+async fn watch_plant(
+    server: &sim_plant::server::PlantServer,
+    since: chrono::DateTime<chrono::Utc>,
+    duration: Duration,
+    poll: Duration,
+) -> (Option<i64>, f64) {
+    let end = Instant::now() + duration;
+    let mut takeover_after_s = None;
+    let mut worst_error_ph: f64 = 0.0;
+    while Instant::now() < end {
+        let (local, t, ph) = plant_view(server);
+        if local && takeover_after_s.is_none() {
+            takeover_after_s = Some((t - since).num_seconds());
+        }
+        worst_error_ph = worst_error_ph.max((ph - 8.0).abs());
+        tokio::time::sleep(poll).await;
+    }
+    (takeover_after_s, worst_error_ph)
+}
+
 fn plant_view(
     server: &sim_plant::server::PlantServer,
 ) -> (bool, chrono::DateTime<chrono::Utc>, f64) {
@@ -279,16 +293,9 @@ async fn five_server_restarts_and_a_two_minute_hang_are_ridden_through() {
     let hang_from = plant_view(&server).1;
     let hang = Duration::from_secs_f64(120.0 / SCALE);
     server.hang(hang);
-    let hang_end = Instant::now() + hang;
-    let mut takeover_after_s = None;
-    while Instant::now() < hang_end {
-        let (local, t, ph) = plant_view(&server);
-        if local && takeover_after_s.is_none() {
-            takeover_after_s = Some((t - hang_from).num_seconds());
-        }
-        worst_error_ph = worst_error_ph.max((ph - 8.0).abs());
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
+    let (takeover_after_s, worst_in_hang) =
+        watch_plant(&server, hang_from, hang, Duration::from_millis(20)).await;
+    worst_error_ph = worst_error_ph.max(worst_in_hang);
     let takeover_after_s = takeover_after_s.expect("the PLC took over during the hang");
     assert!(
         takeover_after_s <= 30,
