@@ -141,7 +141,6 @@ pub struct InferencePolicy {
     mean: Vec<f32>,
     std: Vec<f32>,
     layers: [Dense; 3],
-    bounds: ActionBounds,
     head: ActionHead,
 }
 
@@ -192,7 +191,6 @@ impl InferencePolicy {
             mean: normalisation.mean.clone(),
             std: normalisation.std.clone(),
             layers,
-            bounds: manifest.action_bounds,
         })
     }
 
@@ -208,7 +206,7 @@ impl InferencePolicy {
 
     /// The action range, L/min.
     pub fn action_bounds(&self) -> ActionBounds {
-        self.bounds
+        self.head.bounds()
     }
 
     /// The CO2 flow for `observation` (raw, in the artifact's observation order), L/min, inside

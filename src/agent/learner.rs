@@ -20,8 +20,7 @@ use tch::{Device, Kind, Reduction, Tensor};
 use crate::agent::config::{Algorithm, TrainConfig};
 use crate::agent::head::ActionHead;
 use crate::agent::networks::{
-    observation_tensor, ActionBounds, ActorNet, Architecture, CriticNet, NetworkError, Source,
-    TensorNormaliser,
+    observation_tensor, ActorNet, Architecture, CriticNet, NetworkError, Source, TensorNormaliser,
 };
 use crate::agent::normalise::ObservationNormaliser;
 use crate::agent::replay::Batch;
@@ -42,7 +41,6 @@ pub(crate) struct StepStats {
 pub(crate) struct Learner {
     config: TrainConfig,
     architecture: Architecture,
-    bounds: ActionBounds,
     head: ActionHead,
     normaliser: TensorNormaliser,
     _actor_store: VarStore,
@@ -78,7 +76,6 @@ impl Learner {
         weights: &NamedWeights,
     ) -> Result<Self, NetworkError> {
         architecture.check(weights)?;
-        let bounds = head.bounds();
         let actor_store = VarStore::new(Device::Cpu);
         let critic_store = VarStore::new(Device::Cpu);
         let actor = ActorNet::new(&architecture, weights, &Source::Trainable(&actor_store))?;
@@ -106,7 +103,6 @@ impl Learner {
         Ok(Self {
             config: config.clone(),
             architecture,
-            bounds,
             head,
             normaliser: TensorNormaliser::new(normaliser)?,
             _actor_store: actor_store,
@@ -150,7 +146,7 @@ impl Learner {
         let actions_normalised: Vec<f32> = batch
             .actions_l_min
             .iter()
-            .map(|&a| self.bounds.to_normalised(a))
+            .map(|&a| self.head.bounds().to_normalised(a))
             .collect();
         let actions = column(&actions_normalised)?;
         let rewards = column(&batch.rewards)?;
@@ -267,7 +263,7 @@ impl Learner {
         }
         let (mut count, mut sum, mut squares) = (0.0_f64, 0.0_f64, 0.0_f64);
         for a in actions_l_min {
-            let x = f64::from(self.bounds.to_normalised(a));
+            let x = f64::from(self.head.bounds().to_normalised(a));
             count += 1.0;
             sum += x;
             squares += x * x;
