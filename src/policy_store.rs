@@ -19,8 +19,11 @@
 //! on the history's stack of current versions that loads, and says which ones it skipped and
 //! why. It never changes the pointer: a rollback is an explicit act.
 //!
-//! One writer at a time: the store takes no lock, so an operator's promote or rollback racing
-//! the daemon's nightly swap could interleave their history lines.
+//! One writer at a time: every change (add, promote, rollback, reject) holds an exclusive
+//! advisory lock on `lock` ([`files::StoreLock`], `flock`), so an operator's command racing the
+//! daemon's nightly swap waits for it instead of interleaving pointer and history writes. The
+//! nightly swap promotes its candidate only if the version it was trained from is still
+//! current ([`PolicyStore::promote_if_current`]): an operator's promote during the night wins.
 
 mod error;
 mod files;
@@ -35,7 +38,7 @@ use chrono::Utc;
 use crate::agent::artifact::MANIFEST_FILE;
 use crate::agent::PolicyArtifact;
 pub use error::StoreError;
-use files::io;
+use files::{io, StoreLock};
 use history::{Action, HistoryEntry};
 pub use listing::{format_table, StoredVersion, VersionStatus};
 
@@ -187,6 +190,7 @@ impl PolicyStore {
     /// again, renamed into place. The same version added again is fine (nothing changes).
     /// Returns the version id.
     pub fn add(&self, artifact_dir: &Path) -> Result<String, StoreError> {
+        let _lock = StoreLock::take(&self.root)?;
         let artifact =
             PolicyArtifact::load(artifact_dir).map_err(|source| StoreError::Artifact {
                 dir: artifact_dir.to_owned(),
@@ -245,6 +249,11 @@ impl PolicyStore {
             &format!("added from {}", artifact_dir.display()),
         )?;
         Ok(id)
+    }
+
+    /// The version the `current` pointer names (whether or not it loads).
+    pub fn current_version(&self) -> Result<Option<String>, StoreError> {
+        self.pointer()
     }
 
     /// Loads and verifies a stored version; the error is the reason it does not load.
@@ -358,6 +367,28 @@ impl PolicyStore {
     /// Makes `version_id` current; it must be stored and load. Promoting the current version
     /// changes nothing.
     pub fn promote(&self, version_id: &str, reason: &str) -> Result<(), StoreError> {
+        let _lock = StoreLock::take(&self.root)?;
+        self.promote_locked(version_id, reason)
+    }
+
+    /// Makes `version_id` current only if `expected` is current now (`None`: no version is),
+    /// both under one lock: the nightly swap of a candidate trained from `expected`. Returns
+    /// the version found current instead when it is not `expected` (nothing changed).
+    pub fn promote_if_current(
+        &self,
+        expected: Option<&str>,
+        version_id: &str,
+        reason: &str,
+    ) -> Result<Result<(), Option<String>>, StoreError> {
+        let _lock = StoreLock::take(&self.root)?;
+        let found = self.pointer()?;
+        if found.as_deref() != expected {
+            return Ok(Err(found));
+        }
+        self.promote_locked(version_id, reason).map(Ok)
+    }
+
+    fn promote_locked(&self, version_id: &str, reason: &str) -> Result<(), StoreError> {
         self.require(version_id)?;
         self.load_version(version_id)
             .map_err(|problem| StoreError::VersionDoesNotLoad {
@@ -375,6 +406,7 @@ impl PolicyStore {
     /// Makes current the version that was current before the present one (skipping ones that
     /// do not load); returns it.
     pub fn rollback(&self, reason: &str) -> Result<String, StoreError> {
+        let _lock = StoreLock::take(&self.root)?;
         let Some(current) = self.pointer()? else {
             return Err(StoreError::NoCurrent {
                 root: self.root.clone(),
@@ -407,6 +439,7 @@ impl PolicyStore {
     /// Records that `version_id` is unfit (it stays stored); the current version cannot be
     /// rejected.
     pub fn reject(&self, version_id: &str, reason: &str) -> Result<(), StoreError> {
+        let _lock = StoreLock::take(&self.root)?;
         self.require(version_id)?;
         if self.pointer()?.as_deref() == Some(version_id) {
             return Err(StoreError::RejectCurrent {

@@ -99,6 +99,7 @@ pub async fn run_job(job: NightlyJob) -> NightlyOutcome {
 async fn job_steps(job: &NightlyJob) -> Result<NightlyOutcome, String> {
     std::fs::create_dir_all(&job.work_dir)
         .map_err(|e| format!("work directory {}: {e}", job.work_dir.display()))?;
+    let current_at_start = job.store.current_version().map_err(|e| e.to_string())?;
     let recent = job.work_dir.join("recent.csv");
     let from = job.started_at - chrono::Duration::days(i64::from(job.config.recent_days));
     let (reply, rows) = tokio::sync::oneshot::channel();
@@ -196,9 +197,28 @@ async fn job_steps(job: &NightlyJob) -> Result<NightlyOutcome, String> {
     };
     match gate {
         Ok((policy, evidence)) => {
-            job.store
-                .promote(&version, &format!("nightly gate: {evidence}"))
-                .map_err(|e| e.to_string())?;
+            // Under the store's lock, and only if no one (an operator) made another version
+            // current since the job started: that choice wins over the night's.
+            let store = job.store.clone();
+            let (v, reason) = (version.clone(), format!("nightly gate: {evidence}"));
+            let expected = current_at_start.clone();
+            let promoted = tokio::task::spawn_blocking(move || {
+                store.promote_if_current(expected.as_deref(), &v, &reason)
+            })
+            .await
+            .map_err(|e| format!("promote: {e}"))?
+            .map_err(|e| e.to_string())?;
+            if let Err(found) = promoted {
+                let reason = format!(
+                    "superseded: version {} was made current while the job ran (it was {})",
+                    found.as_deref().unwrap_or("none"),
+                    current_at_start.as_deref().unwrap_or("none")
+                );
+                if let Err(e) = job.store.reject(&version, &reason) {
+                    tracing::warn!(error = %e, "rejection not recorded in the store");
+                }
+                return Ok(NightlyOutcome::Rejected { version, reason });
+            }
             Ok(NightlyOutcome::Accepted {
                 version,
                 policy: Arc::new(policy),

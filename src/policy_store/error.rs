@@ -15,6 +15,14 @@ pub enum StoreError {
         /// The I/O error.
         cause: std::io::Error,
     },
+    /// Another process kept the store's lock for longer than the wait.
+    #[error("policy store {root}: locked by another process (a promote, rollback, reject, add or the nightly swap) for more than {waited_s} s")]
+    Locked {
+        /// The store.
+        root: PathBuf,
+        /// How long this one waited, s.
+        waited_s: f64,
+    },
     /// The directory is not a policy store (no `versions/` in it).
     #[error("policy store {root}: not a policy store (no versions directory)")]
     NoStore {

@@ -8,6 +8,48 @@ use std::path::{Path, PathBuf};
 
 use super::StoreError;
 
+/// How long a change of the store waits for another process's change to finish.
+pub const LOCK_WAIT: std::time::Duration = std::time::Duration::from_secs(10);
+
+/// An exclusive advisory lock (`flock`) on the store's `lock` file, held until dropped. Every
+/// change of the store (add, promote, rollback, reject) holds it, so that two processes (the
+/// daemon's nightly swap, an operator's command) never interleave their pointer and history
+/// writes. Readers take none: the pointer is replaced atomically.
+#[derive(Debug)]
+pub struct StoreLock {
+    _file: File,
+}
+
+impl StoreLock {
+    /// Takes the lock of the store at `root`, waiting at most [`LOCK_WAIT`].
+    pub fn take(root: &Path) -> Result<StoreLock, StoreError> {
+        let path = root.join("lock");
+        let file = OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .map_err(io(&path))?;
+        let deadline = std::time::Instant::now() + LOCK_WAIT;
+        loop {
+            match rustix::fs::flock(&file, rustix::fs::FlockOperation::NonBlockingLockExclusive) {
+                Ok(()) => return Ok(StoreLock { _file: file }),
+                Err(e) if e == rustix::io::Errno::WOULDBLOCK || e == rustix::io::Errno::INTR => {
+                    if std::time::Instant::now() >= deadline {
+                        return Err(StoreError::Locked {
+                            root: root.to_owned(),
+                            waited_s: LOCK_WAIT.as_secs_f64(),
+                        });
+                    }
+                    std::thread::sleep(std::time::Duration::from_millis(5));
+                }
+                Err(e) => return Err(io(&path)(e.into())),
+            }
+        }
+    }
+}
+
 /// The error of an I/O operation on `path`.
 pub fn io(path: &Path) -> impl FnOnce(std::io::Error) -> StoreError + '_ {
     move |source| StoreError::Io {

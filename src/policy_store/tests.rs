@@ -462,3 +462,82 @@ fn what_a_killed_process_left_is_removed_and_live_work_is_kept() {
     assert_eq!(store.list().unwrap().len(), 1, "the version stays");
     assert!(store.remove_abandoned().is_empty());
 }
+
+#[test]
+fn operator_promotes_racing_nightly_swaps_leave_pointer_and_history_consistent() {
+    let f = fixture(4);
+    f.store.promote(&f.ids[0], "first").unwrap();
+    // The night's candidates, trained beforehand (saving artifacts is not what races).
+    let candidates: Vec<PathBuf> = (10..40)
+        .map(|k| artifact(f._dir.path(), k, None).0)
+        .collect();
+    let nightly = {
+        let store = PolicyStore::open(&f.root).unwrap();
+        std::thread::spawn(move || {
+            let mut swaps = Vec::new();
+            for dir in candidates {
+                let expected = store.current_version().unwrap();
+                let id = store.add(&dir).unwrap_or_else(|e| panic!("{e}"));
+                match store
+                    .promote_if_current(expected.as_deref(), &id, "nightly")
+                    .unwrap_or_else(|e| panic!("{e}"))
+                {
+                    Ok(()) => swaps.push((expected, id)),
+                    Err(_) => store.reject(&id, "superseded").unwrap(),
+                }
+            }
+            swaps
+        })
+    };
+    let operators: Vec<_> = (0..2)
+        .map(|o| {
+            let store = PolicyStore::open(&f.root).unwrap();
+            let ids = f.ids.clone();
+            std::thread::spawn(move || {
+                for i in 0..40 {
+                    if (i + o) % 3 == 0 {
+                        match store.rollback("operator") {
+                            Ok(_)
+                            | Err(
+                                StoreError::NoPrevious { .. } | StoreError::NothingLoads { .. },
+                            ) => {}
+                            Err(e) => panic!("{e}"),
+                        }
+                    } else {
+                        store
+                            .promote(&ids[(i + o) % ids.len()], "operator")
+                            .unwrap_or_else(|e| panic!("{e}"));
+                    }
+                }
+            })
+        })
+        .collect();
+    for t in operators {
+        t.join().unwrap();
+    }
+    let swaps = nightly.join().unwrap();
+    let entries = f.store.history_entries().unwrap();
+    // Each change names the version it replaced: the one the change before it made current.
+    let mut current: Option<String> = None;
+    for e in &entries {
+        if matches!(
+            e.action,
+            history::Action::Promote | history::Action::Rollback
+        ) {
+            assert_eq!(e.previous, current, "history out of order at {e:?}");
+            current = Some(e.version.clone());
+        }
+    }
+    let pointer = f.store.current_version().unwrap();
+    assert_eq!(pointer, current);
+    assert_eq!(history::current_stack(&entries).last(), pointer.as_ref());
+    assert_eq!(current_id(&f.store), pointer);
+    // A nightly swap replaced exactly the version it was trained from.
+    for (expected, id) in &swaps {
+        let entry = entries
+            .iter()
+            .find(|e| e.action == history::Action::Promote && e.version == *id)
+            .unwrap();
+        assert_eq!(entry.previous, *expected);
+    }
+}
