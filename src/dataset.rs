@@ -44,9 +44,9 @@ pub enum DatasetError {
     /// An I/O error.
     #[error("transition file: {0}")]
     Io(#[from] std::io::Error),
-    /// A CSV error.
+    /// A CSV error (its message only: `csv::Error` repeats its cause in its own text).
     #[error("transition file: {0}")]
-    Csv(#[from] csv::Error),
+    Csv(String),
     /// The first line is not the version line.
     #[error("transition file: first line {0:?} is not {VERSION_LINE:?}")]
     Version(String),
@@ -58,11 +58,11 @@ pub enum DatasetError {
         /// Header expected.
         expected: String,
     },
-    /// A field could not be parsed.
-    #[error("transition file: row {row}, column {column}: value {value:?} {reason}")]
+    /// A field could not be parsed, or a usable row holds a non-finite value.
+    #[error("transition file: line {line}, column {column}: value {value:?} {reason}")]
     Field {
-        /// Data row (1 = first row after the header).
-        row: usize,
+        /// The file's line (the version line is 1, the header 2).
+        line: u64,
         /// Column name.
         column: String,
         /// The text found.
@@ -76,6 +76,37 @@ pub enum DatasetError {
         /// Rows in the file.
         rows: usize,
     },
+}
+
+impl From<csv::Error> for DatasetError {
+    fn from(e: csv::Error) -> Self {
+        // The CSV reader starts after the version line: its line 1 is the file's line 2.
+        DatasetError::Csv(csv_error_text(&e, 1))
+    }
+}
+
+/// A CSV reader's error as one message with the file's line (`line_offset` lines come before
+/// what the reader read): `csv::Error`'s own text repeats its cause and counts records.
+pub fn csv_error_text(e: &csv::Error, line_offset: u64) -> String {
+    let line = |p: &csv::Position| p.line() + line_offset;
+    match e.kind() {
+        csv::ErrorKind::Utf8 { pos: Some(p), err } => format!(
+            "line {}: not UTF-8 (field {}, after byte {} of it)",
+            line(p),
+            err.field() + 1,
+            err.valid_up_to()
+        ),
+        csv::ErrorKind::UnequalLengths {
+            pos: Some(p),
+            expected_len,
+            len,
+        } => format!(
+            "line {}: {len} fields where the header has {expected_len}",
+            line(p)
+        ),
+        csv::ErrorKind::Io(io) => io.to_string(),
+        _ => e.to_string(),
+    }
 }
 
 /// The header columns of v2.
@@ -172,6 +203,7 @@ pub struct TransitionWriter<W: Write> {
     out: csv::Writer<W>,
     previous: Option<DatasetTick>,
     rows: usize,
+    usable_rows: usize,
 }
 
 impl<W: Write> TransitionWriter<W> {
@@ -184,6 +216,7 @@ impl<W: Write> TransitionWriter<W> {
             out,
             previous: None,
             rows: 0,
+            usable_rows: 0,
         })
     }
 
@@ -197,7 +230,8 @@ impl<W: Write> TransitionWriter<W> {
                 && tick.active
                 && p.observation.is_finite()
                 && tick.observation.is_finite()
-                && tick.reward.is_some();
+                && p.action_co2_l_min.is_finite()
+                && tick.reward.is_some_and(f64::is_finite);
             let mut row: Vec<String> = vec![
                 time_text(p.time.utc),
                 p.time.utc_offset_s.to_string(),
@@ -213,6 +247,7 @@ impl<W: Write> TransitionWriter<W> {
             row.extend(tick.observation.0.iter().map(|v| v.to_string()));
             self.out.write_record(&row)?;
             self.rows += 1;
+            self.usable_rows += usize::from(usable);
         }
         Ok(())
     }
@@ -221,6 +256,11 @@ impl<W: Write> TransitionWriter<W> {
     /// the data, so no transition spans it).
     pub fn start_segment(&mut self) {
         self.previous = None;
+    }
+
+    /// Rows written so far that are usable for training.
+    pub fn usable(&self) -> usize {
+        self.usable_rows
     }
 
     /// Flushes; returns the number of rows written.
@@ -232,7 +272,7 @@ impl<W: Write> TransitionWriter<W> {
 
 struct RowReader<'a> {
     record: &'a csv::StringRecord,
-    row: usize,
+    line: u64,
     header: &'a [String],
 }
 
@@ -242,7 +282,7 @@ impl RowReader<'_> {
     }
     fn err(&self, i: usize, reason: &'static str) -> DatasetError {
         DatasetError::Field {
-            row: self.row,
+            line: self.line,
             column: self.header.get(i).cloned().unwrap_or_default(),
             value: self.text(i).to_owned(),
             reason,
@@ -327,11 +367,13 @@ pub fn read_transitions<R: Read>(input: R) -> Result<Vec<Transition>, DatasetErr
     }
     let n = OBSERVATION_DIM;
     let mut out = Vec::new();
-    for (k, record) in reader.records().enumerate() {
+    for record in reader.records() {
         let record = record?;
+        // The reader started after the version line: its line 1 is the file's line 2.
+        let line = record.position().map_or(0, |p| p.line() + 1);
         let r = RowReader {
             record: &record,
-            row: k + 1,
+            line,
             header: &expected,
         };
         let mode = Mode::from_name(r.text(2)).ok_or_else(|| r.err(2, "is not a mode"))?;
@@ -339,7 +381,7 @@ pub fn read_transitions<R: Read>(input: R) -> Result<Vec<Transition>, DatasetErr
             .text(1)
             .parse::<i32>()
             .map_err(|_| r.err(1, "is not a whole number of seconds"))?;
-        out.push(Transition {
+        let transition = Transition {
             time_utc: r.time(0)?,
             utc_offset_s: offset,
             mode,
@@ -351,7 +393,18 @@ pub fn read_transitions<R: Read>(input: R) -> Result<Vec<Transition>, DatasetErr
             next_time_utc: r.time(7 + n)?,
             next_active: r.flag(8 + n)?,
             next_observation: r.observation(9 + n)?,
-        });
+        };
+        if transition.usable {
+            // A row marked usable is trained on as it is: every number of it must be finite.
+            let numbers = (5..5 + n).chain([5 + n, 6 + n]).chain(9 + n..9 + 2 * n);
+            if let Some(i) = numbers
+                .into_iter()
+                .find(|&i| !r.number(i).is_ok_and(f64::is_finite))
+            {
+                return Err(r.err(i, "is not finite in a row marked usable"));
+            }
+        }
+        out.push(transition);
     }
     Ok(out)
 }
@@ -482,7 +535,7 @@ mod tests {
             .map(|e| e.to_string());
         assert_eq!(
             e.as_deref(),
-            Some("transition file: row 1, column mode: value \"manual\" is not a mode")
+            Some("transition file: line 3, column mode: value \"manual\" is not a mode")
         );
     }
 }

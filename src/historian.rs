@@ -201,9 +201,17 @@ impl Historian {
     /// Refuses a missing file, one that is not a historian, and one of another schema version.
     pub fn open_read_only(path: &Path) -> Result<Historian, HistorianError> {
         if !path.is_file() {
+            let (kind, what) = if path.is_dir() {
+                (
+                    std::io::ErrorKind::IsADirectory,
+                    "is a directory, not a database file",
+                )
+            } else {
+                (std::io::ErrorKind::NotFound, "no such file")
+            };
             return Err(HistorianError::Io {
                 path: path.to_owned(),
-                cause: std::io::Error::new(std::io::ErrorKind::NotFound, "no such file"),
+                cause: std::io::Error::new(kind, what),
             });
         }
         let sqlite = |source| HistorianError::Sqlite {

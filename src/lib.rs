@@ -10,7 +10,8 @@
 //! [`study`] runs the comparisons and the baseline tuning; [`training`] holds the `train` and
 //! `finetune` commands (transition files → policy artifacts); [`historian`] records every tick
 //! in SQLite and exports transitions and CSV; [`policy_store`] keeps every policy version with
-//! the current pointer, promotion, rollback and the fallback past a corrupt version.
+//! the current pointer, promotion, rollback and the fallback past a corrupt version;
+//! [`output`] writes the commands' output files, never over one of their inputs.
 
 pub mod agent;
 pub mod closed_loop;
@@ -20,6 +21,7 @@ pub mod dataset;
 pub mod demo;
 pub mod field;
 pub mod historian;
+pub mod output;
 pub mod policy_store;
 pub mod study;
 pub mod training;

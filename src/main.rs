@@ -1,7 +1,6 @@
 //! The `phagent` command line: parse, call the library, map errors to exit codes.
 
 use std::fs::File;
-use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -11,9 +10,10 @@ use clap::{Parser, Subcommand};
 use phagent::agent::{ActorBase, Residual, TrainOutcome};
 use phagent::control::ControlConfig;
 use phagent::daemon::{self, DaemonConfig};
-use phagent::dataset::plant_import::{import_plant_csv, PlantImportOptions};
+use phagent::dataset::plant_import::{import_plant_csv, PlantImportError, PlantImportOptions};
 use phagent::demo;
 use phagent::historian::Historian;
+use phagent::output::{self, OutputError, OutputFile};
 use phagent::policy_store::{self, PolicyStore};
 use phagent::study::learned::{self, Learned, LearnedOptions};
 use phagent::study::{self, Baseline, GridPoint, StudyOptions};
@@ -520,13 +520,7 @@ fn print_point(p: &GridPoint) {
 
 fn write_json<T: serde::Serialize>(path: &Path, value: &T) -> anyhow::Result<()> {
     let text = serde_json::to_string_pretty(value).context("serialise the report")?;
-    std::fs::write(path, text).with_context(|| format!("write {}", path.display()))
-}
-
-fn create(path: &Path) -> anyhow::Result<BufWriter<File>> {
-    Ok(BufWriter::new(
-        File::create(path).with_context(|| format!("create {}", path.display()))?,
-    ))
+    Ok(output::write_whole(path, &[], text.as_bytes())?)
 }
 
 /// `phagent policy …` on the store at `root` (resolved from `--store`).
@@ -566,11 +560,30 @@ fn export_command(db: &Path, from: TimeBound, to: TimeBound, csv: &Path) -> anyh
     if from >= to {
         return Err(UsageError(format!("--from {from} is not before --to {to}")).into());
     }
-    let historian = Historian::open_read_only(db)?;
     let rows = if csv == Path::new("-") {
-        historian.export_csv(from, to, std::io::stdout().lock())?
+        Historian::open_read_only(db)?.export_csv(from, to, std::io::stdout().lock())?
     } else {
-        historian.export_csv(from, to, create(csv)?)?
+        // The database and its WAL files are inputs: checked before anything is opened.
+        let inputs = output::with_sqlite_sidecars(db);
+        let inputs: Vec<&Path> = inputs.iter().map(PathBuf::as_path).collect();
+        output::check_not_an_input(csv, &inputs)?;
+        let sidecars_before: Vec<bool> = inputs[1..].iter().map(|p| p.exists()).collect();
+        let historian = Historian::open_read_only(db)?;
+        let mut file = OutputFile::create(csv, &inputs)?;
+        let rows = historian.export_csv(from, to, &mut file)?;
+        file.commit()?;
+        drop(historian);
+        if inputs[1..]
+            .iter()
+            .zip(sidecars_before)
+            .any(|(p, before)| !before && p.exists())
+        {
+            eprintln!(
+                "note: SQLite created {0}-wal and {0}-shm beside the database: the write-ahead log and its index, which every reader of a WAL database needs; they hold no data and the daemon uses them when it starts",
+                db.display()
+            );
+        }
+        rows
     };
     eprintln!(
         "{rows} ticks of [{from}, {to}) from {} written to {}",
@@ -615,7 +628,8 @@ fn run(command: Command) -> anyhow::Result<()> {
             if json {
                 println!("{}", serde_json::to_string_pretty(&status)?);
             } else {
-                println!("{}", status.render(chrono::Utc::now()));
+                let free_mib = daemon::storage::free_mib(&config.paths.state_dir).ok();
+                println!("{}", status.render(chrono::Utc::now(), free_mib));
             }
         }
         Command::Demo {
@@ -723,13 +737,15 @@ fn run(command: Command) -> anyhow::Result<()> {
                     out,
                 },
         } => {
+            let mut file = OutputFile::create(&out, &[])?;
             let (rows, indices) = study::generate_dataset(
                 &scenario,
                 "default",
                 seed,
                 ControlConfig::default(),
-                create(&out)?,
+                &mut file,
             )?;
+            file.commit()?;
             println!(
                 "{rows} transitions written to {} (IAE {:.1} pH·s, CCE {:.1} L/min)",
                 out.display(),
@@ -747,6 +763,7 @@ fn run(command: Command) -> anyhow::Result<()> {
                     out,
                 },
         } => {
+            output::check_not_an_input(&out, &[&csv])?;
             let input = File::open(&csv).with_context(|| format!("open {}", csv.display()))?;
             let options = PlantImportOptions {
                 start_date,
@@ -754,8 +771,16 @@ fn run(command: Command) -> anyhow::Result<()> {
                 dilution_pump_l_min,
                 control: ControlConfig::default(),
             };
-            let rows = import_plant_csv(input, &options, create(&out)?)?;
-            println!("{rows} transitions written to {}", out.display());
+            let mut file = OutputFile::create(&out, &[&csv])?;
+            let imported = import_plant_csv(input, &options, &mut file)
+                .with_context(|| format!("plant csv {}", csv.display()))?;
+            file.commit()?;
+            println!(
+                "{} transitions ({} usable) written to {}",
+                imported.rows,
+                imported.usable,
+                out.display()
+            );
         }
         Command::Train {
             dataset,
@@ -839,7 +864,29 @@ fn main() -> ExitCode {
                 e.downcast_ref::<phagent::policy_store::StoreError>(),
                 Some(phagent::policy_store::StoreError::Artifact { .. })
             );
-            if bad_config || bad_artifact || e.downcast_ref::<UsageError>().is_some() {
+            // An output naming an input (or a directory) is refused before anything is written.
+            let bad_output = matches!(
+                e.downcast_ref::<OutputError>(),
+                Some(OutputError::IsAnInput { .. } | OutputError::IsADirectory(_))
+            );
+            // Input the command cannot use: a training output naming a file, a plant file it
+            // cannot import.
+            let bad_input = matches!(
+                e.downcast_ref::<phagent::training::TrainingError>(),
+                Some(
+                    phagent::training::TrainingError::OutputNotADirectory { .. }
+                        | phagent::training::TrainingError::OutputIsParent { .. }
+                )
+            ) || matches!(
+                e.downcast_ref::<PlantImportError>(),
+                Some(e) if !matches!(e, PlantImportError::Dataset(_))
+            );
+            if bad_config
+                || bad_artifact
+                || bad_output
+                || bad_input
+                || e.downcast_ref::<UsageError>().is_some()
+            {
                 ExitCode::from(EXIT_BAD_CONFIG)
             } else {
                 ExitCode::FAILURE

@@ -54,6 +54,14 @@ pub enum TrainingError {
     /// The artifact could not be loaded or saved.
     #[error(transparent)]
     Artifact(#[from] ArtifactError),
+    /// The output directory names an input file, or an existing file.
+    #[error("output directory {out}: {why}; refused before reading anything")]
+    OutputNotADirectory {
+        /// The output given.
+        out: PathBuf,
+        /// What it is.
+        why: String,
+    },
     /// The candidate would be written into its parent's directory.
     #[error("fine-tuning output {out}: is the parent's directory {parent}, a candidate is always a new directory")]
     OutputIsParent {
@@ -196,6 +204,24 @@ pub fn read_training_file(path: &Path) -> Result<Dataset, TrainingError> {
     training_dataset(&rows).map_err(dataset_error)
 }
 
+/// Refuses an artifact output `out` that is an existing file: one of `inputs` (the same file,
+/// links followed) or any other, which the artifact's directory would never replace.
+fn check_artifact_output(out: &Path, inputs: &[&Path]) -> Result<(), TrainingError> {
+    if out.exists() && !out.is_dir() {
+        let why = match crate::output::check_not_an_input(out, inputs) {
+            Err(crate::output::OutputError::IsAnInput { input, .. }) => {
+                format!("it is the input file {}", input.display())
+            }
+            _ => "it is an existing file, not a directory".to_string(),
+        };
+        return Err(TrainingError::OutputNotADirectory {
+            out: out.to_owned(),
+            why,
+        });
+    }
+    Ok(())
+}
+
 /// `phagent train`: trains on `dataset_path` with `preset` and the overrides, saves the
 /// artifact into `out` (which must not hold one).
 pub fn train_command(
@@ -205,6 +231,7 @@ pub fn train_command(
     overrides: TrainOverrides,
 ) -> Result<TrainOutcome, TrainingError> {
     overrides.check()?;
+    check_artifact_output(out, &[dataset_path])?;
     let dataset = read_training_file(dataset_path)?;
     let config = TrainConfig {
         progress_bar: false,
@@ -226,6 +253,9 @@ pub fn finetune_command(
     overrides: TrainOverrides,
 ) -> Result<TrainOutcome, TrainingError> {
     overrides.check()?;
+    let mut inputs = vec![recent_path];
+    inputs.extend(historical_path);
+    check_artifact_output(out, &inputs)?;
     let same = match (policy_dir.canonicalize(), out.canonicalize()) {
         (Ok(a), Ok(b)) => a == b,
         _ => policy_dir == out,

@@ -76,7 +76,7 @@ impl ActivationConfig {
         let off = self.irradiance_off_below_w_m2;
         if !(on.is_finite() && off.is_finite() && off <= on) {
             out.push(format!(
-                "activation.irradiance_off_below_w_m2: value {off} must be finite and at most irradiance_on_above_w_m2 ({on})"
+                "activation.irradiance_off_below_w_m2: value {off:?} must be finite and at most irradiance_on_above_w_m2 ({on:?})"
             ));
         }
         for (key, v) in [
@@ -85,7 +85,9 @@ impl ActivationConfig {
             ("min_off_s", self.min_off_s),
         ] {
             if !(v.is_finite() && v >= 0.0) {
-                out.push(format!("activation.{key}: value {v} must be non-negative"));
+                out.push(format!(
+                    "activation.{key}: value {v:?} must be non-negative"
+                ));
             }
         }
         out

@@ -111,46 +111,46 @@ impl ControlConfig {
         let mut p = Vec::new();
         if !(self.setpoint_ph.is_finite() && self.setpoint_ph > 0.0 && self.setpoint_ph < 14.0) {
             p.push(format!(
-                "setpoint_ph: value {} must be inside (0, 14)",
+                "setpoint_ph: value {:?} must be inside (0, 14)",
                 self.setpoint_ph
             ));
         }
         if !(self.tick_period_s.is_finite() && self.tick_period_s > 0.0) {
             p.push(format!(
-                "tick_period_s: value {} must be positive",
+                "tick_period_s: value {:?} must be positive",
                 self.tick_period_s
             ));
         }
         let l = &self.limits;
         if !(self.idle_co2_flow_l_min >= l.min_l_min && self.idle_co2_flow_l_min <= l.max_l_min) {
             p.push(format!(
-                "idle_co2_flow_l_min: value {} must be inside the limits [{}, {}]",
+                "idle_co2_flow_l_min: value {:?} must be inside the limits [{:?}, {:?}]",
                 self.idle_co2_flow_l_min, l.min_l_min, l.max_l_min
             ));
         }
         if !(self.takeover_min_co2_flow_l_min.is_finite() && self.takeover_min_co2_flow_l_min > 0.0)
         {
             p.push(format!(
-                "takeover_min_co2_flow_l_min: value {} must be positive",
+                "takeover_min_co2_flow_l_min: value {:?} must be positive",
                 self.takeover_min_co2_flow_l_min
             ));
         }
         let band = self.agent_handover_band_ph;
         if !(band.is_finite() && band >= 0.0) {
             p.push(format!(
-                "agent_handover_band_ph: value {band} must be finite and at least 0"
+                "agent_handover_band_ph: value {band:?} must be finite and at least 0"
             ));
         }
         p.extend(self.pi.gains.problems("pi.gains"));
         let tau = self.pi.ph_filter_time_constant_s;
         if !(tau.is_finite() && tau >= 0.0) {
             p.push(format!(
-                "pi.ph_filter_time_constant_s: value {tau} must be non-negative"
+                "pi.ph_filter_time_constant_s: value {tau:?} must be non-negative"
             ));
         }
         if !self.pi.feedforward_l_min_per_w_m2.is_finite() {
             p.push(format!(
-                "pi.feedforward_l_min_per_w_m2: value {} must be finite",
+                "pi.feedforward_l_min_per_w_m2: value {:?} must be finite",
                 self.pi.feedforward_l_min_per_w_m2
             ));
         }

@@ -38,14 +38,14 @@ impl ActionLimits {
             && self.min_l_min <= self.max_l_min)
         {
             out.push(format!(
-                "limits: range [{}, {}] L/min must be finite and non-decreasing",
+                "limits: range [{:?}, {:?}] L/min must be finite and non-decreasing",
                 self.min_l_min, self.max_l_min
             ));
         }
         if let Some(r) = self.max_rate_l_min_per_s {
             if !(r.is_finite() && r > 0.0) {
                 out.push(format!(
-                    "limits.max_rate_l_min_per_s: value {r} must be positive"
+                    "limits.max_rate_l_min_per_s: value {r:?} must be positive"
                 ));
             }
         }

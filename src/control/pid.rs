@@ -47,12 +47,15 @@ impl PiGains {
         let mut out = Vec::new();
         if !(self.kp_l_min_per_ph.is_finite() && self.kp_l_min_per_ph != 0.0) {
             out.push(format!(
-                "{key}.kp_l_min_per_ph: value {} must be finite and non-zero",
+                "{key}.kp_l_min_per_ph: value {:?} must be finite and non-zero",
                 self.kp_l_min_per_ph
             ));
         }
         if !(self.ti_s.is_finite() && self.ti_s > 0.0) {
-            out.push(format!("{key}.ti_s: value {} must be positive", self.ti_s));
+            out.push(format!(
+                "{key}.ti_s: value {:?} must be positive",
+                self.ti_s
+            ));
         }
         out
     }

@@ -89,20 +89,20 @@ impl ValidityConfig {
             let l = self.limits(c);
             if !(l.min.is_finite() && l.max.is_finite() && l.min < l.max) {
                 out.push(format!(
-                    "validity.{c}: range [{}, {}] must be finite and increasing",
+                    "validity.{c}: range [{:?}, {:?}] must be finite and increasing",
                     l.min, l.max
                 ));
             }
             if !(l.max_age_s.is_finite() && l.max_age_s > 0.0) {
                 out.push(format!(
-                    "validity.{c}.max_age_s: value {} must be positive",
+                    "validity.{c}.max_age_s: value {:?} must be positive",
                     l.max_age_s
                 ));
             }
         }
         if !(self.max_future_skew_s.is_finite() && self.max_future_skew_s >= 0.0) {
             out.push(format!(
-                "validity.max_future_skew_s: value {} must be non-negative",
+                "validity.max_future_skew_s: value {:?} must be non-negative",
                 self.max_future_skew_s
             ));
         }
@@ -123,7 +123,7 @@ pub enum Fault {
     #[error("value {0} is not finite")]
     NotFinite(f64),
     /// Outside the physical range.
-    #[error("value {value} outside [{min}, {max}]")]
+    #[error("value {value:?} outside [{min}, {max}]")]
     OutOfRange {
         /// The value read.
         value: f64,
@@ -133,7 +133,7 @@ pub enum Fault {
         max: f64,
     },
     /// Source timestamp too old.
-    #[error("value {age_s} s old, more than {max_age_s} s")]
+    #[error("value {age_s:?} s old, more than {max_age_s} s")]
     Stale {
         /// Age of the source timestamp at the tick.
         age_s: f64,
@@ -247,7 +247,7 @@ mod tests {
         assert_eq!(
             format!("{got:?}"),
             format!("{expected:?}"),
-            "value {value} {quality:?} age {age_s}"
+            "value {value:?} {quality:?} age {age_s}"
         );
     }
 

@@ -76,7 +76,7 @@ pub fn init(filter: &str, log_dir: Option<&Path>, stderr: bool) -> Result<LogGua
                 })?;
             let (writer, guard) = tracing_appender::non_blocking::NonBlockingBuilder::default()
                 .lossy(false)
-                .finish(appender);
+                .finish(AccountedFile::new(appender));
             let file_filter = EnvFilter::new(format!("warn,{TARGET}=info"));
             let layer = tracing_subscriber::fmt::layer()
                 .json()
@@ -94,6 +94,77 @@ pub fn init(filter: &str, log_dir: Option<&Path>, stderr: bool) -> Result<LogGua
         .with(file_layer)
         .try_init();
     Ok(LogGuard { _file: guard })
+}
+
+/// The audit file's writer, accounting for what it could not write (a full disk): the first
+/// failure of a burst is said once on stderr (journald), the lines lost are counted, and when a
+/// line goes through again an `audit_write_recovered` line with the count precedes it in the
+/// file (starting a new line if the failure left a torn one).
+struct AccountedFile<W> {
+    inner: W,
+    lost_lines: u64,
+    torn: bool,
+}
+
+impl<W: std::io::Write> AccountedFile<W> {
+    fn new(inner: W) -> Self {
+        AccountedFile {
+            inner,
+            lost_lines: 0,
+            torn: false,
+        }
+    }
+
+    /// Writes `buf` whole, or says how much of it went out before the error.
+    fn write_counted(&mut self, buf: &[u8]) -> (usize, std::io::Result<()>) {
+        let mut written = 0;
+        while written < buf.len() {
+            match self.inner.write(&buf[written..]) {
+                Ok(0) => return (written, Err(std::io::ErrorKind::WriteZero.into())),
+                Ok(n) => written += n,
+                Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+                Err(e) => return (written, Err(e)),
+            }
+        }
+        (written, Ok(()))
+    }
+}
+
+impl<W: std::io::Write> std::io::Write for AccountedFile<W> {
+    fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+        if self.lost_lines > 0 {
+            let note = format!(
+                "{}{{\"timestamp\":\"{}\",\"level\":\"WARN\",\"event\":\"audit_write_recovered\",\"lost_lines\":{},\"message\":\"audit lines written again\",\"target\":\"{TARGET}\"}}\n",
+                if self.torn { "\n" } else { "" },
+                chrono::Utc::now().to_rfc3339_opts(chrono::SecondsFormat::Micros, true),
+                self.lost_lines
+            );
+            let (written, result) = self.write_counted(note.as_bytes());
+            if result.is_err() {
+                self.torn |= written > 0;
+                self.lost_lines += 1;
+                return Ok(buf.len());
+            }
+            self.lost_lines = 0;
+            self.torn = false;
+        }
+        let (written, result) = self.write_counted(buf);
+        if let Err(e) = result {
+            if self.lost_lines == 0 {
+                eprintln!(
+                    "phagent: audit file not written ({e}): lines are lost and counted until it is"
+                );
+            }
+            self.torn |= written > 0;
+            self.lost_lines += 1;
+        }
+        // The line is accounted for either way: the non-blocking worker would drop it silently.
+        Ok(buf.len())
+    }
+
+    fn flush(&mut self) -> std::io::Result<()> {
+        self.inner.flush()
+    }
 }
 
 /// The configuration was loaded (at start or on SIGHUP).
@@ -129,6 +200,21 @@ pub fn historian_quarantined(path: &Path, kept_as: &Path, reason: &str) {
 /// A tick could not be recorded.
 pub fn historian_write_failed(plant_time: &str, error: &str, pending: usize) {
     tracing::error!(target: TARGET, event = "historian_write_failed", plant_time, error, pending, "tick not recorded");
+}
+
+/// The historian records again after failures; `lost_rows` tick rows were not recorded.
+pub fn historian_write_recovered(plant_time: &str, lost_rows: u64) {
+    tracing::warn!(target: TARGET, event = "historian_write_recovered", plant_time, lost_rows, "ticks recorded again");
+}
+
+/// `status.json` could not be written (once per burst of failures).
+pub fn status_write_failed(error: &str) {
+    tracing::warn!(target: TARGET, event = "status_write_failed", error, "status file not written");
+}
+
+/// `status.json` is written again after `failed_writes` failures.
+pub fn status_write_recovered(failed_writes: u64) {
+    tracing::info!(target: TARGET, event = "status_write_recovered", failed_writes, "status file written again");
 }
 
 /// The mode changed (`from` is absent at the first tick).
@@ -266,4 +352,56 @@ pub fn stopping(
         lateness_nightly_p99_s = nightly.p99_s,
         "daemon stopping: the PLC takes control back"
     );
+}
+
+#[cfg(test)]
+mod tests {
+    use std::io::Write;
+
+    use super::*;
+
+    /// A file that takes `room` more bytes, then fails as a full disk does.
+    struct SmallDisk {
+        bytes: Vec<u8>,
+        room: usize,
+    }
+
+    impl Write for SmallDisk {
+        fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
+            if self.room == 0 {
+                return Err(std::io::Error::other("no space left on device"));
+            }
+            let n = buf.len().min(self.room);
+            self.room -= n;
+            self.bytes.extend_from_slice(&buf[..n]);
+            Ok(n)
+        }
+        fn flush(&mut self) -> std::io::Result<()> {
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn lines_lost_to_a_full_disk_are_counted_in_the_file_when_it_has_room_again() {
+        let mut file = AccountedFile::new(SmallDisk {
+            bytes: Vec::new(),
+            room: 30,
+        });
+        file.write_all(b"{\"event\":\"first\"}\n").unwrap();
+        // The second line is torn at byte 30, the next two are lost whole.
+        for _ in 0..3 {
+            file.write_all(b"{\"event\":\"lost\"}\n").unwrap();
+        }
+        file.inner.room = 10_000;
+        file.write_all(b"{\"event\":\"after\"}\n").unwrap();
+        let text = String::from_utf8(file.inner.bytes.clone()).unwrap();
+        let lines: Vec<&str> = text.lines().collect();
+        assert_eq!(lines[0], "{\"event\":\"first\"}");
+        assert_eq!(lines[1], "{\"event\":\"lo", "the torn line is ended");
+        let note: serde_json::Value = serde_json::from_str(lines[2]).unwrap();
+        assert_eq!(note["event"], "audit_write_recovered");
+        assert_eq!(note["lost_lines"], 3);
+        assert_eq!(lines[3], "{\"event\":\"after\"}");
+        assert_eq!(lines.len(), 4);
+    }
 }

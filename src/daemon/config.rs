@@ -10,8 +10,9 @@ use std::path::{Path, PathBuf};
 use serde::de::DeserializeOwned;
 use serde::{Deserialize, Serialize};
 
+use super::actuator::ActuatorConfig;
 use crate::agent::gate::GateConfig;
-use crate::control::{ControlConfig, Primary};
+use crate::control::{Channel, ControlConfig, ControlError, Primary};
 use crate::field::FieldConfig;
 
 /// Every problem found in a config file, one per line, each naming its key.
@@ -128,6 +129,8 @@ pub struct NightlyConfig {
     pub time_limit_s: f64,
     /// Resident-memory limit of the training child, MiB; past it the child is killed.
     pub memory_limit_mib: u64,
+    /// Free space the state directory's filesystem must have for a job to start, MiB.
+    pub min_free_mib: u64,
     /// The gate's thresholds.
     pub gate: GateConfig,
     /// The gate's offline cost check: one simulated day of the plant model (a digital twin) per
@@ -154,6 +157,7 @@ impl Default for NightlyConfig {
             seed: 1,
             time_limit_s: 1800.0,
             memory_limit_mib: 4096,
+            min_free_mib: 256,
             gate: GateConfig::default(),
             check_scenario: "april-15".to_string(),
             check_seed: 101,
@@ -218,42 +222,124 @@ pub struct DaemonConfig {
     pub field: FieldConfig,
     /// `[log]`.
     pub log: LogConfig,
+    /// `[actuator]`.
+    pub actuator: ActuatorConfig,
 }
 
-const TABLES: [&str; 7] = [
-    "paths", "loop", "control", "agent", "nightly", "field", "log",
+const TABLES: [&str; 8] = [
+    "paths", "loop", "control", "agent", "nightly", "field", "log", "actuator",
 ];
 
+/// Deserialises the table `name` of `table` (empty when absent). When it does not, every key
+/// that stands in the way is reported on its own line with its full path: the first problem
+/// is taken out and the table tried again, so one type error does not hide the table's others.
 fn section<T: DeserializeOwned>(
     table: &toml::Table,
     name: &str,
     problems: &mut Vec<String>,
 ) -> Option<T> {
-    let value = table
+    let mut value = table
         .get(name)
         .cloned()
         .unwrap_or_else(|| toml::Value::Table(toml::Table::new()));
-    match serde_path_to_error::deserialize::<_, T>(value) {
-        Ok(v) => Some(v),
-        Err(e) => {
-            let inner = e.path().to_string();
-            let key = if inner == "." || inner.is_empty() {
-                name.to_string()
-            } else {
-                format!("{name}.{inner}")
-            };
-            problems.push(format!("{key}: {}", e.inner()));
-            None
+    // Each pass removes one key; a table has far fewer keys than this.
+    for _ in 0..256 {
+        match serde_path_to_error::deserialize::<_, T>(value.clone()) {
+            Ok(v) => {
+                // The table is refused as a whole once any of its keys was.
+                return (!problems.iter().any(|p| in_table(p, name))).then_some(v);
+            }
+            Err(e) => {
+                let inner = e.path().to_string();
+                let key = if inner == "." || inner.is_empty() {
+                    name.to_string()
+                } else {
+                    format!("{name}.{inner}")
+                };
+                problems.push(format!("{key}: {}", e.inner()));
+                let segments: Vec<String> = e
+                    .path()
+                    .iter()
+                    .map(|s| s.to_string())
+                    .filter(|s| !s.is_empty())
+                    .collect();
+                if !remove_key(&mut value, &segments) {
+                    return None;
+                }
+            }
         }
     }
+    None
+}
+
+/// Whether `problem` is about a key of the table `name`.
+fn in_table(problem: &str, name: &str) -> bool {
+    problem
+        .strip_prefix(name)
+        .is_some_and(|rest| rest.starts_with(':') || rest.starts_with('.'))
+}
+
+/// Removes the key at `path` (table keys; array indices as numbers) from `value`; false when
+/// there is nothing there to remove (a missing key, a problem of the table as a whole).
+fn remove_key(value: &mut toml::Value, path: &[String]) -> bool {
+    let Some((last, parents)) = path.split_last() else {
+        return false;
+    };
+    let mut current = value;
+    for segment in parents {
+        current = match current {
+            toml::Value::Table(t) => match t.get_mut(segment) {
+                Some(v) => v,
+                None => return false,
+            },
+            toml::Value::Array(a) => match segment.parse::<usize>().ok().and_then(|i| a.get_mut(i))
+            {
+                Some(v) => v,
+                None => return false,
+            },
+            _ => return false,
+        };
+    }
+    match current {
+        toml::Value::Table(t) => t.remove(last).is_some(),
+        toml::Value::Array(a) => match last.parse::<usize>() {
+            Ok(i) if i < a.len() => {
+                a.remove(i);
+                true
+            }
+            _ => false,
+        },
+        _ => false,
+    }
+}
+
+/// Reads `path` as UTF-8; a byte sequence that is not is named by line and byte.
+fn read_text(path: &Path) -> Result<String, String> {
+    let bytes = std::fs::read(path).map_err(|e| {
+        if path.is_dir() {
+            "cannot be read: is a directory".to_string()
+        } else {
+            format!("cannot be read: {e}")
+        }
+    })?;
+    String::from_utf8(bytes).map_err(|e| {
+        let valid = &e.as_bytes()[..e.utf8_error().valid_up_to()];
+        let line = 1 + valid.iter().filter(|&&b| b == b'\n').count();
+        let line_start = valid.iter().rposition(|&b| b == b'\n').map_or(0, |i| i + 1);
+        format!(
+            "not UTF-8: line {line}, byte {} of the line (byte {} of the file)",
+            valid.len() - line_start + 1,
+            valid.len() + 1
+        )
+    })
 }
 
 impl DaemonConfig {
     /// Reads and validates `path`.
     pub fn from_path(path: &Path) -> Result<DaemonConfig, ConfigError> {
-        let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
+        let text = read_text(path).map_err(|problem| ConfigError {
             path: path.to_owned(),
-            problems: vec![format!("cannot be read: {e}")],
+            problems: vec![problem],
         })?;
         let base = path.parent().unwrap_or(Path::new("."));
         DaemonConfig::from_toml_str(&text, path, base)
@@ -292,6 +378,7 @@ impl DaemonConfig {
         let agent: Option<AgentConfig> = section(&table, "agent", &mut problems);
         let nightly: Option<NightlyConfig> = section(&table, "nightly", &mut problems);
         let log: Option<LogConfig> = section(&table, "log", &mut problems);
+        let actuator: Option<ActuatorConfig> = section(&table, "actuator", &mut problems);
         let field: Option<FieldConfig> = match table.get("field") {
             Some(_) => section(&table, "field", &mut problems),
             None => {
@@ -301,9 +388,10 @@ impl DaemonConfig {
         };
         // Range and consistency checks of every table that parsed, even if another did not.
         if let Some(c) = &control {
-            if let Err(e) = c.validate() {
-                problems.push(format!("control: {e}"));
-            }
+            problems.extend(control_problems(c));
+        }
+        if let Some(a) = &actuator {
+            problems.extend(a.problems());
         }
         if let Some(f) = &field {
             match f.validate() {
@@ -334,7 +422,8 @@ impl DaemonConfig {
             Some(nightly),
             Some(log),
             Some(field),
-        ) = (paths, loop_, control, agent, nightly, log, field)
+            Some(actuator),
+        ) = (paths, loop_, control, agent, nightly, log, field, actuator)
         else {
             return Err(fail(problems));
         };
@@ -347,6 +436,7 @@ impl DaemonConfig {
             nightly,
             field,
             log,
+            actuator,
         };
         config.resolve_paths(base);
         problems.extend(agent_problems(&config.agent));
@@ -410,6 +500,9 @@ impl DaemonConfig {
         if self.log != new.log {
             keys.push("log");
         }
+        if self.actuator != new.actuator {
+            keys.push("actuator");
+        }
         if self.control.tick_period_s != new.control.tick_period_s {
             keys.push("control.tick_period_s");
         }
@@ -417,12 +510,38 @@ impl DaemonConfig {
     }
 }
 
+/// The control table's own range problems under their full key paths, then what only the
+/// daemon's loop needs: a tick period it can keep, a setpoint a valid reading can reach.
+fn control_problems(c: &ControlConfig) -> Vec<String> {
+    let mut p: Vec<String> = match c.validate() {
+        Ok(()) => Vec::new(),
+        Err(ControlError::InvalidConfig(each)) => {
+            each.into_iter().map(|e| format!("control.{e}")).collect()
+        }
+    };
+    let tick = c.tick_period_s;
+    if tick.is_finite() && tick > 0.0 && !(1.0..=600.0).contains(&tick) {
+        p.push(format!(
+            "control.tick_period_s: value {tick:?} must be in [1, 600] s for the daemon's loop"
+        ));
+    }
+    let ph = c.validity.limits(Channel::Ph);
+    let sp = c.setpoint_ph;
+    if sp.is_finite() && ph.min < ph.max && !(ph.min < sp && sp < ph.max) {
+        p.push(format!(
+            "control.setpoint_ph: value {sp:?} must be inside the pH validity range (control.validity.ph: [{:?}, {:?}]): no valid reading could reach it",
+            ph.min, ph.max
+        ));
+    }
+    p
+}
+
 fn loop_problems(l: &LoopConfig, tick_period_s: f64, field: Option<&FieldConfig>) -> Vec<String> {
     let mut p = Vec::new();
     if let Some(w) = l.wall_period_s {
         if !(w.is_finite() && w >= 0.0 && w <= tick_period_s) {
             p.push(format!(
-                "loop.wall_period_s: value {w} must be in [0, control.tick_period_s = {tick_period_s}]"
+                "loop.wall_period_s: value {w:?} must be in [0, control.tick_period_s = {tick_period_s:?}]"
             ));
         }
     }
@@ -454,7 +573,7 @@ fn nightly_problems(n: &NightlyConfig) -> Vec<String> {
         .filter(|lr| !(lr.is_finite() && *lr > 0.0 && *lr <= 10.0))
     {
         p.push(format!(
-            "nightly.learning_rate: value {lr} must be in (0, 10]"
+            "nightly.learning_rate: value {lr:?} must be in (0, 10]"
         ));
     }
     if let Err(e) = crate::training::parse_preset(&n.train_preset) {
@@ -465,32 +584,32 @@ fn nightly_problems(n: &NightlyConfig) -> Vec<String> {
     }
     if n.recent_days == 0 || n.recent_days > 60 {
         p.push(format!(
-            "nightly.recent_days: value {} must be in [1, 60]",
+            "nightly.recent_days: value {:?} must be in [1, 60]",
             n.recent_days
         ));
     }
     if !(n.time_limit_s.is_finite() && n.time_limit_s >= 1.0) {
         p.push(format!(
-            "nightly.time_limit_s: value {} must be at least 1",
+            "nightly.time_limit_s: value {:?} must be at least 1",
             n.time_limit_s
         ));
     }
     if n.memory_limit_mib < 64 {
         p.push(format!(
-            "nightly.memory_limit_mib: value {} must be at least 64",
+            "nightly.memory_limit_mib: value {:?} must be at least 64",
             n.memory_limit_mib
         ));
     }
     let g = n.gate;
     if !(g.max_mean_deviation_l_min.is_finite() && g.max_mean_deviation_l_min > 0.0) {
         p.push(format!(
-            "nightly.gate.max_mean_deviation_l_min: value {} must be positive",
+            "nightly.gate.max_mean_deviation_l_min: value {:?} must be positive",
             g.max_mean_deviation_l_min
         ));
     }
     if !(g.max_cost_increase_fraction.is_finite() && g.max_cost_increase_fraction >= 0.0) {
         p.push(format!(
-            "nightly.gate.max_cost_increase_fraction: value {} must be at least 0",
+            "nightly.gate.max_cost_increase_fraction: value {:?} must be at least 0",
             g.max_cost_increase_fraction
         ));
     }
@@ -499,7 +618,7 @@ fn nightly_problems(n: &NightlyConfig) -> Vec<String> {
     }
     if !(n.check_cce_weight.is_finite() && n.check_cce_weight >= 0.0) {
         p.push(format!(
-            "nightly.check_cce_weight: value {} must be at least 0",
+            "nightly.check_cce_weight: value {:?} must be at least 0",
             n.check_cce_weight
         ));
     }

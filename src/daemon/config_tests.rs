@@ -207,6 +207,78 @@ fn errors_of_several_tables_come_together() {
 }
 
 #[test]
+fn a_type_error_in_a_table_hides_none_of_its_other_problems() {
+    let text = format!(
+        "{}\n[control]\nsetpoint_ph = \"eight\"\ntick_period_s = \"ten\"\nprimary = \"robot\"\n[control.pi.gains]\nkd_s = 3.0\n[control.limits]\nmax_l_min = \"lots\"\n",
+        minimal()
+    );
+    let err = parse(&text).unwrap_err();
+    let keys: Vec<&str> = err
+        .problems
+        .iter()
+        .map(|p| p.split(':').next().unwrap_or(""))
+        .collect();
+    for key in [
+        "control.setpoint_ph",
+        "control.tick_period_s",
+        "control.primary",
+        "control.pi.gains.kd_s",
+        "control.limits.max_l_min",
+    ] {
+        assert!(keys.contains(&key), "{key} missing in {err}");
+    }
+}
+
+#[test]
+fn configs_that_cannot_work_are_refused_each_problem_under_its_key() {
+    let text = format!(
+        "{}\n[control]\nsetpoint_ph = 12.5\ntick_period_s = 1e-300\n[control.activation]\nirradiance_on_above_w_m2 = 50.0\nirradiance_off_below_w_m2 = 80.0\n[nightly]\nat_local = \"24:30\"\n[actuator]\nco2_cutoff_l_min = 11.0\n",
+        minimal()
+    );
+    let err = parse(&text).unwrap_err();
+    let expected = [
+        "control.setpoint_ph: value 12.5 must be inside the pH validity range",
+        "control.tick_period_s: value 1e-300 must be in [1, 600]",
+        "control.activation.irradiance_off_below_w_m2: value 80.0",
+        "nightly.at_local: value \"24:30\" is not a time HH:MM",
+        "actuator.co2_cutoff_l_min: value 11.0",
+    ];
+    for needle in expected {
+        assert!(
+            err.problems.iter().any(|p| p.starts_with(needle)),
+            "{needle:?} missing in {err}"
+        );
+    }
+    assert!(
+        err.problems.iter().all(|p| !p.starts_with("control: ")),
+        "each control problem under its own key: {err}"
+    );
+    assert!(
+        !err.to_string().contains("0000000000"),
+        "numbers printed short: {err}"
+    );
+}
+
+#[test]
+fn a_file_that_is_not_utf8_is_named_by_line_and_byte() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("latin1.toml");
+    let mut bytes = minimal().into_bytes();
+    bytes.extend(b"[log]\nlevel = \"caf");
+    bytes.push(0xe9);
+    bytes.extend(b"\"\n");
+    std::fs::write(&path, &bytes).unwrap();
+    let line = minimal().lines().count() + 2;
+    let err = DaemonConfig::from_path(&path).unwrap_err().to_string();
+    assert!(
+        err.contains(&format!("not UTF-8: line {line}, byte 13 of the line")),
+        "{err}"
+    );
+    let err = DaemonConfig::from_path(dir.path()).unwrap_err().to_string();
+    assert!(err.contains("is a directory"), "{err}");
+}
+
+#[test]
 fn a_reload_names_what_needs_a_restart() {
     let a = parse(&minimal()).unwrap();
     let mut b = a.clone();

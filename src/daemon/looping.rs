@@ -148,6 +148,7 @@ impl Daemon {
             .clone()
             .or_else(|| std::env::current_exe().ok())
             .unwrap_or_else(|| PathBuf::from("phagent"));
+        let actuator = ActuatorWatch::new(config.actuator, config.control.tick_period_s);
         let mut daemon = Daemon {
             config,
             controller,
@@ -177,7 +178,7 @@ impl Daemon {
             previous_local_s: None,
             last_nightly_date: None,
             last_written_l_min: None,
-            actuator: ActuatorWatch::default(),
+            actuator,
             plc_local_control: None,
             last_nightly: None,
             pending_control: None,
@@ -526,6 +527,9 @@ impl Daemon {
             plc_local_control: self.plc_local_control,
             last_nightly: self.last_nightly.clone(),
             stopped: false,
+            // The recorder fills these in: it knows what it could not write.
+            historian_rows_lost: 0,
+            storage_problem: None,
         }
     }
 
@@ -564,6 +568,25 @@ impl Daemon {
             audit::nightly_failed(&plant_time, "no policy store or no historian");
             return;
         };
+        // A night's job writes an export, a candidate and its copy in the store: it does not
+        // start on a disk that cannot take them (the tick rows come first).
+        let state_dir = &self.config.paths.state_dir;
+        match super::storage::free_mib(state_dir) {
+            Ok(free) if free < n.min_free_mib as f64 => {
+                audit::nightly_skipped(
+                    &plant_time,
+                    &format!(
+                        "{free:.0} MiB free under {} is below nightly.min_free_mib = {}",
+                        state_dir.display(),
+                        n.min_free_mib
+                    ),
+                );
+                self.last_nightly_date = Some(local_date);
+                return;
+            }
+            Ok(_) => {}
+            Err(e) => tracing::warn!(error = %e, "free space of the state directory unknown"),
+        }
         let job = NightlyJob {
             config: n.clone(),
             control: self.config.control,

@@ -22,6 +22,7 @@ mod looping;
 pub mod nightly;
 pub mod recorder;
 pub mod status;
+pub mod storage;
 
 use std::path::PathBuf;
 use std::time::Duration;

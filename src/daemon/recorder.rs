@@ -145,30 +145,75 @@ fn open(dir: &Path) -> Option<Historian> {
     }
 }
 
+/// The recorder's own account of what it could not write, for the audit log and the status.
+#[derive(Debug, Default)]
+struct Failures {
+    /// Tick rows not recorded since the historian last failed (0: it records).
+    rows_lost_now: u64,
+    /// Tick rows not recorded since the start.
+    rows_lost: u64,
+    /// The historian's last error, while it fails.
+    historian_error: Option<String>,
+    /// Status writes failed in a row (0: it writes).
+    status_failed_now: u64,
+}
+
+impl Failures {
+    /// What an operator should know, if anything.
+    fn problem(&self) -> Option<String> {
+        self.historian_error.as_ref().map(|e| {
+            format!(
+                "historian: {} tick rows not recorded ({e})",
+                self.rows_lost_now
+            )
+        })
+    }
+}
+
 fn serve(dir: &Path, receiver: Receiver<Message>) {
     let mut historian = open(dir);
-    let mut failing = false;
+    let mut failures = Failures::default();
     while let Ok(message) = receiver.recv() {
         match message {
-            Message::Tick(tick, status) => {
+            Message::Tick(tick, mut status) => {
                 if let Some(h) = historian.as_mut() {
+                    let plant_time = tick.time.utc.to_rfc3339();
                     match h.record(&tick) {
-                        Ok(()) => failing = false,
-                        Err(e) => {
-                            // One event per burst of failures, not one per tick.
-                            if !failing {
-                                audit::historian_write_failed(
-                                    &tick.time.utc.to_rfc3339(),
-                                    &e.to_string(),
-                                    0,
+                        Ok(()) => {
+                            if failures.historian_error.take().is_some() {
+                                audit::historian_write_recovered(
+                                    &plant_time,
+                                    std::mem::take(&mut failures.rows_lost_now),
                                 );
                             }
-                            failing = true;
+                        }
+                        Err(e) => {
+                            // One event per burst of failures, not one per tick.
+                            if failures.historian_error.is_none() {
+                                audit::historian_write_failed(&plant_time, &e.to_string(), 0);
+                            }
+                            failures.historian_error = Some(e.to_string());
+                            failures.rows_lost_now += 1;
+                            failures.rows_lost += 1;
                         }
                     }
                 }
-                if let Err(e) = status.write(dir) {
-                    tracing::debug!(error = %e, "status file not written");
+                status.historian_rows_lost = failures.rows_lost;
+                status.storage_problem = failures.problem();
+                match status.write(dir) {
+                    Ok(()) => {
+                        if failures.status_failed_now > 0 {
+                            audit::status_write_recovered(std::mem::take(
+                                &mut failures.status_failed_now,
+                            ));
+                        }
+                    }
+                    Err(e) => {
+                        if failures.status_failed_now == 0 {
+                            audit::status_write_failed(&e.to_string());
+                        }
+                        failures.status_failed_now += 1;
+                    }
                 }
             }
             Message::Export(request) => {

@@ -68,6 +68,12 @@ pub struct Status {
     pub last_nightly: Option<String>,
     /// Whether the daemon has stopped (written on a clean stop).
     pub stopped: bool,
+    /// Tick rows the historian could not record since the start (a full disk, an I/O error).
+    #[serde(default)]
+    pub historian_rows_lost: u64,
+    /// What the recorder cannot write now, if anything.
+    #[serde(default)]
+    pub storage_problem: Option<String>,
 }
 
 impl Status {
@@ -102,8 +108,8 @@ impl Status {
         !self.stopped && Path::new(&format!("/proc/{}", self.pid)).exists()
     }
 
-    /// Lines for an operator.
-    pub fn render(&self, now: DateTime<Utc>) -> String {
+    /// Lines for an operator; `free_mib` is the state directory's free space now, when known.
+    pub fn render(&self, now: DateTime<Utc>, free_mib: Option<f64>) -> String {
         let age_s = (now - self.updated).num_milliseconds() as f64 / 1000.0;
         let state = if self.stopped {
             "stopped".to_string()
@@ -169,6 +175,23 @@ impl Status {
                 "last nightly:   {}",
                 self.last_nightly.as_deref().unwrap_or("none yet")
             ),
+            format!(
+                "storage:        {}{}{}",
+                self.storage_problem.as_deref().unwrap_or("ok"),
+                if self.historian_rows_lost > 0 {
+                    format!(
+                        "; {} tick rows lost since the start",
+                        self.historian_rows_lost
+                    )
+                } else {
+                    String::new()
+                },
+                match free_mib {
+                    Some(f) if f < 1.0 => format!("; state directory FULL ({f:.1} MiB free)"),
+                    Some(f) => format!("; {f:.0} MiB free"),
+                    None => String::new(),
+                }
+            ),
         ]
         .join("\n")
     }
@@ -200,6 +223,8 @@ mod tests {
             plc_local_control: Some(false),
             last_nightly: None,
             stopped: false,
+            historian_rows_lost: 0,
+            storage_problem: None,
         }
     }
 
@@ -210,7 +235,7 @@ mod tests {
         status.write(dir.path()).unwrap();
         let back = Status::read(dir.path()).unwrap();
         assert_eq!(back, status);
-        let text = back.render(status.updated);
+        let text = back.render(status.updated, Some(100.0));
         for needle in [
             "running (pid",
             "fallback (active)",
@@ -223,15 +248,30 @@ mod tests {
     }
 
     #[test]
+    fn a_storage_problem_and_a_full_state_directory_are_shown() {
+        let mut status = sample();
+        assert!(status
+            .render(status.updated, Some(900.0))
+            .contains("storage:        ok; 900 MiB free"));
+        status.storage_problem = Some("historian: 7 tick rows not recorded (disk full)".into());
+        status.historian_rows_lost = 9;
+        let text = status.render(status.updated, Some(0.2));
+        assert!(
+            text.contains("storage:        historian: 7 tick rows not recorded (disk full); 9 tick rows lost since the start; state directory FULL (0.2 MiB free)"),
+            "{text}"
+        );
+    }
+
+    #[test]
     fn a_stopped_or_missing_daemon_is_said_so() {
         let mut status = sample();
         status.stopped = true;
         assert!(status
-            .render(status.updated)
+            .render(status.updated, None)
             .contains("daemon:         stopped"));
         status.stopped = false;
         status.pid = u32::MAX;
-        assert!(status.render(status.updated).contains("not running"));
+        assert!(status.render(status.updated, None).contains("not running"));
         let dir = tempfile::tempdir().unwrap();
         let err = Status::read(dir.path()).unwrap_err().to_string();
         assert!(err.contains("status.json"), "{err}");

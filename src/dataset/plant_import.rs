@@ -18,32 +18,41 @@ use chrono::{Duration, NaiveDate, TimeZone, Utc};
 use super::{DatasetError, DatasetTick, TransitionWriter};
 use crate::control::{ControlConfig, ControlError, Controller, Snapshot, TickTime};
 
-/// Errors of the import.
+/// Errors of the import. Lines are the file's own line numbers (the header is line 1), as
+/// every CSV reader of the project counts them; the caller names the file.
 #[derive(Debug, thiserror::Error)]
 pub enum PlantImportError {
-    /// Reading the input CSV failed.
-    #[error("plant csv: {0}")]
-    Csv(#[from] csv::Error),
+    /// The CSV itself could not be read (not UTF-8, a row of the wrong width, I/O).
+    #[error("{0}")]
+    Csv(String),
     /// A needed column is absent.
-    #[error("plant csv: column {0} is missing")]
+    #[error("column {0} is missing")]
     MissingColumn(&'static str),
     /// A value could not be parsed.
-    #[error("plant csv: row {row}, column {column}: value {value:?} is not a number")]
+    #[error("line {line}, column {column}: value {value:?} is not a number")]
     Value {
-        /// Data row, 1-based.
-        row: usize,
+        /// The file's line (header = 1).
+        line: u64,
         /// Column.
         column: &'static str,
         /// Text found.
         value: String,
     },
     /// Rows are not in increasing time order.
-    #[error("plant csv: row {row}: time {seconds} s is not after the previous row")]
+    #[error("line {line}: time {seconds} s is not after the previous row")]
     Order {
-        /// Data row.
-        row: usize,
+        /// The file's line (header = 1).
+        line: u64,
         /// Its time since the start, s.
         seconds: i64,
+    },
+    /// The file holds no data row, or no tick of it may be trained on.
+    #[error("{rows} data rows give {transitions} transitions, none usable for training (the controller was never active on valid data)")]
+    NothingUsable {
+        /// Data rows read.
+        rows: usize,
+        /// Transitions they gave.
+        transitions: usize,
     },
     /// The controller config is invalid.
     #[error(transparent)]
@@ -51,6 +60,22 @@ pub enum PlantImportError {
     /// Writing the transitions failed.
     #[error(transparent)]
     Dataset(#[from] DatasetError),
+}
+
+impl From<csv::Error> for PlantImportError {
+    /// The message only: `csv::Error` repeats its cause in its own text.
+    fn from(e: csv::Error) -> Self {
+        PlantImportError::Csv(super::csv_error_text(&e, 0))
+    }
+}
+
+/// What an import wrote.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ImportSummary {
+    /// Transitions written.
+    pub rows: usize,
+    /// Of which usable for training.
+    pub usable: usize,
 }
 
 /// How to place and convert the plant file.
@@ -95,8 +120,9 @@ fn read_rows<R: Read>(input: R) -> Result<Vec<Row>, PlantImportError> {
             .ok_or(PlantImportError::MissingColumn(name))?;
     }
     let mut rows: Vec<Row> = Vec::new();
-    for (k, record) in reader.records().enumerate() {
+    for record in reader.records() {
         let record = record?;
+        let line = record.position().map_or(0, csv::Position::line);
         let mut v = [0.0f64; 9];
         for (j, slot) in v.iter_mut().enumerate() {
             let text = record.get(index[j]).unwrap_or("");
@@ -104,17 +130,14 @@ fn read_rows<R: Read>(input: R) -> Result<Vec<Row>, PlantImportError> {
                 .trim()
                 .parse::<f64>()
                 .map_err(|_| PlantImportError::Value {
-                    row: k + 1,
+                    line,
                     column: COLUMNS[j],
                     value: text.to_owned(),
                 })?;
         }
         let seconds = (v[0] * 86_400.0 + v[1] * 60.0).round() as i64;
         if rows.last().is_some_and(|r| r.seconds >= seconds) {
-            return Err(PlantImportError::Order {
-                row: k + 1,
-                seconds,
-            });
+            return Err(PlantImportError::Order { line, seconds });
         }
         rows.push(Row {
             seconds,
@@ -151,12 +174,13 @@ fn resample(rows: &[Row], i: usize, t: i64, dilution_pump_l_min: f64) -> Option<
     ])
 }
 
-/// Reads the plant CSV and writes its transitions; returns the number of rows written.
+/// Reads the plant CSV and writes its transitions. A file that gives no usable transition is
+/// an error here, not at training.
 pub fn import_plant_csv<R: Read, W: Write>(
     input: R,
     options: &PlantImportOptions,
     output: W,
-) -> Result<usize, PlantImportError> {
+) -> Result<ImportSummary, PlantImportError> {
     let rows = read_rows(input)?;
     let mut controller = Controller::new(options.control)?;
     let tick_s = options.control.tick_period_s.round().max(1.0) as i64;
@@ -164,7 +188,10 @@ pub fn import_plant_csv<R: Read, W: Write>(
     let start_utc =
         Utc.from_utc_datetime(&midnight) - Duration::seconds(i64::from(options.utc_offset_s));
     let (Some(first), Some(last)) = (rows.first(), rows.last()) else {
-        return Ok(TransitionWriter::new(output)?.finish()?);
+        return Err(PlantImportError::NothingUsable {
+            rows: 0,
+            transitions: 0,
+        });
     };
     let mut ticks: Vec<(TickTime, Snapshot, f64)> = Vec::new();
     let mut i = 0;
@@ -194,7 +221,18 @@ pub fn import_plant_csv<R: Read, W: Write>(
         tick.usable = tick.usable && tick.action_co2_l_min.is_finite();
         writer.push(tick)?;
     }
-    Ok(writer.finish()?)
+    let usable = writer.usable();
+    let written = writer.finish()?;
+    if usable == 0 {
+        return Err(PlantImportError::NothingUsable {
+            rows: rows.len(),
+            transitions: written,
+        });
+    }
+    Ok(ImportSummary {
+        rows: written,
+        usable,
+    })
 }
 
 #[cfg(test)]
@@ -231,7 +269,13 @@ mod tests {
         let n = import_plant_csv(csv.as_bytes(), &options(), &mut out)
             .unwrap_or_else(|e| panic!("{e}"));
         // 13 ticks from 10:00:00 to 10:02:00 → 12 transitions.
-        assert_eq!(n, 12);
+        assert_eq!(
+            n,
+            ImportSummary {
+                rows: 12,
+                usable: 12
+            }
+        );
         let t = read_transitions(out.as_slice()).unwrap_or_else(|e| panic!("{e}"));
         // 10:00 local = 08:00 UTC.
         assert_eq!(t[0].time_utc.to_rfc3339(), "2025-06-10T08:00:00+00:00");
@@ -259,12 +303,21 @@ mod tests {
             HEADER.to_owned(),
             row(600, 300.0, 2.0, 0, 8.3),
             row(603, 300.0, 2.0, 0, 8.3),
+            row(604, 300.0, 2.0, 0, 8.3),
+            row(605, 300.0, 2.0, 0, 8.3),
         ]
         .join("\n");
         let mut out = Vec::new();
         let n = import_plant_csv(csv.as_bytes(), &options(), &mut out)
             .unwrap_or_else(|e| panic!("{e}"));
-        assert_eq!(n, 18);
+        // 18 ticks in the gap (none usable), then 12 after it.
+        assert_eq!(
+            n,
+            ImportSummary {
+                rows: 30,
+                usable: 12
+            }
+        );
         let t = read_transitions(out.as_slice()).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(t[1].mode, Mode::Fallback);
         assert!(!t[1].usable);
@@ -279,7 +332,7 @@ mod tests {
             .map(|e| e.to_string());
         assert_eq!(
             e.as_deref(),
-            Some("plant csv: row 1, column pH: value \"x\" is not a number")
+            Some("line 2, column pH: value \"x\" is not a number")
         );
     }
 
@@ -294,9 +347,10 @@ mod tests {
         let mut out = Vec::new();
         let n = import_plant_csv(file, &options(), &mut out).unwrap_or_else(|e| panic!("{e}"));
         // Four days of 1-min rows → about 4·8640 ticks.
-        assert!(n > 30_000, "{n}");
+        assert!(n.rows > 30_000, "{n:?}");
         let t = read_transitions(out.as_slice()).unwrap_or_else(|e| panic!("{e}"));
         let usable = t.iter().filter(|r| r.usable).count();
-        assert!(usable > 5_000 && usable < n, "{usable} of {n}");
+        assert_eq!(usable, n.usable);
+        assert!(usable > 5_000 && usable < n.rows, "{usable} of {n:?}");
     }
 }
