@@ -361,6 +361,11 @@ enum Command {
         #[command(flatten)]
         overrides: OverrideArgs,
     },
+    /// The plant's OPC UA server as the daemon would use it.
+    Field {
+        #[command(subcommand)]
+        command: FieldSubcommand,
+    },
     /// The policy store: every version, the current one, promotion and rollback.
     Policy {
         /// The store's root directory.
@@ -389,6 +394,24 @@ enum Command {
         /// Output CSV file, `-` for stdout.
         #[arg(long)]
         csv: PathBuf,
+    },
+}
+
+#[derive(Subcommand)]
+enum FieldSubcommand {
+    /// The commissioning check at a new plant: every tag's node, type, access, value, quality
+    /// and age, and whether the daemon could run; exit 2 naming the failing tags.
+    Check {
+        /// The daemon's config file.
+        #[arg(long)]
+        config: PathBuf,
+        /// Print the report as JSON.
+        #[arg(long)]
+        json: bool,
+        /// Also write the heartbeat once (its current value moved on) to see the server take
+        /// it. The setpoint is never written.
+        #[arg(long)]
+        write_heartbeat: bool,
     },
 }
 
@@ -809,6 +832,44 @@ fn run(command: Command) -> anyhow::Result<()> {
                 overrides.overrides(),
             )?;
             print_outcome(&outcome, &out);
+        }
+        Command::Field {
+            command:
+                FieldSubcommand::Check {
+                    config,
+                    json,
+                    write_heartbeat,
+                },
+        } => {
+            let config = DaemonConfig::from_path(&config)?;
+            let runtime = tokio::runtime::Builder::new_current_thread()
+                .enable_all()
+                .build()?;
+            let check = runtime.block_on(daemon::commission::field_check(&config, write_heartbeat));
+            if json {
+                println!("{}", serde_json::to_string_pretty(&check)?);
+            } else {
+                print!("{}", check.render());
+            }
+            if !check.passed() {
+                let failing = check.failing_keys();
+                anyhow::bail!(UsageError(if failing.is_empty() {
+                    format!(
+                        "field check of {} failed: {}",
+                        check.endpoint,
+                        check
+                            .connect_error
+                            .as_deref()
+                            .unwrap_or("the heartbeat write was refused")
+                    )
+                } else {
+                    format!(
+                        "field check of {} failed: {}",
+                        check.endpoint,
+                        failing.join(", ")
+                    )
+                }));
+            }
         }
         Command::Policy {
             store,

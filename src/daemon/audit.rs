@@ -40,6 +40,32 @@ pub enum AuditError {
     },
 }
 
+/// The OPC UA library's own targets. Their lines (a note at every start, an error per
+/// reconnection attempt, the first contact with a certificate) are nothing an operator can act
+/// on: phagent's own events say what happened to the connection (`connection_lost` once per
+/// outage, `connection_restored` with the failed ticks, `write_failed`).
+const LIBRARY_TARGETS: [&str; 6] = [
+    "opcua_client",
+    "opcua_core",
+    "opcua_crypto",
+    "opcua_types",
+    "opcua_nodes",
+    "opcua_server",
+];
+
+/// `filter` with the OPC UA library's targets off, unless it names them itself (an engineer
+/// debugging the connection: `log.level = "info,opcua_client=debug"`).
+fn with_library_quiet(filter: &str) -> String {
+    if filter.contains("opcua") {
+        return filter.to_owned();
+    }
+    let mut out = filter.to_owned();
+    for target in LIBRARY_TARGETS {
+        out.push_str(&format!(",{target}=off"));
+    }
+    out
+}
+
 /// Keeps the file writer flushing; drop it last.
 pub struct LogGuard {
     _file: Option<tracing_appender::non_blocking::WorkerGuard>,
@@ -49,10 +75,11 @@ pub struct LogGuard {
 /// gets every audit event and every warning or error. Fails if a subscriber is installed
 /// already only in the sense that the second call is a no-op (tests and the demo call it again).
 pub fn init(filter: &str, log_dir: Option<&Path>, stderr: bool) -> Result<LogGuard, AuditError> {
-    let stderr_filter = EnvFilter::try_new(filter).map_err(|e| AuditError::Filter {
-        filter: filter.to_owned(),
-        error: e.to_string(),
-    })?;
+    let stderr_filter =
+        EnvFilter::try_new(with_library_quiet(filter)).map_err(|e| AuditError::Filter {
+            filter: filter.to_owned(),
+            error: e.to_string(),
+        })?;
     let stderr_layer = stderr.then(|| {
         tracing_subscriber::fmt::layer()
             .with_writer(std::io::stderr)
@@ -77,7 +104,7 @@ pub fn init(filter: &str, log_dir: Option<&Path>, stderr: bool) -> Result<LogGua
             let (writer, guard) = tracing_appender::non_blocking::NonBlockingBuilder::default()
                 .lossy(false)
                 .finish(AccountedFile::new(appender));
-            let file_filter = EnvFilter::new(format!("warn,{TARGET}=info"));
+            let file_filter = EnvFilter::new(with_library_quiet(&format!("warn,{TARGET}=info")));
             let layer = tracing_subscriber::fmt::layer()
                 .json()
                 .flatten_event(true)
@@ -256,6 +283,22 @@ pub fn write_failed(plant_time: &str, error: &str) {
     tracing::warn!(target: TARGET, event = "write_failed", plant_time, error, "field write failed");
 }
 
+/// Writes go through again after `failed_writes` in a row failed.
+pub fn write_restored(plant_time: &str, failed_writes: u64) {
+    tracing::info!(target: TARGET, event = "write_restored", plant_time, failed_writes, "field writes go through again");
+}
+
+/// The PLC has held the CO2 valve while the daemon meant to control (its local-control flag,
+/// or every Write refused), since `since`.
+pub fn plc_in_control(plant_time: &str, since: &str, cause: &str) {
+    tracing::error!(target: TARGET, event = "plc_in_control", plant_time, since, cause, "the PLC, not the daemon, has the CO2 valve");
+}
+
+/// The daemon has the valve again after `ticks` ticks of the PLC's, with `refused_writes`.
+pub fn plc_in_control_cleared(plant_time: &str, since: &str, ticks: u32, refused_writes: u64) {
+    tracing::info!(target: TARGET, event = "plc_in_control_cleared", plant_time, since, ticks, refused_writes, "the daemon has the CO2 valve again");
+}
+
 /// The policy that acts changed (start, swap, rollback).
 pub fn policy_installed(from: Option<&str>, to: Option<&str>, cause: &str) {
     tracing::info!(target: TARGET, event = "policy_installed", from = from.unwrap_or("pi"), to = to.unwrap_or("pi"), cause, "policy installed");
@@ -318,7 +361,8 @@ pub fn candidate_accepted(version: &str, evidence: &str) {
 
 /// A candidate was rejected by the gate.
 pub fn candidate_rejected(version: &str, reason: &str) {
-    tracing::warn!(target: TARGET, event = "candidate_rejected", version, reason, "candidate rejected; the current policy stays");
+    // The gate doing its work: nothing for an operator to act on.
+    tracing::info!(target: TARGET, event = "candidate_rejected", version, reason, "candidate rejected; the current policy stays");
 }
 
 /// The daemon stops, with what the loop measured of itself: tick work time (read → decide →

@@ -13,6 +13,7 @@ use super::config::{ClockSource, DaemonConfig};
 use super::nightly::{self, NightlyJob, NightlyOutcome};
 use super::recorder::Recorder;
 use super::status::Status;
+use super::valve::{ValveEvent, ValveWatch, WriteOutcome};
 use super::{audit, DaemonError, RunOptions, RunReport};
 use crate::agent::policy::Policy;
 use crate::agent::LearnedPolicy;
@@ -89,7 +90,9 @@ pub(super) struct Daemon {
     last_active: bool,
     connected: Option<bool>,
     outage: Option<(Instant, u64)>,
-    write_failing: bool,
+    /// Writes failed in a row.
+    failed_writes: u64,
+    valve: ValveWatch,
     queue_full: bool,
     ready: bool,
     watchdog: bool,
@@ -170,7 +173,8 @@ impl Daemon {
             last_active: false,
             connected: None,
             outage: None,
-            write_failing: false,
+            failed_writes: 0,
+            valve: ValveWatch::default(),
             queue_full: false,
             ready: false,
             watchdog: sd_notify::watchdog_enabled().is_some(),
@@ -372,7 +376,24 @@ impl Daemon {
             // Blind: no heartbeat, so that the PLC's local PI takes over.
             Some("not written: the read failed".to_string())
         } else {
-            self.write(&decision, &plant_time).await
+            let error = self.write(&decision, &plant_time).await;
+            let outcome = match &error {
+                None => WriteOutcome::Accepted,
+                Some(e) => WriteOutcome::Failed(e.clone()),
+            };
+            let flag = reading.as_ref().and_then(|r| r.plc_local_control);
+            match self.valve.observe(&plant_time, flag, &outcome) {
+                Some(ValveEvent::PlcInControl { cause, since }) => {
+                    audit::plc_in_control(&plant_time, &since, &cause)
+                }
+                Some(ValveEvent::DaemonInControl {
+                    since,
+                    ticks,
+                    refused_writes,
+                }) => audit::plc_in_control_cleared(&plant_time, &since, ticks, refused_writes),
+                None => {}
+            }
+            error
         };
 
         let mut record = TickRecord::new(
@@ -478,25 +499,33 @@ impl Daemon {
             status: Some(ControllerStatus {
                 mode: decision.mode.name().to_string(),
                 policy_version: self.policy_version().unwrap_or_else(|| "pi".to_string()),
-                last_fallback_reason: self
-                    .last_fallback
-                    .as_ref()
-                    .map(|(r, _)| r.clone())
-                    .unwrap_or_default(),
+                // While the PLC holds the valve, the plant's SCADA is told so first.
+                last_fallback_reason: match self.valve.raised() {
+                    Some((since, cause)) => format!("plc_in_control since {since}: {cause}"),
+                    None => self
+                        .last_fallback
+                        .as_ref()
+                        .map(|(r, _)| r.clone())
+                        .unwrap_or_default(),
+                },
             }),
         };
         match self.field.write(command).await {
             Ok(()) => {
-                self.write_failing = false;
+                let failed = std::mem::take(&mut self.failed_writes);
+                if failed > 0 {
+                    audit::write_restored(plant_time, failed);
+                }
                 self.last_written_l_min = Some(decision.co2_setpoint_l_min);
                 None
             }
             Err(e) => {
                 let text = e.to_string();
-                if !self.write_failing {
+                // One event per burst; the count comes with `write_restored`.
+                if self.failed_writes == 0 {
                     audit::write_failed(plant_time, &text);
                 }
-                self.write_failing = true;
+                self.failed_writes += 1;
                 Some(text)
             }
         }
@@ -525,6 +554,10 @@ impl Daemon {
             last_fallback_time: self.last_fallback.as_ref().map(|(_, t)| *t),
             field_connected: connected,
             plc_local_control: self.plc_local_control,
+            plc_in_control: self
+                .valve
+                .raised()
+                .map(|(since, cause)| format!("since {since}: {cause}")),
             last_nightly: self.last_nightly.clone(),
             stopped: false,
             // The recorder fills these in: it knows what it could not write.

@@ -16,6 +16,7 @@
 
 pub mod actuator;
 pub mod audit;
+pub mod commission;
 pub mod config;
 pub mod latency;
 mod looping;
@@ -23,6 +24,7 @@ pub mod nightly;
 pub mod recorder;
 pub mod status;
 pub mod storage;
+pub mod valve;
 
 use std::path::PathBuf;
 use std::time::Duration;

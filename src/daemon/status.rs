@@ -64,6 +64,9 @@ pub struct Status {
     pub field_connected: bool,
     /// Whether the PLC reported its local PI in control at the last good read.
     pub plc_local_control: Option<bool>,
+    /// While the PLC, not the daemon, holds the valve (`plc_in_control`): since when and why.
+    #[serde(default)]
+    pub plc_in_control: Option<String>,
     /// Outcome of the last nightly job.
     pub last_nightly: Option<String>,
     /// Whether the daemon has stopped (written on a clean stop).
@@ -164,12 +167,16 @@ impl Status {
                 opt_time(self.last_fallback_time)
             ),
             format!(
-                "field:          {}; PLC: {plc}",
+                "field:          {}; PLC: {plc}{}",
                 if self.field_connected {
                     "connected"
                 } else {
                     "read failing"
-                }
+                },
+                self.plc_in_control
+                    .as_deref()
+                    .map(|p| format!("; PLC IN CONTROL {p}"))
+                    .unwrap_or_default()
             ),
             format!(
                 "last nightly:   {}",
@@ -221,6 +228,7 @@ mod tests {
             last_fallback_time: Some(t),
             field_connected: true,
             plc_local_control: Some(false),
+            plc_in_control: None,
             last_nightly: None,
             stopped: false,
             historian_rows_lost: 0,

@@ -7,6 +7,7 @@ use std::path::{Path, PathBuf};
 
 use serde::Deserialize;
 
+use super::node::{NodeAddress, NodeSpec, Role, Scaling};
 use super::FieldError;
 
 /// Message security of the connection.
@@ -19,49 +20,52 @@ pub enum Security {
     Basic256Sha256SignAndEncrypt,
 }
 
-/// Node ids (`ns=2;s=...` text) of the tags the client reads and writes.
-#[derive(Clone, Debug, PartialEq, Eq, Deserialize)]
+/// Node ids of the tags the client reads and writes: each a node id (`nsu=<uri>;s=...`, or
+/// `ns=<index>;s=...`), or a table `{ id, scale, offset }` whose scaling converts the node's
+/// units to the control core's (`core = raw × scale + offset`; see [`Scaling`]).
+#[derive(Clone, Debug, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct NodeIds {
     /// pH at the controlled point.
-    pub ph: String,
+    pub ph: NodeSpec,
     /// Global irradiance, W/m².
-    pub irradiance_w_m2: String,
+    pub irradiance_w_m2: NodeSpec,
     /// Culture temperature, °C.
-    pub culture_temperature_c: String,
+    pub culture_temperature_c: NodeSpec,
     /// Dissolved oxygen, % sat.
-    pub dissolved_oxygen_percent: String,
+    pub dissolved_oxygen_percent: NodeSpec,
     /// Air flow, L/min.
-    pub air_flow_l_min: String,
+    pub air_flow_l_min: NodeSpec,
     /// Dilution flow, L/min.
-    pub dilution_flow_l_min: String,
+    pub dilution_flow_l_min: NodeSpec,
     /// Measured CO2 flow, L/min.
-    pub co2_flow_l_min: String,
+    pub co2_flow_l_min: NodeSpec,
     /// CO2 flow setpoint (written), L/min.
-    pub co2_setpoint_l_min: String,
-    /// Heartbeat (written, UInt64).
-    pub heartbeat: String,
+    pub co2_setpoint_l_min: NodeSpec,
+    /// Heartbeat (written each tick: a counter in the node's integer type, wrapping within
+    /// its range, a number, or a Boolean that toggles).
+    pub heartbeat: NodeSpec,
     /// Optional: the plant clock (DateTime), read with the measurements.
     #[serde(default)]
-    pub plant_clock: Option<String>,
+    pub plant_clock: Option<NodeSpec>,
     /// Optional: the PLC's local-control flag (Boolean), read with the measurements.
     #[serde(default)]
-    pub plc_local_control: Option<String>,
+    pub plc_local_control: Option<NodeSpec>,
     /// Optional: the controller mode (String), written after the heartbeat.
     #[serde(default)]
-    pub controller_mode: Option<String>,
+    pub controller_mode: Option<NodeSpec>,
     /// Optional: the policy version (String), written after the heartbeat.
     #[serde(default)]
-    pub policy_version: Option<String>,
+    pub policy_version: Option<NodeSpec>,
     /// Optional: the last fallback reason (String), written after the heartbeat.
     #[serde(default)]
-    pub fallback_reason: Option<String>,
+    pub fallback_reason: Option<NodeSpec>,
 }
 
 impl NodeIds {
     /// The node ids of the sim-plant server's default tags in namespace `ns`.
     pub fn sim_plant_defaults(ns: u16) -> NodeIds {
-        let id = |s: &str| format!("ns={ns};s=Raceway.{s}");
+        let id = |s: &str| NodeSpec::new(format!("ns={ns};s=Raceway.{s}"));
         NodeIds {
             ph: id("pH_S2"),
             irradiance_w_m2: id("Irradiance_W_m2"),
@@ -83,8 +87,8 @@ impl NodeIds {
     /// The `[field.nodes]` table of a daemon config naming these node ids.
     pub fn to_toml_table(&self) -> String {
         let mut out = String::from("[field.nodes]\n");
-        for (key, id) in self.entries() {
-            out.push_str(&format!("{key} = {id:?}\n"));
+        for (key, spec) in self.entries().into_iter().chain(self.status_entries()) {
+            out.push_str(&format!("{key} = {}\n", spec.to_toml_value()));
         }
         out
     }
@@ -99,42 +103,52 @@ impl NodeIds {
         }
     }
 
-    /// (key, node id text) of the configured status nodes the client writes, in write order.
-    pub fn status_entries(&self) -> Vec<(&'static str, &str)> {
+    /// (key, entry) of the configured status nodes the client writes, in write order.
+    pub fn status_entries(&self) -> Vec<(&'static str, &NodeSpec)> {
         [
             ("controller_mode", &self.controller_mode),
             ("policy_version", &self.policy_version),
             ("fallback_reason", &self.fallback_reason),
         ]
         .into_iter()
-        .filter_map(|(key, id)| id.as_deref().map(|id| (key, id)))
+        .filter_map(|(key, id)| id.as_ref().map(|id| (key, id)))
         .collect()
     }
 
-    /// (key, node id text) of every configured node, measurements first in
-    /// [`crate::control::Channel::ALL`] order, then setpoint, heartbeat and the optional ones.
-    pub fn entries(&self) -> Vec<(&'static str, &str)> {
+    /// (key, entry) of every configured node the client reads or writes each tick,
+    /// measurements first in [`crate::control::Channel::ALL`] order, then setpoint, heartbeat
+    /// and the optional plant clock and PLC flag.
+    pub fn entries(&self) -> Vec<(&'static str, &NodeSpec)> {
         let mut out = vec![
-            ("ph", self.ph.as_str()),
-            ("irradiance_w_m2", self.irradiance_w_m2.as_str()),
-            ("culture_temperature_c", self.culture_temperature_c.as_str()),
-            (
-                "dissolved_oxygen_percent",
-                self.dissolved_oxygen_percent.as_str(),
-            ),
-            ("air_flow_l_min", self.air_flow_l_min.as_str()),
-            ("dilution_flow_l_min", self.dilution_flow_l_min.as_str()),
-            ("co2_flow_l_min", self.co2_flow_l_min.as_str()),
-            ("co2_setpoint_l_min", self.co2_setpoint_l_min.as_str()),
-            ("heartbeat", self.heartbeat.as_str()),
+            ("ph", &self.ph),
+            ("irradiance_w_m2", &self.irradiance_w_m2),
+            ("culture_temperature_c", &self.culture_temperature_c),
+            ("dissolved_oxygen_percent", &self.dissolved_oxygen_percent),
+            ("air_flow_l_min", &self.air_flow_l_min),
+            ("dilution_flow_l_min", &self.dilution_flow_l_min),
+            ("co2_flow_l_min", &self.co2_flow_l_min),
+            ("co2_setpoint_l_min", &self.co2_setpoint_l_min),
+            ("heartbeat", &self.heartbeat),
         ];
         if let Some(c) = &self.plant_clock {
-            out.push(("plant_clock", c.as_str()));
+            out.push(("plant_clock", c));
         }
         if let Some(c) = &self.plc_local_control {
-            out.push(("plc_local_control", c.as_str()));
+            out.push(("plc_local_control", c));
         }
         out
+    }
+
+    /// What each configured tag is for, by key.
+    pub fn role(key: &str) -> Role {
+        match key {
+            "co2_setpoint_l_min" => Role::Setpoint,
+            "heartbeat" => Role::Heartbeat,
+            "plant_clock" => Role::PlantClock,
+            "plc_local_control" => Role::PlcFlag,
+            "controller_mode" | "policy_version" | "fallback_reason" => Role::StatusString,
+            _ => Role::Measurement,
+        }
     }
 }
 
@@ -242,23 +256,6 @@ impl Credentials {
     }
 }
 
-/// The text form of a node id (OPC UA Part 6, 5.3.1.10): `[ns=<u16>;]<i|s|g|b>=<value>`, a
-/// numeric value a u32. The client parses GUID and opaque values fully.
-fn node_id_syntax_ok(text: &str) -> bool {
-    let rest = match text.strip_prefix("ns=") {
-        Some(after) => match after.split_once(';') {
-            Some((ns, rest)) if ns.parse::<u16>().is_ok() => rest,
-            _ => return false,
-        },
-        None => text,
-    };
-    match rest.split_at_checked(2) {
-        Some(("i=", value)) => value.parse::<u32>().is_ok(),
-        Some(("s=" | "g=" | "b=", value)) => !value.is_empty(),
-        _ => false,
-    }
-}
-
 impl FieldConfig {
     /// Every problem of the values (node id syntax too; the client parses GUID and opaque
     /// identifiers fully).
@@ -287,17 +284,25 @@ impl FieldConfig {
                 self.backoff_max_s, self.backoff_initial_s
             ));
         }
-        for (key, id) in self
+        for (key, spec) in self
             .nodes
             .entries()
             .into_iter()
             .chain(self.nodes.status_entries())
         {
-            if id.trim().is_empty() {
+            if spec.id.trim().is_empty() {
                 problems.push(format!("field.nodes.{key}: must not be empty"));
-            } else if !node_id_syntax_ok(id) {
+            } else if let Err(e) = NodeAddress::parse(&spec.id) {
+                problems.push(format!("field.nodes.{key}: {e}"));
+            }
+            if let Some(e) = spec.scaling.problem() {
+                problems.push(format!("field.nodes.{key}: {e}"));
+            }
+            let scaled = spec.scaling != Scaling::IDENTITY;
+            let role = NodeIds::role(key);
+            if scaled && !matches!(role, Role::Measurement | Role::Setpoint) {
                 problems.push(format!(
-                    "field.nodes.{key}: value {id:?} is not a node id (ns=2;s=...)"
+                    "field.nodes.{key}: scale and offset apply to measurements and the setpoint only"
                 ));
             }
         }
@@ -372,11 +377,16 @@ mod tests {
                 .replace("ns=2;s=a", "Raceway.pH_S2")
                 .replace("ns=2;s=b", "ns=70000;s=b")
                 .replace("ns=2;s=c", "ns=2;i=x")
-                .replace("ns=2;s=d", "i=2258"),
+                .replace("ns=2;s=d", "i=2258")
+                .replace("\"ns=2;s=e\"", "{ id = \"nsu=urn:plc;s=e\", scale = 0.0 }")
+                .replace("\"ns=2;s=f\"", "{ id = \"nsu=urn:plc;s=f\", scale = 0.06, offset = 1.0 }")
+                .replace("\"ns=2;s=i\"", "{ id = \"ns=2;s=i\", scale = 2.0 }"),
             &[
                 "field.nodes.ph: value \"Raceway.pH_S2\" is not a node id",
                 "field.nodes.irradiance_w_m2: value \"ns=70000;s=b\"",
                 "field.nodes.culture_temperature_c: value \"ns=2;i=x\"",
+                "field.nodes.air_flow_l_min: scale 0.0 must be finite and non-zero",
+                "field.nodes.heartbeat: scale and offset apply to measurements and the setpoint only",
             ],
         );
         check(
@@ -395,7 +405,13 @@ mod tests {
         let text = std::fs::read_to_string(&path).unwrap();
         let file: File = toml::from_str(&text).unwrap();
         file.field.validate().unwrap();
-        assert_eq!(file.field.nodes, NodeIds::sim_plant_defaults(2));
+        // By namespace URI, the sim-plant tags (its namespace is index 2).
+        let by_index: String = file
+            .field
+            .nodes
+            .to_toml_table()
+            .replace("nsu=urn:phagent:sim-plant:raceway;", "ns=2;");
+        assert_eq!(by_index, NodeIds::sim_plant_defaults(2).to_toml_table());
         assert_eq!(file.field.security, Security::Basic256Sha256SignAndEncrypt);
     }
 

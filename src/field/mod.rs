@@ -9,10 +9,13 @@
 //! node ids are configured, after the setpoint and the heartbeat.
 //!
 //! - [`config`]: endpoint, security, credentials file, node ids, timeouts, backoff;
+//! - [`node`]: node ids by namespace index or URI, the node's own type and access, what each
+//!   tag needs of them, the value to write in the node's type, per-tag scaling (pure);
 //! - [`opcua`]: the OPC UA client (the only file naming OPC UA types): reconnection with
 //!   backoff by itself, authentication and certificate refusals reported as such.
 
 pub mod config;
+pub mod node;
 pub mod opcua;
 
 use std::future::Future;
@@ -23,6 +26,7 @@ use chrono::{DateTime, Utc};
 use crate::control::Snapshot;
 
 pub use config::{Credentials, FieldConfig, NodeIds, Security};
+pub use node::{NodeSpec, Scaling};
 pub use opcua::OpcUaField;
 pub use opcua::StatusWriteRefusal;
 
@@ -106,6 +110,15 @@ pub enum FieldError {
     /// The setpoint to write is not a finite number.
     #[error("write of co2_setpoint_l_min: value {0} is not finite")]
     NonFiniteSetpoint(f64),
+    /// Connected, but configured tags cannot serve on this server (no such node, a namespace
+    /// URI it does not have, a type that cannot carry the value, not writable where written).
+    #[error("endpoint {endpoint}: {} tag(s) refused at connect: {}", problems.len(), problems.join("; "))]
+    TagsRefused {
+        /// The endpoint URL.
+        endpoint: String,
+        /// One per tag: `field.nodes.<key> (<node id>): <why>`.
+        problems: Vec<String>,
+    },
 }
 
 impl FieldError {
@@ -117,6 +130,7 @@ impl FieldError {
                 | FieldError::Credentials { .. }
                 | FieldError::Authentication { .. }
                 | FieldError::Certificate { .. }
+                | FieldError::TagsRefused { .. }
         )
     }
 }
@@ -130,6 +144,33 @@ pub struct FieldReading {
     pub plant_time: Option<DateTime<Utc>>,
     /// The PLC's local-control flag, when configured and good.
     pub plc_local_control: Option<bool>,
+}
+
+/// One configured tag as the server has it (`phagent field check`).
+#[derive(Clone, Debug, PartialEq)]
+pub struct TagInspection {
+    /// The config key (`ph`, `heartbeat`, …).
+    pub key: &'static str,
+    /// Whether the daemon writes it.
+    pub written: bool,
+    /// The node id as configured.
+    pub configured: String,
+    /// The node id with the server's namespace index, when it resolved.
+    pub resolved: Option<String>,
+    /// The node's DataType, when read.
+    pub data_type: Option<String>,
+    /// The node's access for this user, when read.
+    pub access: Option<String>,
+    /// The current value as text, when read.
+    pub value: Option<String>,
+    /// The current value in the control core's units (scaled), when a number.
+    pub number: Option<f64>,
+    /// The value's status code.
+    pub status: Option<String>,
+    /// The value's source timestamp.
+    pub source_time: Option<DateTime<Utc>>,
+    /// Why the daemon could not use it, if it could not.
+    pub problem: Option<String>,
 }
 
 /// What the controller writes each tick.

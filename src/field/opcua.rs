@@ -34,8 +34,12 @@ use tokio::sync::watch;
 use tokio::task::JoinHandle;
 use tokio::time::Instant;
 
-use super::config::{Credentials, FieldConfig, Security};
-use super::{FieldCommand, FieldError, FieldIo, FieldReading};
+use super::config::{Credentials, FieldConfig, NodeIds, Security};
+use super::node::{
+    check_role, encode_heartbeat, encode_setpoint, Access, NodeAddress, Role, Scaling, WireType,
+    WireValue,
+};
+use super::{FieldCommand, FieldError, FieldIo, FieldReading, TagInspection};
 use crate::control::{Quality, Sample, Snapshot};
 
 /// Number of measurement nodes (the snapshot's channels) at the head of the read list.
@@ -53,6 +57,38 @@ struct Link {
     session: Arc<Session>,
     state: watch::Receiver<LinkState>,
     task: JoinHandle<()>,
+    /// The tags as this server has them (`None` only while connecting).
+    tags: Option<Resolved>,
+}
+
+/// A configured tag: its key, what it is for, where it is, its scaling.
+#[derive(Clone, Debug)]
+struct Tag {
+    key: &'static str,
+    role: Role,
+    text: String,
+    address: NodeAddress,
+    scaling: Scaling,
+}
+
+/// A tag as one server has it: its node id with the server's namespace index, its type and
+/// access, or why it cannot serve.
+struct Described {
+    node_id: Option<NodeId>,
+    wire_type: Option<WireType>,
+    access: Option<Access>,
+    problem: Option<String>,
+}
+
+/// The tags of one connection, resolved and checked.
+struct Resolved {
+    /// Measurements (in channel order), then the plant clock and the PLC flag when configured.
+    read_ids: Vec<ReadValueId>,
+    /// The scaling of each measurement.
+    scaling: Vec<Scaling>,
+    setpoint: (NodeId, WireType, Scaling),
+    heartbeat: (NodeId, WireType),
+    status: Vec<(&'static str, NodeId)>,
 }
 
 impl Drop for Link {
@@ -79,13 +115,11 @@ pub struct OpcUaField {
     policy: SecurityPolicy,
     mode: MessageSecurityMode,
     identity: IdentityToken,
-    read_ids: Vec<ReadValueId>,
+    /// Every configured tag: the read and written ones in `NodeIds::entries` order, then the
+    /// status strings.
+    tags: Vec<Tag>,
     has_clock: bool,
     has_plc_flag: bool,
-    setpoint_id: NodeId,
-    heartbeat_id: NodeId,
-    /// (key, node) of the configured status nodes, in write order.
-    status_ids: Vec<(&'static str, NodeId)>,
     status_refusal: Option<StatusWriteRefusal>,
     read_timeout: Duration,
     write_timeout: Duration,
@@ -98,9 +132,43 @@ pub struct OpcUaField {
     link: Option<Link>,
 }
 
-fn parse_node(key: &str, text: &str) -> Result<NodeId, String> {
-    NodeId::from_str(text)
-        .map_err(|_| format!("field.nodes.{key}: value {text:?} is not a node id (ns=2;s=...)"))
+/// The server's NamespaceArray (Server_NamespaceArray, ns=0;i=2255).
+const NAMESPACE_ARRAY: u32 = 2255;
+
+/// Attributes read per tag at connect, in this order.
+const DESCRIBED: [AttributeId; 4] = [
+    AttributeId::DataType,
+    AttributeId::ValueRank,
+    AttributeId::AccessLevel,
+    AttributeId::UserAccessLevel,
+];
+
+fn read_value_id(node_id: &NodeId, attribute: AttributeId) -> ReadValueId {
+    ReadValueId {
+        node_id: node_id.clone(),
+        attribute_id: attribute as u32,
+        index_range: NumericRange::None,
+        data_encoding: QualifiedName::null(),
+    }
+}
+
+/// The node's DataType as a [`WireType`].
+fn wire_type(value: &DataValue) -> Option<WireType> {
+    match value.value.as_ref()? {
+        Variant::NodeId(id) => {
+            let ns0 = match (&id.identifier, id.namespace) {
+                (opcua::types::Identifier::Numeric(n), 0) => Some(*n),
+                _ => None,
+            };
+            Some(WireType::from_data_type(ns0, &id.to_string()))
+        }
+        _ => None,
+    }
+}
+
+/// A read status that is not good, as text, or `None`.
+fn bad_status(value: &DataValue) -> Option<String> {
+    value.status.filter(|s| !s.is_good()).map(|s| s.to_string())
 }
 
 fn status_name(status: StatusCode) -> String {
@@ -117,18 +185,22 @@ impl OpcUaField {
     pub fn new(config: &FieldConfig) -> Result<OpcUaField, FieldError> {
         config.validate()?;
         let mut problems = Vec::new();
-        let mut ids = Vec::new();
-        for (key, text) in config.nodes.entries() {
-            match parse_node(key, text) {
-                Ok(id) => ids.push(id),
-                Err(p) => problems.push(p),
-            }
-        }
-        let mut status_ids = Vec::new();
-        for (key, text) in config.nodes.status_entries() {
-            match parse_node(key, text) {
-                Ok(id) => status_ids.push((key, id)),
-                Err(p) => problems.push(p),
+        let mut tags = Vec::new();
+        for (key, spec) in config
+            .nodes
+            .entries()
+            .into_iter()
+            .chain(config.nodes.status_entries())
+        {
+            match NodeAddress::parse(&spec.id) {
+                Ok(address) => tags.push(Tag {
+                    key,
+                    role: NodeIds::role(key),
+                    text: spec.id.clone(),
+                    address,
+                    scaling: spec.scaling,
+                }),
+                Err(e) => problems.push(format!("field.nodes.{key}: {e}")),
             }
         }
         if !problems.is_empty() {
@@ -162,33 +234,15 @@ impl OpcUaField {
             .session_timeout(60_000)
             .client()
             .map_err(FieldError::Config)?;
-        // entries() always lists the 7 measurements, the setpoint and the heartbeat (then the
-        // optional status nodes), and every entry parsed: `ids` has at least 9 elements, so
-        // these indexes and slices are in bounds.
-        let setpoint_id = ids[MEASUREMENTS].clone();
-        let heartbeat_id = ids[MEASUREMENTS + 1].clone();
-        let read_ids: Vec<ReadValueId> = ids[..MEASUREMENTS]
-            .iter()
-            .chain(ids[MEASUREMENTS + 2..].iter())
-            .map(|id| ReadValueId {
-                node_id: id.clone(),
-                attribute_id: AttributeId::Value as u32,
-                index_range: NumericRange::None,
-                data_encoding: QualifiedName::null(),
-            })
-            .collect();
         Ok(OpcUaField {
             client,
             endpoint_url: config.endpoint_url.clone(),
             policy,
             mode,
             identity,
-            read_ids,
+            tags,
             has_clock: config.nodes.plant_clock.is_some(),
             has_plc_flag: config.nodes.plc_local_control.is_some(),
-            setpoint_id,
-            heartbeat_id,
-            status_ids,
             status_refusal: None,
             read_timeout: seconds(config.read_timeout_s),
             write_timeout: seconds(config.write_timeout_s),
@@ -213,11 +267,6 @@ impl OpcUaField {
     /// accepted, or none written yet).
     pub fn status_refusal(&self) -> Option<&StatusWriteRefusal> {
         self.status_refusal.as_ref()
-    }
-
-    /// The last connection failure, if the client is not connected.
-    pub fn last_error(&self) -> Option<&FieldError> {
-        self.last_error.as_ref()
     }
 
     fn classify(&self, status: StatusCode, message: &str) -> FieldError {
@@ -267,8 +316,188 @@ impl OpcUaField {
         error
     }
 
+    /// A session with its tags resolved and checked against this server.
     async fn connect(&mut self) -> Result<Link, FieldError> {
         let deadline = Instant::now() + self.connect_timeout;
+        let mut link = self.connect_session(deadline).await?;
+        let described = self.describe(&link.session, deadline).await?;
+        link.tags = Some(self.resolve(described)?);
+        Ok(link)
+    }
+
+    fn timeout_error(&self, what: &str) -> FieldError {
+        FieldError::Connect {
+            endpoint: self.endpoint_url.clone(),
+            message: format!(
+                "{what}: no answer within {} s",
+                self.connect_timeout.as_secs_f64()
+            ),
+        }
+    }
+
+    /// Resolves every configured tag through the server's NamespaceArray and reads its
+    /// DataType, ValueRank and access: what each tag is on this server, or why it cannot serve.
+    async fn describe(
+        &self,
+        session: &Session,
+        deadline: Instant,
+    ) -> Result<Vec<Described>, FieldError> {
+        let request_error = |what: &str, status: StatusCode| FieldError::Connect {
+            endpoint: self.endpoint_url.clone(),
+            message: format!("{what}: {status}"),
+        };
+        let array = [read_value_id(
+            &NodeId::new(0, NAMESPACE_ARRAY),
+            AttributeId::Value,
+        )];
+        let read = session.read(&array, TimestampsToReturn::Neither, 0.0);
+        let values = match tokio::time::timeout_at(deadline, read).await {
+            Err(_) => return Err(self.timeout_error("namespace array")),
+            Ok(Err(e)) => return Err(request_error("namespace array", e.status())),
+            Ok(Ok(values)) => values,
+        };
+        let namespaces: Vec<String> = match values.first().and_then(|v| v.value.as_ref()) {
+            Some(Variant::Array(a)) => a
+                .values
+                .iter()
+                .map(|v| match v {
+                    Variant::String(s) => s.to_string(),
+                    _ => String::new(),
+                })
+                .collect(),
+            _ => Vec::new(),
+        };
+        let mut described: Vec<Described> = self
+            .tags
+            .iter()
+            .map(|tag| {
+                let resolved = tag.address.resolve(&namespaces).and_then(|(_, text)| {
+                    NodeId::from_str(&text).map_err(|_| format!("{text:?} is not a node id"))
+                });
+                match resolved {
+                    Ok(id) => Described {
+                        node_id: Some(id),
+                        wire_type: None,
+                        access: None,
+                        problem: None,
+                    },
+                    Err(e) => Described {
+                        node_id: None,
+                        wire_type: None,
+                        access: None,
+                        problem: Some(e),
+                    },
+                }
+            })
+            .collect();
+        let ids: Vec<ReadValueId> = described
+            .iter()
+            .filter_map(|d| d.node_id.as_ref())
+            .flat_map(|id| DESCRIBED.iter().map(|a| read_value_id(id, *a)))
+            .collect();
+        if ids.is_empty() {
+            return Ok(described);
+        }
+        let read = session.read(&ids, TimestampsToReturn::Neither, 0.0);
+        let values = match tokio::time::timeout_at(deadline, read).await {
+            Err(_) => return Err(self.timeout_error("node attributes")),
+            Ok(Err(e)) => return Err(request_error("node attributes", e.status())),
+            Ok(Ok(values)) => values,
+        };
+        let mut attributes = values.chunks(DESCRIBED.len());
+        for (d, tag) in described.iter_mut().zip(&self.tags) {
+            if d.node_id.is_none() {
+                continue;
+            }
+            let Some([data_type, rank, level, user_level]) = attributes
+                .next()
+                .and_then(|c| <&[DataValue; 4]>::try_from(c).ok())
+            else {
+                d.problem = Some("the server answered no attributes".to_string());
+                continue;
+            };
+            if let Some(status) = bad_status(data_type) {
+                d.problem = Some(format!("the server has no such node ({status})"));
+                continue;
+            }
+            let Some(ty) = wire_type(data_type) else {
+                d.problem = Some("the server reports no DataType".to_string());
+                continue;
+            };
+            let rank = match rank.value {
+                Some(Variant::Int32(r)) => r,
+                _ => -1,
+            };
+            let byte = |v: &DataValue| match v.value {
+                Some(Variant::Byte(b)) if bad_status(v).is_none() => Some(b),
+                _ => None,
+            };
+            // The user's access where the server says it; a server that says nothing is left to
+            // answer the Write.
+            let access = byte(user_level).or_else(|| byte(level)).map_or(
+                Access {
+                    read: true,
+                    write: true,
+                },
+                Access::from_level,
+            );
+            d.problem = check_role(tag.role, &ty, access, rank).err();
+            d.wire_type = Some(ty);
+            d.access = Some(access);
+        }
+        Ok(described)
+    }
+
+    /// The tags of a connection, or every tag the daemon needs that cannot serve. A status
+    /// string that cannot be written is left out (with a warning), never a reason to refuse.
+    fn resolve(&self, described: Vec<Described>) -> Result<Resolved, FieldError> {
+        let mut problems = Vec::new();
+        let mut read_ids = Vec::new();
+        let mut scaling = Vec::new();
+        let mut setpoint = None;
+        let mut heartbeat = None;
+        let mut status = Vec::new();
+        for (d, tag) in described.into_iter().zip(&self.tags) {
+            let (Some(id), Some(ty), None) = (d.node_id, d.wire_type, &d.problem) else {
+                let why = d.problem.unwrap_or_else(|| "not resolved".to_string());
+                let line = format!("field.nodes.{} ({}): {why}", tag.key, tag.text);
+                if tag.role == Role::StatusString {
+                    tracing::warn!(tag = tag.key, problem = %line, "status tag left out");
+                } else {
+                    problems.push(line);
+                }
+                continue;
+            };
+            match tag.role {
+                Role::Measurement => {
+                    read_ids.push(read_value_id(&id, AttributeId::Value));
+                    scaling.push(tag.scaling);
+                }
+                Role::PlantClock | Role::PlcFlag => {
+                    read_ids.push(read_value_id(&id, AttributeId::Value))
+                }
+                Role::Setpoint => setpoint = Some((id, ty, tag.scaling)),
+                Role::Heartbeat => heartbeat = Some((id, ty)),
+                Role::StatusString => status.push((tag.key, id)),
+            }
+        }
+        match (setpoint, heartbeat, problems.is_empty()) {
+            (Some(setpoint), Some(heartbeat), true) => Ok(Resolved {
+                read_ids,
+                scaling,
+                setpoint,
+                heartbeat,
+                status,
+            }),
+            _ => Err(FieldError::TagsRefused {
+                endpoint: self.endpoint_url.clone(),
+                problems,
+            }),
+        }
+    }
+
+    /// A session with the server (endpoints, channel, session), its tags not yet looked at.
+    async fn connect_session(&mut self, deadline: Instant) -> Result<Link, FieldError> {
         let timeout_error = |what: &str| FieldError::Connect {
             endpoint: self.endpoint_url.clone(),
             message: format!(
@@ -339,6 +568,7 @@ impl OpcUaField {
             session,
             state: rx.clone(),
             task,
+            tags: None,
         };
         loop {
             let state = *rx.borrow_and_update();
@@ -401,11 +631,27 @@ impl OpcUaField {
         }
     }
 
-    fn reading(&self, values: &[DataValue], now: DateTime<Utc>) -> FieldReading {
+    /// The tags of the connection up now (after [`OpcUaField::session`] succeeded).
+    fn resolved(&self) -> Result<&Resolved, FieldError> {
+        self.link
+            .as_ref()
+            .and_then(|l| l.tags.as_ref())
+            .ok_or_else(|| FieldError::NotConnected {
+                endpoint: self.endpoint_url.clone(),
+                retry_in_s: 0.0,
+                last: "no session".to_string(),
+            })
+    }
+
+    fn reading(&self, tags: &Resolved, values: &[DataValue], now: DateTime<Utc>) -> FieldReading {
         let sample = |i: usize| {
-            values
+            let mut s = values
                 .get(i)
-                .map_or(Sample::missing(now), |v| sample(v, now))
+                .map_or(Sample::missing(now), |v| sample(v, now));
+            if let Some(scaling) = tags.scaling.get(i) {
+                s.value = scaling.to_core(s.value);
+            }
+            s
         };
         let snapshot = Snapshot {
             ph: sample(0),
@@ -430,15 +676,136 @@ impl OpcUaField {
             Variant::DateTime(t) => Some(t.as_chrono()),
             _ => None,
         });
+        // A Boolean, or an integer (non-zero: the PLC's local PI has the valve).
         let plc_local_control = status(self.has_plc_flag).flatten().and_then(|v| match v {
             Variant::Boolean(b) => Some(*b),
-            _ => None,
+            other => other.as_f64().map(|n| n != 0.0),
         });
         FieldReading {
             snapshot,
             plant_time,
             plc_local_control,
         }
+    }
+
+    /// Every configured tag as this server has it, with its current value: what
+    /// `phagent field check` prints. Connects now (whatever the backoff); with
+    /// `write_heartbeat`, also writes the heartbeat once (its current value moved on) and
+    /// says whether the server took it. Never writes the setpoint.
+    pub async fn inspect(
+        &mut self,
+        write_heartbeat: bool,
+    ) -> Result<(Vec<TagInspection>, Option<Result<(), String>>), FieldError> {
+        self.link = None;
+        let deadline = Instant::now() + self.connect_timeout;
+        let link = self.connect_session(deadline).await?;
+        let described = self.describe(&link.session, deadline).await?;
+        let ids: Vec<ReadValueId> = described
+            .iter()
+            .filter_map(|d| d.node_id.as_ref())
+            .map(|id| read_value_id(id, AttributeId::Value))
+            .collect();
+        let read = link.session.read(&ids, TimestampsToReturn::Both, 0.0);
+        let values = match tokio::time::timeout(self.read_timeout, read).await {
+            Err(_) => {
+                return Err(FieldError::Timeout {
+                    operation: "read",
+                    timeout_s: self.read_timeout.as_secs_f64(),
+                })
+            }
+            Ok(Err(e)) => {
+                return Err(FieldError::Request {
+                    operation: "read",
+                    status: status_name(e.status()),
+                })
+            }
+            Ok(Ok(values)) => values,
+        };
+        let mut values = values.into_iter();
+        let mut report = Vec::new();
+        let mut heartbeat = None;
+        for (d, tag) in described.iter().zip(&self.tags) {
+            let value = d.node_id.as_ref().and_then(|_| values.next());
+            let number = value
+                .as_ref()
+                .and_then(|v| v.value.as_ref())
+                .and_then(Variant::as_f64);
+            if tag.role == Role::Heartbeat {
+                heartbeat = d.node_id.clone().zip(d.wire_type.clone()).map(|(id, ty)| {
+                    let current = value.as_ref().and_then(|v| match v.value {
+                        Some(Variant::Boolean(b)) => Some(u64::from(b)),
+                        _ => number.map(|n| n.max(0.0) as u64),
+                    });
+                    (id, ty, current.unwrap_or(0).wrapping_add(1))
+                });
+            }
+            report.push(TagInspection {
+                key: tag.key,
+                written: tag.role.is_written(),
+                configured: tag.text.clone(),
+                resolved: d.node_id.as_ref().map(ToString::to_string),
+                data_type: d.wire_type.as_ref().map(ToString::to_string),
+                access: d.access.map(|a| a.to_string()),
+                // A number in its shortest exact form; anything else as the server gives it.
+                value: number.map(|n| n.to_string()).or_else(|| {
+                    value
+                        .as_ref()
+                        .and_then(|v| v.value.as_ref())
+                        .map(|v| v.to_string())
+                }),
+                number: number.map(|n| tag.scaling.to_core(n)),
+                status: value
+                    .as_ref()
+                    .map(|v| status_name(v.status.unwrap_or(StatusCode::Good))),
+                source_time: value
+                    .as_ref()
+                    .and_then(|v| v.source_timestamp.or(v.server_timestamp))
+                    .map(|t| t.as_chrono()),
+                problem: d.problem.clone(),
+            });
+        }
+        let written = match (write_heartbeat, heartbeat) {
+            (false, _) => None,
+            (true, None) => Some(Err("the heartbeat tag did not resolve".to_string())),
+            (true, Some((id, ty, counter))) => Some(match encode_heartbeat(&ty, counter) {
+                Err(e) => Err(e),
+                Ok(v) => {
+                    let values = [write_value(&id, variant(v))];
+                    let write = link.session.write(&values);
+                    match tokio::time::timeout(self.write_timeout, write).await {
+                        Err(_) => Err(format!(
+                            "no response within {} s",
+                            self.write_timeout.as_secs_f64()
+                        )),
+                        Ok(Err(e)) => Err(status_name(e.status())),
+                        Ok(Ok(results)) => match results.first() {
+                            Some(s) if s.is_good() => Ok(()),
+                            Some(s) => Err(status_name(*s)),
+                            None => Err("no result".to_string()),
+                        },
+                    }
+                }
+            }),
+        };
+        Ok((report, written))
+    }
+}
+
+/// A value in a node's own type as the Variant that carries it.
+fn variant(value: WireValue) -> Variant {
+    match value {
+        WireValue::Boolean(b) => Variant::Boolean(b),
+        WireValue::Float(f) => Variant::Float(f),
+        WireValue::Double(d) => Variant::Double(d),
+        // encode_* produced these within the type's range: the casts are exact.
+        WireValue::Signed(WireType::SByte, v) => Variant::SByte(v as i8),
+        WireValue::Signed(WireType::Int16, v) => Variant::Int16(v as i16),
+        WireValue::Signed(WireType::Int32, v) => Variant::Int32(v as i32),
+        WireValue::Signed(_, v) => Variant::Int64(v),
+        WireValue::Unsigned(WireType::Byte, v) => Variant::Byte(v as u8),
+        WireValue::Unsigned(WireType::UInt16, v) => Variant::UInt16(v as u16),
+        WireValue::Unsigned(WireType::UInt32, v) => Variant::UInt32(v as u32),
+        WireValue::Unsigned(_, v) => Variant::UInt64(v),
     }
 }
 
@@ -484,8 +851,10 @@ fn write_value(node_id: &NodeId, value: Variant) -> WriteValue {
 impl FieldIo for OpcUaField {
     async fn read(&mut self) -> Result<FieldReading, FieldError> {
         let session = self.session().await?;
-        let request = session.read(&self.read_ids, TimestampsToReturn::Both, 0.0);
-        match tokio::time::timeout(self.read_timeout, request).await {
+        let tags = self.resolved()?;
+        let request = session.read(&tags.read_ids, TimestampsToReturn::Both, 0.0);
+        let result = tokio::time::timeout(self.read_timeout, request).await;
+        match result {
             Err(_) => {
                 let e = FieldError::Timeout {
                     operation: "read",
@@ -502,7 +871,10 @@ impl FieldIo for OpcUaField {
                 self.drop_link(&e);
                 Err(e)
             }
-            Ok(Ok(values)) => Ok(self.reading(&values, Utc::now())),
+            Ok(Ok(values)) => {
+                let tags = self.resolved()?;
+                Ok(self.reading(tags, &values, Utc::now()))
+            }
         }
     }
 
@@ -511,16 +883,26 @@ impl FieldIo for OpcUaField {
             return Err(FieldError::NonFiniteSetpoint(command.co2_setpoint_l_min));
         }
         let session = self.session().await?;
+        let tags = self.resolved()?;
+        let (setpoint_id, setpoint_type, scaling) = &tags.setpoint;
+        let (heartbeat_id, heartbeat_type) = &tags.heartbeat;
+        let refused = |tag: &'static str, node_id: &NodeId, why: String| FieldError::WriteRefused {
+            tag,
+            node_id: node_id.to_string(),
+            status: why,
+        };
+        let setpoint = encode_setpoint(setpoint_type, scaling.to_raw(command.co2_setpoint_l_min))
+            .map_err(|e| refused("co2_setpoint_l_min", setpoint_id, e))?;
+        let beat = encode_heartbeat(heartbeat_type, command.heartbeat)
+            .map_err(|e| refused("heartbeat", heartbeat_id, e))?;
         let mut values = vec![
-            write_value(
-                &self.setpoint_id,
-                Variant::Double(command.co2_setpoint_l_min),
-            ),
-            write_value(&self.heartbeat_id, Variant::UInt64(command.heartbeat)),
+            write_value(setpoint_id, variant(setpoint)),
+            write_value(heartbeat_id, variant(beat)),
         ];
+        let ids = [setpoint_id.clone(), heartbeat_id.clone()];
         let mut status_written = Vec::new();
         if let Some(status) = &command.status {
-            for (key, node_id) in &self.status_ids {
+            for (key, node_id) in &tags.status {
                 let text = match *key {
                     "controller_mode" => &status.mode,
                     "policy_version" => &status.policy_version,
@@ -549,12 +931,9 @@ impl FieldIo for OpcUaField {
             }
             Ok(Ok(results)) => results,
         };
-        for (i, (tag, node_id)) in [
-            ("co2_setpoint_l_min", &self.setpoint_id),
-            ("heartbeat", &self.heartbeat_id),
-        ]
-        .into_iter()
-        .enumerate()
+        for (i, (tag, node_id)) in [("co2_setpoint_l_min", &ids[0]), ("heartbeat", &ids[1])]
+            .into_iter()
+            .enumerate()
         {
             let status = results.get(i).copied().unwrap_or(StatusCode::BadNoData);
             if !status.is_good() {
@@ -665,7 +1044,7 @@ mod tests {
     #[test]
     fn bad_node_ids_are_reported_with_their_keys() {
         let mut nodes = crate::field::NodeIds::sim_plant_defaults(2);
-        nodes.heartbeat = "heartbeat please".to_string();
+        nodes.heartbeat = crate::field::NodeSpec::new("heartbeat please");
         let config = FieldConfig {
             endpoint_url: "opc.tcp://localhost:1/".to_string(),
             security: Security::None,
@@ -683,7 +1062,7 @@ mod tests {
         let e = OpcUaField::new(&config).err().map(|e| e.to_string());
         assert_eq!(
             e.as_deref(),
-            Some("invalid field config: field.nodes.heartbeat: value \"heartbeat please\" is not a node id (ns=2;s=...)")
+            Some("invalid field config: field.nodes.heartbeat: value \"heartbeat please\" is not a node id (the identifier must start with i=, s=, g= or b=; e.g. nsu=urn:plant;s=Raceway.pH or ns=2;s=Raceway.pH)")
         );
     }
 }

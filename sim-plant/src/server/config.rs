@@ -151,6 +151,10 @@ pub struct ServerSection {
     pub pki_dir: PathBuf,
     /// Trust every client certificate (test rigs only).
     pub trust_client_certs: bool,
+    /// Serve the tags in the types a PLC has: measurements and the setpoint as Float (REAL),
+    /// the heartbeat as Int16 (INT); a Write must come in that type (`BadTypeMismatch`
+    /// otherwise), as a PLC's server answers.
+    pub plc_types: bool,
 }
 
 impl Default for ServerSection {
@@ -164,6 +168,7 @@ impl Default for ServerSection {
             namespace_uri: super::tags::DEFAULT_NAMESPACE_URI.to_string(),
             pki_dir: PathBuf::from("pki/sim-plant"),
             trust_client_certs: false,
+            plc_types: false,
         }
     }
 }
@@ -253,6 +258,8 @@ pub struct ServeConfig {
     pub pki_dir: PathBuf,
     /// Trust every client certificate.
     pub trust_client_certs: bool,
+    /// Serve PLC types (Float, Int16) instead of Double and UInt64.
+    pub plc_types: bool,
     /// The endpoints.
     pub endpoints: Vec<EndpointConfig>,
     /// User name → password.
@@ -444,6 +451,7 @@ impl ServeConfigFile {
                     namespace_uri: self.server.namespace_uri,
                     pki_dir,
                     trust_client_certs: self.server.trust_client_certs,
+                    plc_types: self.server.plc_types,
                     endpoints: self
                         .endpoints
                         .into_iter()

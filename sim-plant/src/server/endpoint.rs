@@ -35,11 +35,14 @@ pub(crate) fn lock(plant: &Mutex<PlantCore>) -> MutexGuard<'_, PlantCore> {
         .unwrap_or_else(std::sync::PoisonError::into_inner)
 }
 
-fn data_value(value: TagValue) -> DataValue {
+fn data_value(value: TagValue, plc_types: bool) -> DataValue {
     let variant = match value.data {
+        TagData::Double(v) if plc_types => Variant::Float(v as f32),
         TagData::Double(v) => Variant::Double(v),
-        TagData::Boolean(v) => Variant::Boolean(v),
+        // An INT counter: the last 15 bits of the heartbeat, as the PLC's own register holds it.
+        TagData::UInt64(v) if plc_types => Variant::Int16((v % 32_768) as i16),
         TagData::UInt64(v) => Variant::UInt64(v),
+        TagData::Boolean(v) => Variant::Boolean(v),
         TagData::DateTime(t) => Variant::DateTime(Box::new(DateTime::from(t))),
         TagData::String(s) => Variant::String(s.into()),
     };
@@ -59,9 +62,11 @@ fn data_value(value: TagValue) -> DataValue {
     }
 }
 
-fn initial_variant(tag: Tag) -> (Variant, DataTypeId) {
-    match tag.data_type() {
+fn initial_variant(tag: Tag, plc_types: bool) -> (Variant, DataTypeId) {
+    match tag.data_type(plc_types) {
         TagType::Double => (Variant::Double(0.0), DataTypeId::Double),
+        TagType::Float => (Variant::Float(0.0), DataTypeId::Float),
+        TagType::Int16 => (Variant::Int16(0), DataTypeId::Int16),
         TagType::Boolean => (Variant::Boolean(false), DataTypeId::Boolean),
         TagType::UInt64 => (Variant::UInt64(0), DataTypeId::UInt64),
         TagType::DateTime => (
@@ -158,7 +163,7 @@ fn add_tags(
         space.add_folder(&folder, "Raceway", "Raceway", &NodeId::objects_folder_id());
         for tag in Tag::ALL {
             let id = NodeId::new(ns, config.tags.get(tag));
-            let (initial, data_type) = initial_variant(tag);
+            let (initial, data_type) = initial_variant(tag, config.plc_types);
             let mut v = opcua::nodes::Variable::new(&id, tag.key(), tag.display_name(), initial);
             v.set_data_type(data_type);
             let level = if tag.writable() {
@@ -173,11 +178,12 @@ fn add_tags(
         space.add_variables(variables, &folder);
     }
     let inner = manager.inner();
+    let plc_types = config.plc_types;
     for tag in Tag::ALL {
         let id = NodeId::new(ns, config.tags.get(tag));
         let p = plant.clone();
         inner.add_read_callback(id.clone(), move |_, _, _| {
-            Ok(data_value(lock(&p).read(tag)))
+            Ok(data_value(lock(&p).read(tag), plc_types))
         });
         match tag {
             Tag::Co2SetpointLMin => {
@@ -186,12 +192,14 @@ fn add_tags(
                     if range.has_range() {
                         return StatusCode::BadIndexRangeInvalid;
                     }
-                    match value.value {
-                        Some(Variant::Double(v)) => match lock(&p).write_co2_setpoint(v) {
-                            Ok(()) => StatusCode::Good,
-                            Err(_) => StatusCode::BadOutOfRange,
-                        },
-                        _ => StatusCode::BadTypeMismatch,
+                    let v = match (value.value, plc_types) {
+                        (Some(Variant::Double(v)), false) => v,
+                        (Some(Variant::Float(v)), true) => f64::from(v),
+                        _ => return StatusCode::BadTypeMismatch,
+                    };
+                    match lock(&p).write_co2_setpoint(v) {
+                        Ok(()) => StatusCode::Good,
+                        Err(_) => StatusCode::BadOutOfRange,
                     }
                 });
             }
@@ -201,13 +209,14 @@ fn add_tags(
                     if range.has_range() {
                         return StatusCode::BadIndexRangeInvalid;
                     }
-                    match value.value {
-                        Some(Variant::UInt64(v)) => {
-                            lock(&p).write_heartbeat(v);
-                            StatusCode::Good
-                        }
-                        _ => StatusCode::BadTypeMismatch,
-                    }
+                    let v = match (value.value, plc_types) {
+                        (Some(Variant::UInt64(v)), false) => v,
+                        // The PLC watches the register change; a wrapped counter still changes.
+                        (Some(Variant::Int16(v)), true) => u64::from(v as u16),
+                        _ => return StatusCode::BadTypeMismatch,
+                    };
+                    lock(&p).write_heartbeat(v);
+                    StatusCode::Good
                 });
             }
             Tag::ControllerMode | Tag::PolicyVersion | Tag::LastFallbackReason => {

@@ -15,6 +15,10 @@ pub const DEFAULT_NAMESPACE_URI: &str = "urn:phagent:sim-plant:raceway";
 pub enum TagType {
     /// IEEE double.
     Double,
+    /// IEEE single (a PLC's REAL).
+    Float,
+    /// Signed 16-bit integer (a PLC's INT).
+    Int16,
     /// Boolean.
     Boolean,
     /// Unsigned 64-bit integer.
@@ -140,14 +144,18 @@ impl Tag {
         }
     }
 
-    /// The data type of its value.
-    pub fn data_type(self) -> TagType {
-        match self {
-            Tag::Heartbeat => TagType::UInt64,
-            Tag::PlcLocalControl => TagType::Boolean,
-            Tag::PlantClock => TagType::DateTime,
-            Tag::ControllerMode | Tag::PolicyVersion | Tag::LastFallbackReason => TagType::String,
-            _ => TagType::Double,
+    /// The data type of its value; with `plc_types`, the numbers a PLC serves (REAL, INT).
+    pub fn data_type(self, plc_types: bool) -> TagType {
+        match (self, plc_types) {
+            (Tag::Heartbeat, false) => TagType::UInt64,
+            (Tag::Heartbeat, true) => TagType::Int16,
+            (Tag::PlcLocalControl, _) => TagType::Boolean,
+            (Tag::PlantClock, _) => TagType::DateTime,
+            (Tag::ControllerMode | Tag::PolicyVersion | Tag::LastFallbackReason, _) => {
+                TagType::String
+            }
+            (_, false) => TagType::Double,
+            (_, true) => TagType::Float,
         }
     }
 

@@ -12,6 +12,7 @@ mod daemon_sabotage;
 mod faults;
 mod full_disk;
 mod parity;
+mod plc_types;
 mod python;
 mod security;
 pub(crate) mod support;

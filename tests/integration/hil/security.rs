@@ -64,14 +64,22 @@ async fn wrong_credentials_and_anonymous_on_a_secure_only_server_are_refused() {
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn a_write_to_a_read_only_tag_is_refused() {
+async fn a_read_only_setpoint_tag_is_refused_at_connect_and_nothing_is_written() {
     let server = support::start(support::server_config("november-15", 3, false, true)).await;
     let mut config = support::field_config(&server, Security::None, None);
-    // A misconfigured setpoint node: the pH measurement, which is read-only (async-opcua
-    // answers a Value write without CurrentWrite in the user access level so).
+    // A misconfigured setpoint node: the pH measurement, which is read-only.
     config.nodes.co2_setpoint_l_min = config.nodes.ph.clone();
     let mut field = support::client(&config).await;
-    let ph_before = field.read().await.unwrap().snapshot.ph;
+    let elapsed_before = server.with_plant(|p| p.elapsed_s());
+    let expected = FieldError::TagsRefused {
+        endpoint: server.endpoint_url(),
+        problems: vec![format!(
+            "field.nodes.co2_setpoint_l_min ({}): the server allows it read-only: this tag is written",
+            config.nodes.ph.id
+        )],
+    };
+    assert_eq!(field.read().await.unwrap_err(), expected);
+    // A refusal: the next calls say the same at once, and nothing reached the plant.
     let e = field
         .write(FieldCommand {
             co2_setpoint_l_min: 3.0,
@@ -80,22 +88,8 @@ async fn a_write_to_a_read_only_tag_is_refused() {
         })
         .await
         .unwrap_err();
-    assert_eq!(
-        e,
-        FieldError::WriteRefused {
-            tag: "co2_setpoint_l_min",
-            node_id: config.nodes.ph.clone(),
-            status: "BadUserAccessDenied".to_string(),
-        }
-    );
-    // The heartbeat in the same request was applied: the plant moved on one period, and the
-    // pH it serves is the plant's, not the 3.0 that was refused.
-    let after = field.read().await.unwrap().snapshot.ph;
-    assert_eq!(
-        (after.source_time - ph_before.source_time).num_seconds(),
-        10
-    );
-    assert!(after.value > 6.0);
+    assert_eq!(e, expected);
+    assert_eq!(server.with_plant(|p| p.elapsed_s()), elapsed_before);
     server.shutdown().await.unwrap();
 }
 
