@@ -192,6 +192,9 @@ fn add_tags(
                     if range.has_range() {
                         return StatusCode::BadIndexRangeInvalid;
                     }
+                    if lock(&p).writes_refused() {
+                        return StatusCode::BadUserAccessDenied;
+                    }
                     let v = match (value.value, plc_types) {
                         (Some(Variant::Double(v)), false) => v,
                         (Some(Variant::Float(v)), true) => f64::from(v),
@@ -209,6 +212,9 @@ fn add_tags(
                     if range.has_range() {
                         return StatusCode::BadIndexRangeInvalid;
                     }
+                    if lock(&p).writes_refused() {
+                        return StatusCode::BadUserAccessDenied;
+                    }
                     let v = match (value.value, plc_types) {
                         (Some(Variant::UInt64(v)), false) => v,
                         // The PLC watches the register change; a wrapped counter still changes.
@@ -224,6 +230,9 @@ fn add_tags(
                 inner.add_write_callback(id, move |value, range| {
                     if range.has_range() {
                         return StatusCode::BadIndexRangeInvalid;
+                    }
+                    if lock(&p).writes_refused() {
+                        return StatusCode::BadUserAccessDenied;
                     }
                     match value.value {
                         Some(Variant::String(text)) => {

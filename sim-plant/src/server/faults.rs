@@ -11,7 +11,9 @@
 //!   offset step of the instrument itself: the PLC sees it too), `stuck_actuator` (the CO2
 //!   mass-flow controller holds its flow whatever the setpoint), `clock_jump` (the PLC's clock,
 //!   served as the clock tag and as every source timestamp, is set `value` seconds forward or
-//!   back; at the end of `duration_s` it is set back by the same amount).
+//!   back; at the end of `duration_s` it is set back by the same amount), `refuse_writes`
+//!   (every client Write answered `BadUserAccessDenied`, as a PLC in local does: in lockstep the
+//!   plant then stands still, so use scaled or real time).
 //!
 //! A fault's `at_s` counts plant seconds from the scenario start (the end of the warm-up); a
 //! plant fault takes effect at the first whole plant second at or after it.
@@ -52,6 +54,9 @@ pub enum FaultKind {
     StuckActuator,
     /// The PLC's clock is set `value` seconds forward (positive) or back (negative).
     ClockJump,
+    /// Every Write is refused (`BadUserAccessDenied`), as a PLC answers while its operator
+    /// panel holds the valve in local: its heartbeat watchdog then hands the valve to its PI.
+    RefuseWrites,
 }
 
 impl FaultKind {
@@ -67,6 +72,7 @@ impl FaultKind {
             FaultKind::Recalibration => "recalibration",
             FaultKind::StuckActuator => "stuck_actuator",
             FaultKind::ClockJump => "clock_jump",
+            FaultKind::RefuseWrites => "refuse_writes",
         }
     }
 }
@@ -138,6 +144,8 @@ pub enum PlantFault {
         /// The jump, whole seconds (negative: back).
         offset_s: i64,
     },
+    /// Every client Write is refused.
+    RefuseWrites,
 }
 
 /// A fault of either family.
@@ -307,6 +315,7 @@ pub fn validate_schedule(
             (FaultKind::StuckActuator, _) => plant(PlantFault::StuckCo2Valve {
                 flow_l_min: f.value,
             }),
+            (FaultKind::RefuseWrites, _) => plant(PlantFault::RefuseWrites),
             // Validated finite, 1 s to 30 days in magnitude: the cast is exact.
             (FaultKind::ClockJump, _) => plant(PlantFault::ClockJump {
                 offset_s: value.round() as i64,
@@ -385,7 +394,8 @@ mod tests {
             [[faults]]\nat_s = 60\nkind = \"out_of_range\"\ntag = \"ph_s2\"\nvalue = 15.0\n\
             [[faults]]\nat_s = 3600\nkind = \"recalibration\"\ntag = \"ph_s2\"\nvalue = 0.3\n\
             [[faults]]\nat_s = 70\nkind = \"stuck_actuator\"\nduration_s = 600\n\
-            [[faults]]\nat_s = 80\nkind = \"clock_jump\"\nvalue = -3600.4\nduration_s = 60\n";
+            [[faults]]\nat_s = 80\nkind = \"clock_jump\"\nvalue = -3600.4\nduration_s = 60\n\
+            [[faults]]\nat_s = 90\nkind = \"refuse_writes\"\nduration_s = 300\n";
         let got = schedule(text).unwrap_or_else(|p| panic!("{p:?}"));
         let plant = |fault, duration_s| Fault::Plant { fault, duration_s };
         let expected = [
@@ -461,6 +471,7 @@ mod tests {
             got[9].fault,
             plant(PlantFault::ClockJump { offset_s: -3600 }, Some(60))
         );
+        assert_eq!(got[10].fault, plant(PlantFault::RefuseWrites, Some(300)));
     }
 
     #[test]

@@ -133,6 +133,8 @@ pub struct PlantCore {
     faults: BTreeMap<Tag, (TagFault, Option<TagValue>)>,
     /// Seconds the PLC's clock is ahead of the plant's time (clock jumps).
     clock_offset_s: i64,
+    /// A `refuse_writes` fault is active.
+    writes_refused: bool,
     /// Pending events by plant second after the start, in schedule order within a second.
     events: BTreeMap<i64, Vec<Event>>,
     due_connection_faults: Vec<ConnectionFault>,
@@ -150,6 +152,7 @@ impl PlantCore {
             status: ControllerStatus::default(),
             faults: BTreeMap::new(),
             clock_offset_s: 0,
+            writes_refused: false,
             events: BTreeMap::new(),
             due_connection_faults: Vec::new(),
             signal: Arc::new(Notify::new()),
@@ -230,6 +233,7 @@ impl PlantCore {
                 self.sim.co2_valve_mut().set_stuck_l_min(Some(flow));
             }
             PlantFault::ClockJump { offset_s } => self.clock_offset_s += offset_s,
+            PlantFault::RefuseWrites => self.writes_refused = true,
         }
     }
 
@@ -251,7 +255,13 @@ impl PlantCore {
             }
             PlantFault::StuckCo2Valve { .. } => self.sim.co2_valve_mut().set_stuck_l_min(None),
             PlantFault::ClockJump { offset_s } => self.clock_offset_s -= offset_s,
+            PlantFault::RefuseWrites => self.writes_refused = false,
         }
+    }
+
+    /// Whether client Writes are refused now (a `refuse_writes` fault).
+    pub fn writes_refused(&self) -> bool {
+        self.writes_refused
     }
 
     /// The simulation.

@@ -344,3 +344,82 @@ async fn five_server_restarts_and_a_two_minute_hang_are_ridden_through() {
     assert!(returns >= 2, "reads failed and came back ({returns} times)");
     server.shutdown().await.unwrap();
 }
+
+/// Polls the daemon's status file until `done` holds of it.
+async fn wait_for_status(
+    dir: &std::path::Path,
+    what: &str,
+    limit: Duration,
+    done: impl Fn(&phagent::daemon::status::Status) -> bool,
+) {
+    let deadline = Instant::now() + limit;
+    loop {
+        if phagent::daemon::status::Status::read(&dir.join("state")).is_ok_and(|s| done(&s)) {
+            return;
+        }
+        assert!(Instant::now() < deadline, "{what}: not within {limit:?}");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+}
+
+#[tokio::test(flavor = "multi_thread", worker_threads = 2)]
+async fn writes_refused_hand_the_valve_to_the_plc_and_plc_in_control_is_raised_then_cleared() {
+    let Rig {
+        server,
+        dir,
+        mut progress,
+        shutdown,
+        run,
+    } = late_morning_daemon().await;
+    wait_for(
+        &mut progress,
+        "daemon in control",
+        Duration::from_secs(30),
+        |s| s.ticks >= 20 && s.mode == Some(Mode::Pid),
+    )
+    .await;
+    let plc_local = |server: &sim_plant::server::PlantServer| {
+        server.with_plant(|p| p.simulation().plc_local_control_active())
+    };
+    assert!(!plc_local(&server));
+    // The PLC refuses every Write (its panel in local): its watchdog takes the valve.
+    server.apply_fault(sim_plant::server::PlantFault::RefuseWrites);
+    wait_for_status(
+        dir.path(),
+        "plc_in_control raised",
+        Duration::from_secs(30),
+        |s| {
+            s.plc_in_control.as_deref().is_some_and(|p| {
+                p.contains("every write refused") && p.contains("BadUserAccessDenied")
+            })
+        },
+    )
+    .await;
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while !plc_local(&server) {
+        assert!(Instant::now() < deadline, "the PLC did not take the valve");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    // Writes accepted again: the daemon has the valve back and the alarm clears.
+    server.end_fault(sim_plant::server::PlantFault::RefuseWrites);
+    wait_for_status(
+        dir.path(),
+        "plc_in_control cleared",
+        Duration::from_secs(30),
+        |s| s.plc_in_control.is_none() && s.mode == "pid",
+    )
+    .await;
+    let deadline = Instant::now() + Duration::from_secs(30);
+    while plc_local(&server) {
+        assert!(Instant::now() < deadline, "the PLC kept the valve");
+        tokio::time::sleep(Duration::from_millis(20)).await;
+    }
+    let rows = stop_and_read(&dir, shutdown, run).await;
+    assert!(
+        rows.iter().any(|r| r
+            .write_error
+            .as_deref()
+            .is_some_and(|e| e.contains("BadUserAccessDenied"))),
+        "the refused writes are in the historian"
+    );
+}
