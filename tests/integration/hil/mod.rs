@@ -10,6 +10,7 @@ mod daemon_field_faults;
 mod daemon_kill;
 mod daemon_sabotage;
 mod faults;
+mod foreign_plant;
 mod full_disk;
 mod parity;
 mod plc_types;

@@ -9,7 +9,7 @@ use std::process::Output;
 
 use phagent::field::NodeIds;
 use phagent::historian::Historian;
-use sim_plant::server::{PlantServer, ServeConfig, DEFAULT_NAMESPACE_URI};
+use sim_plant::server::{PlantServer, ServeConfig, Tag, DEFAULT_NAMESPACE_URI};
 
 use super::support;
 
@@ -232,21 +232,43 @@ async fn the_daemon_keeps_the_valve_of_a_plc_typed_server_configured_by_namespac
         rows.iter().all(|r| r.write_error.is_none()),
         "a write failed"
     );
-    let active: Vec<_> = rows.iter().filter(|r| r.active).collect();
-    assert!(
-        active.len() > ticks / 2,
-        "active {} of {ticks} ticks",
-        active.len()
+    let active = rows.iter().filter(|r| r.active).count();
+    assert!(active > ticks / 2, "active {active} of {ticks} ticks");
+    // IAE over the daylight ticks (irradiance above 100 W/m²), against the same plant day under
+    // its PLC's local PI alone (no client: the heartbeat is silent all day).
+    let daylight_iae = |pairs: &mut dyn Iterator<Item = (f64, f64)>| -> f64 {
+        pairs
+            .filter(|(_, irradiance)| *irradiance > 100.0)
+            .map(|(ph, _)| (ph - 8.0).abs() * 10.0)
+            .sum()
+    };
+    let iae = daylight_iae(
+        &mut rows
+            .iter()
+            .map(|r| (r.samples[0].value, r.samples[1].value)),
     );
-    let iae: f64 = active
-        .iter()
-        .map(|r| (r.samples[0].value - 8.0).abs() * 10.0)
-        .sum();
-    let mean_abs_error = iae / (10.0 * active.len() as f64);
+    let alone = support::start(plc_server_config("june-21", 4)).await;
+    support::advance_to(&alone, 6 * 3600);
+    let iae_alone = alone.with_plant(|p| {
+        let mut pairs = Vec::new();
+        for _ in 0..ticks {
+            p.advance(10);
+            let value = |tag| match p.read(tag).data {
+                sim_plant::server::TagData::Double(v) => v,
+                _ => f64::NAN,
+            };
+            pairs.push((value(Tag::PhS2), value(Tag::IrradianceWM2)));
+        }
+        daylight_iae(&mut pairs.into_iter())
+    });
+    eprintln!(
+        "plc-typed sim-plant, 06:00-18:00: daemon IAE {iae:.0} pH·s, the PLC's PI alone {iae_alone:.0} pH·s"
+    );
     assert!(
-        mean_abs_error < 0.05,
-        "mean |e| {mean_abs_error:.3} over the active ticks"
+        iae <= 1.25 * iae_alone,
+        "IAE {iae:.0} against the local PI's {iae_alone:.0}"
     );
     assert!(!server.with_plant(|p| p.simulation().plc_local_control_active()));
+    alone.shutdown().await.unwrap();
     server.shutdown().await.unwrap();
 }

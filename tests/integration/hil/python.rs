@@ -13,7 +13,7 @@ use super::support;
 const ASYNCUA: &str = "asyncua==2.1.0";
 
 /// `target/pyenv` with asyncua installed (made once, reused).
-fn python() -> PathBuf {
+pub(super) fn python() -> PathBuf {
     let venv = Path::new(env!("CARGO_MANIFEST_DIR")).join("target/pyenv");
     let python = venv.join("bin/python");
     let ready = || {
