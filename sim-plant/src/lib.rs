@@ -15,6 +15,7 @@ pub mod clock;
 pub mod config_file;
 pub mod gas;
 pub mod model;
+pub mod output;
 pub mod params;
 pub mod plc;
 pub mod rng;

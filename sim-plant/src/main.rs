@@ -10,7 +10,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 use sim_plant::config_file::Settings;
 use sim_plant::scenario::Scenario;
 use sim_plant::summary::{self, ControllerKind, SimulateOptions};
-use sim_plant::{targets, validation};
+use sim_plant::{output, targets, validation};
 
 #[derive(Parser)]
 #[command(
@@ -40,7 +40,8 @@ enum Command {
         /// Scenario name (see `scenarios`).
         #[arg(long)]
         scenario: String,
-        /// Evaluated days (default: the scenario's).
+        /// Evaluated days, 1..=366 (default: the scenario's); runs of 7 days or more report
+        /// each finished day on stderr.
         #[arg(long)]
         days: Option<u32>,
         /// Who drives the CO2 valve.
@@ -129,6 +130,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             csv_period,
             json,
         } => {
+            if let Some(out) = &csv {
+                let inputs: Vec<&std::path::Path> = params.iter().map(PathBuf::as_path).collect();
+                output::check_outputs(&[out.as_path()], &inputs)?;
+            }
             let settings = settings(params.as_ref())?;
             let kind = match controller {
                 Controller::None => ControllerKind::None,
@@ -143,6 +148,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 actuators: settings.actuators,
                 csv,
                 csv_period_s: csv_period,
+                progress: true,
                 ..SimulateOptions::new(&scenario, kind)
             };
             let result = summary::run_simulate(&options)?;
@@ -159,16 +165,21 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             json,
             trajectory,
         } => {
+            if let Some(out) = &trajectory {
+                let mut inputs = vec![csv.as_path()];
+                inputs.extend(params.iter().map(PathBuf::as_path));
+                output::check_outputs(&[out.as_path()], &inputs)?;
+            }
             let settings = settings(params.as_ref())?;
             let mut file = match &trajectory {
-                Some(path) => Some(std::io::BufWriter::new(
-                    std::fs::File::create(path)
-                        .with_context(|| format!("file {}", path.display()))?,
-                )),
+                Some(path) => Some(output::OutputFile::create(path)?),
                 None => None,
             };
             let out = file.as_mut().map(|f| f as &mut dyn std::io::Write);
             let result = validation::run_replay(&csv, &settings.params, &settings.actuators, out)?;
+            if let Some(file) = file {
+                file.commit()?;
+            }
             if json {
                 print_json(&result)?;
             } else {

@@ -3,7 +3,9 @@
 //!
 //! Invariants: a `PlantParams` that passed [`PlantParams::validate`] gives a well-posed model
 //! (positive volumes, times, rates; ordered cardinal windows; Δt-independent stability is the
-//! integrator's matter). TOML loading rejects unknown keys and mistyped values, and reports every
+//! integrator's matter). Every number has a physical range, closed at both ends (e.g.
+//! `bio.mu_max_s` in [0, 1e-4] s⁻¹, 8.6 d⁻¹, beyond the fastest microalgae); the ranges are wide
+//! on purpose: they reject what no raceway can be, not unusual plants. TOML loading rejects unknown keys and mistyped values, and reports every
 //! problem at once with its key path (e.g. `chem.pressure_atm`).
 //!
 //! Source tags as in the spec: [BM] benchmark (v = checked against the paper's table), [D] plant
@@ -539,14 +541,18 @@ impl PlantParams {
     pub fn validate(&self) -> Result<(), ParamsError> {
         let mut c = Checker::default();
         let g = &self.geometry;
-        c.positive("geometry.surface_area_m2", g.surface_area_m2);
-        c.positive("geometry.loop_length_m", g.loop_length_m);
-        c.positive("geometry.wall_height_m", g.wall_height_m);
-        c.positive("geometry.sump_volume_m3", g.sump_volume_m3);
-        c.positive("geometry.sump_area_m2", g.sump_area_m2);
+        c.positive_max("geometry.surface_area_m2", g.surface_area_m2, 1e5);
+        c.positive_max("geometry.loop_length_m", g.loop_length_m, 1e4);
+        c.positive_max("geometry.wall_height_m", g.wall_height_m, 5.0);
+        c.positive_max("geometry.sump_volume_m3", g.sump_volume_m3, 100.0);
+        c.positive_max("geometry.sump_area_m2", g.sump_area_m2, 100.0);
         c.range("geometry.min_depth_m", g.min_depth_m, 0.0, g.wall_height_m);
         let t = &self.transport;
-        c.positive("transport.circulation_time_s", t.circulation_time_s);
+        c.positive_max(
+            "transport.circulation_time_s",
+            t.circulation_time_s,
+            86_400.0,
+        );
         c.range(
             "transport.sensor_travel_time_s",
             t.sensor_travel_time_s,
@@ -559,7 +565,7 @@ impl PlantParams {
                 format!("value {} must be in 1..=10000", t.compartments),
             );
         }
-        c.positive("transport.mean_velocity_m_s", t.mean_velocity_m_s);
+        c.positive_max("transport.mean_velocity_m_s", t.mean_velocity_m_s, 10.0);
         let ch = &self.chem;
         c.range("chem.pressure_atm", ch.pressure_atm, 0.5, 1.5);
         c.range("chem.y_co2_atm", ch.y_co2_atm, 0.0, 0.01);
@@ -574,8 +580,8 @@ impl PlantParams {
         c.range("chem.benchmark.pk1", v.pk1, 5.0, 7.5);
         c.range("chem.benchmark.pk2", v.pk2, 9.0, 11.5);
         c.range("chem.benchmark.kw", v.kw, 1e-15, 1e-13);
-        c.positive("chem.benchmark.kh_co2_mol_l_atm", v.kh_co2_mol_l_atm);
-        c.positive("chem.benchmark.kh_o2_mol_l_atm", v.kh_o2_mol_l_atm);
+        c.positive_max("chem.benchmark.kh_co2_mol_l_atm", v.kh_co2_mol_l_atm, 1.0);
+        c.positive_max("chem.benchmark.kh_o2_mol_l_atm", v.kh_o2_mol_l_atm, 1.0);
         for (key, value) in [
             ("chem.benchmark.dh1_kj_mol", v.dh1_kj_mol),
             ("chem.benchmark.dh2_kj_mol", v.dh2_kj_mol),
@@ -588,7 +594,7 @@ impl PlantParams {
         self.validate_bio(&mut c);
         self.validate_gas(&mut c);
         let d = &self.dilution;
-        c.non_negative("dilution.dic_mol_m3", d.dic_mol_m3);
+        c.range("dilution.dic_mol_m3", d.dic_mol_m3, 0.0, 500.0);
         c.range(
             "dilution.alkalinity_eq_m3",
             d.alkalinity_eq_m3,
@@ -596,31 +602,40 @@ impl PlantParams {
             500.0,
         );
         c.range("dilution.temperature_c", d.temperature_c, 0.0, 50.0);
-        c.non_negative("dilution.biomass_g_m3", d.biomass_g_m3);
-        c.non_negative("evaporation.base_m_s", self.evaporation.base_m_s);
-        c.non_negative(
+        c.range("dilution.biomass_g_m3", d.biomass_g_m3, 0.0, 1e4);
+        c.range("evaporation.base_m_s", self.evaporation.base_m_s, 0.0, 0.1);
+        c.range(
             "evaporation.wind_coefficient",
             self.evaporation.wind_coefficient,
+            0.0,
+            0.1,
         );
         let th = &self.thermal;
-        for (key, value) in [
-            ("thermal.water_density_kg_m3", th.water_density_kg_m3),
+        for (key, value, hi) in [
+            (
+                "thermal.water_density_kg_m3",
+                th.water_density_kg_m3,
+                2000.0,
+            ),
             (
                 "thermal.water_heat_capacity_j_kg_k",
                 th.water_heat_capacity_j_kg_k,
+                10_000.0,
             ),
-            ("thermal.liner_thickness_m", th.liner_thickness_m),
+            ("thermal.liner_thickness_m", th.liner_thickness_m, 1.0),
             (
                 "thermal.liner_conductivity_w_m_k",
                 th.liner_conductivity_w_m_k,
+                500.0,
             ),
-            ("thermal.ground_depth_m", th.ground_depth_m),
+            ("thermal.ground_depth_m", th.ground_depth_m, 100.0),
             (
                 "thermal.ground_conductivity_w_m_k",
                 th.ground_conductivity_w_m_k,
+                100.0,
             ),
         ] {
-            c.positive(key, value);
+            c.positive_max(key, value, hi);
         }
         c.range(
             "thermal.solar_absorptivity",
@@ -635,14 +650,19 @@ impl PlantParams {
             -20.0,
             50.0,
         );
-        c.non_negative("thermal.convection_w_m2_k", th.convection_w_m2_k);
-        c.non_negative("thermal.paddle_heat_w", th.paddle_heat_w);
+        c.range(
+            "thermal.convection_w_m2_k",
+            th.convection_w_m2_k,
+            0.0,
+            1000.0,
+        );
+        c.range("thermal.paddle_heat_w", th.paddle_heat_w, 0.0, 1e6);
         let i = &self.initial;
-        c.non_negative("initial.biomass_g_m3", i.biomass_g_m3);
+        c.range("initial.biomass_g_m3", i.biomass_g_m3, 0.0, 1e4);
         if i.depth_m <= g.min_depth_m || i.depth_m > g.wall_height_m || !i.depth_m.is_finite() {
             c.issue(
                 "initial.depth_m",
-                format!("value {} must be above geometry.min_depth_m and at most geometry.wall_height_m", i.depth_m),
+                format!("value {} must be above geometry.min_depth_m and at most geometry.wall_height_m", number(i.depth_m)),
             );
         }
         c.range("initial.alkalinity_eq_m3", i.alkalinity_eq_m3, -50.0, 500.0);
@@ -653,14 +673,15 @@ impl PlantParams {
 
     fn validate_bio(&self, c: &mut Checker) {
         let b = &self.bio;
-        c.non_negative("bio.mu_max_s", b.mu_max_s);
-        c.positive("bio.extinction_m2_g", b.extinction_m2_g);
-        c.positive(
+        c.range("bio.mu_max_s", b.mu_max_s, 0.0, 1e-4);
+        c.positive_max("bio.extinction_m2_g", b.extinction_m2_g, 10.0);
+        c.positive_max(
             "bio.light_half_saturation_umol_m2_s",
             b.light_half_saturation_umol_m2_s,
+            5000.0,
         );
         c.range("bio.hill_exponent", b.hill_exponent, 0.1, 10.0);
-        c.positive("bio.par_per_global_umol_j", b.par_per_global_umol_j);
+        c.positive_max("bio.par_per_global_umol_j", b.par_per_global_umol_j, 10.0);
         c.ordered(
             "bio.temperature_opt_c",
             [
@@ -670,51 +691,91 @@ impl PlantParams {
             ],
             "bio.temperature_min_c < bio.temperature_opt_c < bio.temperature_max_c",
         );
+        for (key, value) in [
+            ("bio.temperature_min_c", b.temperature_min_c),
+            ("bio.temperature_opt_c", b.temperature_opt_c),
+            ("bio.temperature_max_c", b.temperature_max_c),
+        ] {
+            c.range(key, value, -20.0, 60.0);
+        }
+        for (key, value) in [
+            ("bio.ph_min", b.ph_min),
+            ("bio.ph_opt", b.ph_opt),
+            ("bio.ph_max", b.ph_max),
+        ] {
+            c.range(key, value, 0.0, 14.0);
+        }
         c.ordered(
             "bio.ph_opt",
             [b.ph_min, b.ph_opt, b.ph_max],
             "bio.ph_min < bio.ph_opt < bio.ph_max",
         );
-        c.positive("bio.do_max_percent", b.do_max_percent);
-        c.positive("bio.do_exponent", b.do_exponent);
+        c.positive_max("bio.do_max_percent", b.do_max_percent, 2000.0);
+        c.positive_max("bio.do_exponent", b.do_exponent, 10.0);
         c.range("bio.growth_yield", b.growth_yield, 0.0, 2.0);
-        c.positive("bio.biomass_per_carbon_g_mol", b.biomass_per_carbon_g_mol);
+        c.range(
+            "bio.biomass_per_carbon_g_mol",
+            b.biomass_per_carbon_g_mol,
+            12.0,
+            100.0,
+        );
         c.range(
             "bio.photosynthetic_quotient",
             b.photosynthetic_quotient,
             0.5,
             2.0,
         );
-        c.non_negative("bio.maintenance_20_s", b.maintenance_20_s);
-        c.non_negative("bio.maintenance_dark_s", b.maintenance_dark_s);
+        c.range("bio.maintenance_20_s", b.maintenance_20_s, 0.0, 1e-4);
+        c.range("bio.maintenance_dark_s", b.maintenance_dark_s, 0.0, 1e-4);
         c.range("bio.q10", b.q10, 1.0, 5.0);
         c.range("bio.alpha_n_eq_mol", b.alpha_n_eq_mol, -1.0, 1.0);
     }
 
     fn validate_gas(&self, c: &mut Checker) {
         let g = &self.gas;
-        c.non_negative("gas.channel_kla_o2_s", g.channel_kla_o2_s);
-        c.non_negative("gas.channel_kla_co2_s", g.channel_kla_co2_s);
-        c.positive("gas.reference_depth_m", g.reference_depth_m);
-        c.non_negative("gas.kla_coefficient", g.kla_coefficient);
+        c.range("gas.channel_kla_o2_s", g.channel_kla_o2_s, 0.0, 0.1);
+        c.range("gas.channel_kla_co2_s", g.channel_kla_co2_s, 0.0, 0.1);
+        c.positive_max("gas.reference_depth_m", g.reference_depth_m, 5.0);
+        c.range("gas.kla_coefficient", g.kla_coefficient, 0.0, 100.0);
         c.range("gas.kla_exponent", g.kla_exponent, 0.1, 2.0);
         c.range("gas.kla_factor", g.kla_factor, 0.0, 10.0);
         c.range("gas.kla_ratio_co2_o2", g.kla_ratio_co2_o2, 0.1, 2.0);
         c.range("gas.pressure_factor", g.pressure_factor, 0.5, 2.0);
-        c.positive("gas.min_gas_flow_l_min", g.min_gas_flow_l_min);
+        c.positive_max("gas.min_gas_flow_l_min", g.min_gas_flow_l_min, 10.0);
         c.range(
             "gas.normal_temperature_c",
             g.normal_temperature_c,
             -10.0,
             40.0,
         );
-        c.non_negative("gas.bm_kla_co2_coefficient", g.bm_kla_co2_coefficient);
+        c.range(
+            "gas.bm_kla_co2_coefficient",
+            g.bm_kla_co2_coefficient,
+            0.0,
+            1000.0,
+        );
         c.range("gas.bm_kla_co2_exponent", g.bm_kla_co2_exponent, 0.1, 3.0);
-        c.non_negative("gas.bm_kla_o2_coefficient", g.bm_kla_o2_coefficient);
+        c.range(
+            "gas.bm_kla_o2_coefficient",
+            g.bm_kla_o2_coefficient,
+            0.0,
+            1000.0,
+        );
         c.range("gas.bm_kla_o2_exponent", g.bm_kla_o2_exponent, 0.1, 3.0);
-        c.positive("gas.bm_sump_area_m2", g.bm_sump_area_m2);
+        c.positive_max("gas.bm_sump_area_m2", g.bm_sump_area_m2, 100.0);
         c.range("gas.bm_strip_co2_by_air", g.bm_strip_co2_by_air, 0.0, 1.0);
         c.range("gas.bm_strip_o2_by_co2", g.bm_strip_o2_by_co2, 0.0, 1.0);
+    }
+}
+
+/// A number as a message shows it: plain in [1e-4, 1e6), else in exponent form (1e300, not
+/// three hundred digits).
+pub fn number(v: f64) -> String {
+    let a = v.abs();
+    if v == 0.0 || !v.is_finite() || (1e-4..1e6).contains(&a) {
+        format!("{v}")
+    } else {
+        format!("{v:e}")
     }
 }
 
@@ -731,26 +792,37 @@ impl Checker {
             message,
         });
     }
-    fn positive(&mut self, key: &str, v: f64) {
-        if !(v.is_finite() && v > 0.0) {
-            self.issue(key, format!("value {v} must be positive"));
-        }
-    }
-    fn non_negative(&mut self, key: &str, v: f64) {
-        if !(v.is_finite() && v >= 0.0) {
-            self.issue(key, format!("value {v} must be non-negative"));
+    fn positive_max(&mut self, key: &str, v: f64, hi: f64) {
+        if !(v.is_finite() && v > 0.0 && v <= hi) {
+            self.issue(
+                key,
+                format!("value {} must be in (0, {}]", number(v), number(hi)),
+            );
         }
     }
     fn range(&mut self, key: &str, v: f64, lo: f64, hi: f64) {
         if !(v.is_finite() && (lo..=hi).contains(&v)) {
-            self.issue(key, format!("value {v} must be in [{lo}, {hi}]"));
+            self.issue(
+                key,
+                format!(
+                    "value {} must be in [{}, {}]",
+                    number(v),
+                    number(lo),
+                    number(hi)
+                ),
+            );
         }
     }
     fn ordered(&mut self, key: &str, v: [f64; 3], rule: &str) {
         if !(v.iter().all(|x| x.is_finite()) && v[0] < v[1] && v[1] < v[2]) {
             self.issue(
                 key,
-                format!("values {}, {}, {} must satisfy {rule}", v[0], v[1], v[2]),
+                format!(
+                    "values {}, {}, {} must satisfy {rule}",
+                    number(v[0]),
+                    number(v[1]),
+                    number(v[2])
+                ),
             );
         }
     }
@@ -887,5 +959,69 @@ mod tests {
             PlantParams::from_toml_str("[gas]\nsump_model = \"magic\"\n"),
             Err(ParamsError::Toml(_))
         ));
+    }
+
+    /// Every numeric leaf of the defaults, with its key path.
+    fn numeric_leaves(table: &toml::Table, prefix: &str, out: &mut Vec<(String, toml::Value)>) {
+        for (key, value) in table {
+            let path = if prefix.is_empty() {
+                key.clone()
+            } else {
+                format!("{prefix}.{key}")
+            };
+            match value {
+                toml::Value::Table(t) => numeric_leaves(t, &path, out),
+                toml::Value::Float(_) | toml::Value::Integer(_) => out.push((path, value.clone())),
+                _ => {}
+            }
+        }
+    }
+
+    fn toml_setting(path: &str, value: &str) -> String {
+        let (table, key) = path.rsplit_once('.').unwrap_or(("", path));
+        format!("[{table}]\n{key} = {value}\n")
+    }
+
+    #[test]
+    fn every_parameter_has_a_physical_range_checked_at_load() {
+        let defaults = toml::Table::try_from(PlantParams::default()).unwrap_or_default();
+        let mut leaves = Vec::new();
+        numeric_leaves(&defaults, "", &mut leaves);
+        assert!(leaves.len() > 80, "{}", leaves.len());
+        for (path, value) in leaves {
+            // An integer (a count) cannot be negative: its type refuses it before the range.
+            let bads: &[&str] = if matches!(value, toml::Value::Integer(_)) {
+                &["1000000000"]
+            } else {
+                &["1e300", "-1e300"]
+            };
+            for &bad in bads {
+                let text = toml_setting(&path, bad);
+                let err = PlantParams::from_toml_str(&text).err();
+                let Some(ParamsError::Invalid(issues)) = &err else {
+                    panic!("{path} = {bad}: expected a range error, got {err:?}")
+                };
+                assert!(
+                    issues.iter().any(|i| i.key == path
+                        && i.message.contains(&format!(
+                            "value {}",
+                            if bads.len() == 1 {
+                                bad.to_string()
+                            } else {
+                                number(bad.parse::<f64>().unwrap_or(0.0))
+                            }
+                        ))),
+                    "{path} = {bad}: {issues:?}"
+                );
+            }
+        }
+        let message = PlantParams::from_toml_str("[bio]\nmu_max_s = 1e300\n")
+            .err()
+            .map(|e| e.to_string())
+            .unwrap_or_default();
+        assert_eq!(
+            message,
+            "invalid plant parameters: parameter bio.mu_max_s: value 1e300 must be in [0, 0.0001]"
+        );
     }
 }

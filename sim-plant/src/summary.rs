@@ -14,6 +14,7 @@ use serde::Serialize;
 
 use crate::actuators::ActuatorConfig;
 use crate::model::Site;
+use crate::output::OutputFile;
 use crate::params::PlantParams;
 use crate::plc::{Co2Mode, PlcConfig};
 use crate::scenario::{Scenario, ScenarioError};
@@ -82,7 +83,15 @@ pub struct SimulateOptions {
     pub csv: Option<PathBuf>,
     /// Trajectory period, s (1 or 10).
     pub csv_period_s: u32,
+    /// Report each finished day on stderr when the run has at least [`PROGRESS_MIN_DAYS`] days.
+    pub progress: bool,
 }
+
+/// Most evaluated days of one `simulate` run (a year and a leap day).
+pub const MAX_DAYS: u32 = 366;
+
+/// Runs of at least this many days report progress (with [`SimulateOptions::progress`]).
+pub const PROGRESS_MIN_DAYS: u32 = 7;
 
 impl SimulateOptions {
     /// Defaults: scenario days, seed 1, default parameters and PLC, no CSV.
@@ -98,6 +107,7 @@ impl SimulateOptions {
             actuators: ActuatorConfig::default(),
             csv: None,
             csv_period_s: 10,
+            progress: false,
         }
     }
 }
@@ -319,6 +329,13 @@ pub fn run_simulate(options: &SimulateOptions) -> Result<SimulateSummary, RunErr
     if let Some(days) = options.days {
         config.days = days;
     }
+    if !(1..=MAX_DAYS).contains(&config.days) {
+        return Err(RunError::Option {
+            name: "--days",
+            value: config.days.to_string(),
+            reason: "must be in 1..=366",
+        });
+    }
     config.seed = options.seed;
     config.plc = options.plc;
     config.sensors = options.sensors;
@@ -340,7 +357,11 @@ pub fn run_simulate(options: &SimulateOptions) -> Result<SimulateSummary, RunErr
                 path: path.display().to_string(),
                 message: e.to_string(),
             };
-            let mut w = csv::Writer::from_path(path).map_err(io)?;
+            let file = OutputFile::create(path).map_err(|e| RunError::Io {
+                path: path.display().to_string(),
+                message: e.to_string(),
+            })?;
+            let mut w = csv::Writer::from_writer(file);
             w.write_record(CSV_HEADER).map_err(io)?;
             Some((w, path.clone()))
         }
@@ -363,6 +384,13 @@ pub fn run_simulate(options: &SimulateOptions) -> Result<SimulateSummary, RunErr
         if sample_day != day.date {
             per_day.push(day.finish());
             day = DayAccumulator::new(sample_day);
+            if options.progress && days >= PROGRESS_MIN_DAYS {
+                eprintln!(
+                    "simulate: day {}/{days} done, {:.0} s",
+                    per_day.len(),
+                    start.elapsed().as_secs_f64()
+                );
+            }
         }
         let r = sim.readings();
         let out = sim.plc_outputs();
@@ -395,11 +423,13 @@ pub fn run_simulate(options: &SimulateOptions) -> Result<SimulateSummary, RunErr
     }
     let wall_s = start.elapsed().as_secs_f64();
     per_day.push(day.finish());
-    if let Some((mut w, path)) = writer {
-        w.flush().map_err(|e| RunError::Io {
+    if let Some((w, path)) = writer {
+        let io = |message: String| RunError::Io {
             path: path.display().to_string(),
-            message: e.to_string(),
-        })?;
+            message,
+        };
+        let file = w.into_inner().map_err(|e| io(e.error().to_string()))?;
+        file.commit().map_err(|e| io(e.to_string()))?;
     }
     let totals = *sim.totals();
     let x1 = sim.truth().biomass_g_m3();
@@ -515,5 +545,13 @@ mod tests {
             message.contains("june-31") && message.contains("june-21"),
             "{message}"
         );
+        for days in [0, MAX_DAYS + 1, u32::MAX] {
+            let mut long = SimulateOptions::new("june-21", ControllerKind::Pi);
+            long.days = Some(days);
+            assert_eq!(
+                run_simulate(&long).err().map(|e| e.to_string()),
+                Some(format!("option --days: value {days} must be in 1..=366"))
+            );
+        }
     }
 }

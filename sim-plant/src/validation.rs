@@ -7,14 +7,20 @@
 //! at the flow that keeps the model depth on the logged depth (the flag does not give the flow:
 //! logged pulses of 2–24 min remove 3–4 mm each). No PLC, no controller, no sensor noise.
 //!
-//! Initial conditions (documented choice): at the first instant of the file the model starts
-//! from the measured pH (C_T from the charge balance with the parameter set's A₀, which stays a
-//! calibration knob), the measured DO, depth, biomass X and culture temperature; no warm-up.
-//! Scoring: at every logged minute, the model's true pH and DO at S2 (the controlled sensor)
-//! against the logged values; bias = model − measured; per day (the file's `day`) and overall.
+//! Initial conditions (documented choice): at the first row of each segment (the data split at
+//! gaps of more than `MAX_BRIDGED_GAP_MIN` minutes, `weather::replay`) the model starts from the
+//! measured pH (C_T from the charge balance with the parameter set's A₀, which stays a
+//! calibration knob), the measured DO, depth, biomass X and culture temperature; no warm-up. A
+//! gap is never bridged by interpolated inputs: the next segment starts afresh from its own
+//! first row.
+//! Scoring: at every later row with logged pH and DO, the model's true pH and DO at S2 (the
+//! controlled sensor) against the logged values; bias = model − measured; per day (counted from
+//! the file's first day) and overall. The minutes of the file's span that were not scored are
+//! counted in [`Coverage`].
 
 use std::collections::VecDeque;
 use std::io::Write;
+use std::ops::Range;
 use std::path::Path;
 use std::sync::Arc;
 
@@ -24,11 +30,13 @@ use serde::Serialize;
 use crate::actuators::ActuatorConfig;
 use crate::model::{ModelError, ModelInputs, Raceway, Site};
 use crate::params::PlantParams;
-use crate::weather::replay::{ReplayData, ReplayError, ReplayWeather};
+use crate::weather::replay::{MeasuredSignals, ReplayData, ReplayError, ReplayWeather};
 use crate::weather::WeatherSource;
 
 /// Local date given to day 0 of a replay file (the data are mid-July, §5; summer time).
 pub const REPLAY_FIRST_DATE: (i32, u32, u32) = (2023, 7, 15);
+
+const MINUTES_PER_DAY: f64 = 1440.0;
 
 /// Time constant of the depth tracking of the harvest flow, min.
 const HARVEST_TRACKING_TAU_MIN: f64 = 1.0;
@@ -130,10 +138,12 @@ pub struct ReplayResult {
     pub file: String,
     /// Initial state.
     pub initial: ReplayInitial,
-    /// Per day of the file.
-    pub per_day: Vec<FitStats>,
+    /// Per day of the file with scored minutes.
+    pub per_day: Vec<DayStats>,
     /// Over the whole file.
     pub overall: FitStats,
+    /// What was scored and what was left out.
+    pub coverage: Coverage,
     /// Wall time, s.
     pub wall_s: f64,
 }
@@ -178,7 +188,38 @@ pub fn run_replay(
     )
 }
 
-/// Replays already loaded data.
+/// What of the file was scored and what was left out (see the module doc).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+pub struct Coverage {
+    /// Rows read and kept.
+    pub rows: usize,
+    /// Segments replayed (the data split at gaps of more than `MAX_BRIDGED_GAP_MIN`).
+    pub segments: usize,
+    /// Minutes scored.
+    pub scored_minutes: usize,
+    /// Minutes of the file's span (first to last row) not scored: gaps, rows without pH or DO,
+    /// each segment's starting row.
+    pub left_out_minutes: u64,
+    /// Of those: minutes with no row in the file (dropped rows included).
+    pub gap_minutes: u64,
+    /// Rows kept for their inputs but not scored (pH or DO missing).
+    pub unscored_rows: usize,
+    /// Rows dropped because an input was missing.
+    pub dropped_rows: usize,
+}
+
+/// Error statistics of one day of the file.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+pub struct DayStats {
+    /// Day of the file, counted from its first day (0).
+    pub day: u32,
+    /// The statistics.
+    #[serde(flatten)]
+    pub stats: FitStats,
+}
+
+/// Replays already loaded data: each segment (see `ReplayData::segments`) from the measured
+/// state at its first row, open loop, scored at every later row with logged pH and DO.
 pub fn replay_data(
     data: Arc<ReplayData>,
     params: &PlantParams,
@@ -192,109 +233,165 @@ pub fn replay_data(
             .map_err(io)?;
     }
     let started = std::time::Instant::now();
-    let mut weather = ReplayWeather::new(Arc::clone(&data));
-    let start = data.start_time();
-    let first = data.at(&start);
+    let segments = data.segments();
+    let first_row = segments.first().map_or(0, |s| s.start);
+    let first = data.at_minutes(data.row_minutes(first_row));
+    let initial = ReplayInitial {
+        ph: first.measured.ph,
+        do_percent: first.measured.dissolved_oxygen_percent,
+        depth_m: first.measured.depth_m,
+        biomass_g_m3: first.measured.biomass_g_m3,
+        culture_temperature_c: first.measured.culture_temperature_c,
+        alkalinity_eq_m3: params.initial.alkalinity_eq_m3,
+    };
+    let mut per_day: Vec<FitAccumulator> = Vec::new();
+    let mut overall = FitAccumulator::default();
+    for segment in &segments {
+        let mut score =
+            |minute: f64, ph: f64, dissolved_oxygen: f64, measured: &MeasuredSignals| {
+                let day = (minute / MINUTES_PER_DAY).floor().max(0.0) as usize;
+                if per_day.len() <= day {
+                    per_day.resize(day + 1, FitAccumulator::default());
+                }
+                per_day[day].add(
+                    ph,
+                    measured.ph,
+                    dissolved_oxygen,
+                    measured.dissolved_oxygen_percent,
+                );
+                overall.add(
+                    ph,
+                    measured.ph,
+                    dissolved_oxygen,
+                    measured.dissolved_oxygen_percent,
+                );
+            };
+        run_segment(
+            &data,
+            segment.clone(),
+            params,
+            actuators,
+            &mut score,
+            trajectory.as_mut().map(|t| &mut **t as &mut dyn Write),
+        )?;
+    }
+    let first_minute = data.row_minutes(0);
+    let span_minutes = (data.row_minutes(data.len() - 1) - first_minute).round() as u64 + 1;
+    let coverage = Coverage {
+        rows: data.len(),
+        segments: segments.len(),
+        scored_minutes: overall.n,
+        left_out_minutes: span_minutes.saturating_sub(overall.n as u64),
+        gap_minutes: data.missing_minutes(),
+        unscored_rows: data.unscored_rows(),
+        dropped_rows: data.dropped_rows(),
+    };
+    Ok(ReplayResult {
+        file,
+        initial,
+        per_day: per_day
+            .iter()
+            .enumerate()
+            .filter(|(_, a)| a.n > 0)
+            .map(|(day, a)| DayStats {
+                day: day as u32,
+                stats: a.stats(),
+            })
+            .collect(),
+        overall: overall.stats(),
+        coverage,
+        wall_s: started.elapsed().as_secs_f64(),
+    })
+}
+
+/// Replays the rows `rows` of `data` open loop from the measured state at the first row (C_T
+/// from the charge balance at `params.initial.alkalinity_eq_m3`); calls `score` at every later
+/// row with logged pH and DO with the row's minute, the model's pH and DO at S2 and the row's
+/// measurements. Returns the model at the last row.
+fn run_segment(
+    data: &Arc<ReplayData>,
+    rows: Range<usize>,
+    params: &PlantParams,
+    actuators: &ActuatorConfig,
+    score: &mut dyn FnMut(f64, f64, f64, &MeasuredSignals),
+    mut trajectory: Option<&mut dyn Write>,
+) -> Result<Raceway, ReplayRunError> {
+    let io = |e: std::io::Error| ReplayRunError::Trajectory(e.to_string());
+    let start_minute = data.row_minutes(rows.start);
+    let first = data.at_minutes(start_minute);
     let mut p = params.clone();
     p.initial.ph = first.measured.ph;
     p.initial.do_percent = first.measured.dissolved_oxygen_percent;
     p.initial.depth_m = first.measured.depth_m;
     p.initial.biomass_g_m3 = first.measured.biomass_g_m3;
-    let initial = ReplayInitial {
-        ph: p.initial.ph,
-        do_percent: p.initial.do_percent,
-        depth_m: p.initial.depth_m,
-        biomass_g_m3: p.initial.biomass_g_m3,
-        culture_temperature_c: first.measured.culture_temperature_c,
-        alkalinity_eq_m3: p.initial.alkalinity_eq_m3,
-    };
     let mut raceway = Raceway::new(&p, first.measured.culture_temperature_c)?;
+    let mut weather = ReplayWeather::new(Arc::clone(data));
     let mut co2_line = LineDelay::new(actuators.co2_line_delay_s);
     let mut air_line = LineDelay::new(actuators.air_delay_s);
-    let total_s = data.end_time().seconds_since(&start).round() as u64;
-    let mut per_day: Vec<FitAccumulator> = Vec::new();
-    let mut overall = FitAccumulator::default();
-    let mut time = start;
     let area_m2 = p.geometry.surface_area_m2;
-    for second in 0..total_s {
-        let sample = data.at(&time);
-        let w = weather.sample(&time);
-        let dilution_flow_l_min = if sample.measured.dilution_on {
-            actuators.dilution_flow_l_min
-        } else {
-            0.0
-        };
-        // Harvest flow while the logged flag is on: whatever keeps the model depth on the logged
-        // depth (first-order tracking, τ = 60 s, 0..150 L/min), since the logged flag does not
-        // give the flow (pulses of 2–24 min remove 3–4 mm each, some with the make-up pump on).
-        let harvest_flow_l_min = if sample.measured.harvest_on {
-            let excess_m3 = (raceway.depth_m() - sample.measured.depth_m) * area_m2;
-            (excess_m3 * 1000.0 / HARVEST_TRACKING_TAU_MIN + dilution_flow_l_min).clamp(0.0, 150.0)
-        } else {
-            0.0
-        };
-        let inputs = ModelInputs {
-            co2_flow_l_min: co2_line.step(sample.measured.co2_flow_l_min),
-            air_flow_l_min: air_line.step(sample.measured.air_flow_l_min),
-            dilution_flow_l_min,
-            harvest_flow_l_min,
-        };
-        raceway.step(1.0, &w, &inputs);
-        time.advance(1.0);
-        let elapsed = second + 1;
-        if elapsed % 60 == 0 {
-            let measured = data.at(&time).measured;
-            let day = (elapsed / 86_400) as usize;
-            let day = if elapsed % 86_400 == 0 {
-                day.saturating_sub(1)
+    let mut time = data.start_time().plus_seconds(start_minute * 60.0);
+    let mut elapsed_s = (start_minute * 60.0).round() as u64;
+    for row in rows.start + 1..rows.end {
+        let row_minute = data.row_minutes(row);
+        let row_s = (row_minute * 60.0).round() as u64;
+        while elapsed_s < row_s {
+            let sample = data.at(&time);
+            let w = weather.sample(&time);
+            let dilution_flow_l_min = if sample.measured.dilution_on {
+                actuators.dilution_flow_l_min
             } else {
-                day
+                0.0
             };
-            if per_day.len() <= day {
-                per_day.resize(day + 1, FitAccumulator::default());
-            }
-            let (ph, dissolved_oxygen) = (
-                raceway.ph(Site::S2),
-                raceway.dissolved_oxygen_percent(Site::S2),
-            );
-            per_day[day].add(
-                ph,
+            // Harvest flow while the logged flag is on: whatever keeps the model depth on the
+            // logged depth (first-order tracking, τ = 60 s, 0..150 L/min), since the logged flag
+            // does not give the flow (pulses of 2–24 min remove 3–4 mm each, some with the
+            // make-up pump on).
+            let harvest_flow_l_min = if sample.measured.harvest_on {
+                let excess_m3 = (raceway.depth_m() - sample.measured.depth_m) * area_m2;
+                (excess_m3 * 1000.0 / HARVEST_TRACKING_TAU_MIN + dilution_flow_l_min)
+                    .clamp(0.0, 150.0)
+            } else {
+                0.0
+            };
+            let inputs = ModelInputs {
+                co2_flow_l_min: co2_line.step(sample.measured.co2_flow_l_min),
+                air_flow_l_min: air_line.step(sample.measured.air_flow_l_min),
+                dilution_flow_l_min,
+                harvest_flow_l_min,
+            };
+            raceway.step(1.0, &w, &inputs);
+            time.advance(1.0);
+            elapsed_s += 1;
+        }
+        if !data.row_scored(row) {
+            continue;
+        }
+        let sample = data.at_minutes(row_minute);
+        let measured = sample.measured;
+        let (ph, dissolved_oxygen) = (
+            raceway.ph(Site::S2),
+            raceway.dissolved_oxygen_percent(Site::S2),
+        );
+        score(row_minute, ph, dissolved_oxygen, &measured);
+        if let Some(out) = trajectory.as_mut() {
+            writeln!(
+                out,
+                "{},{ph:.4},{:.4},{dissolved_oxygen:.2},{:.2},{:.3},{:.1},{:.1},{:.5},{:.5},{:.1},{:.1}",
+                row_minute,
                 measured.ph,
-                dissolved_oxygen,
                 measured.dissolved_oxygen_percent,
-            );
-            overall.add(
-                ph,
-                measured.ph,
-                dissolved_oxygen,
-                measured.dissolved_oxygen_percent,
-            );
-            if let Some(out) = trajectory.as_mut() {
-                writeln!(
-                    out,
-                    "{},{ph:.4},{:.4},{dissolved_oxygen:.2},{:.2},{:.3},{:.1},{:.1},{:.5},{:.5},{:.1},{:.1}",
-                    elapsed / 60,
-                    measured.ph,
-                    measured.dissolved_oxygen_percent,
-                    sample.measured.co2_flow_l_min,
-                    sample.measured.air_flow_l_min,
-                    w.global_irradiance_w_m2,
-                    raceway.depth_m(),
-                    measured.depth_m,
-                    raceway.biomass_g_m3(),
-                    measured.biomass_g_m3
-                )
-                .map_err(io)?;
-            }
+                measured.co2_flow_l_min,
+                measured.air_flow_l_min,
+                sample.weather.global_irradiance_w_m2,
+                raceway.depth_m(),
+                measured.depth_m,
+                raceway.biomass_g_m3(),
+                measured.biomass_g_m3
+            )
+            .map_err(io)?;
         }
     }
-    Ok(ReplayResult {
-        file,
-        initial,
-        per_day: per_day.iter().map(FitAccumulator::stats).collect(),
-        overall: overall.stats(),
-        wall_s: started.elapsed().as_secs_f64(),
-    })
+    Ok(raceway)
 }
 
 /// Writes the result as text, with the §14 targets (pH RMSE < 0.10, DO RMSE < 15 %).
@@ -321,10 +418,16 @@ pub fn write_text(result: &ReplayResult, out: &mut dyn Write) -> std::io::Result
             s.do_measured_mean_percent
         )
     };
-    for (k, day) in result.per_day.iter().enumerate() {
-        line(format!("day {k}"), day, out)?;
+    for day in &result.per_day {
+        line(format!("day {}", day.day), &day.stats, out)?;
     }
     line("overall".to_string(), &result.overall, out)?;
+    let c = &result.coverage;
+    writeln!(
+        out,
+        "scored {} min in {} segment(s); left out of scoring {} min (gaps {} min, rows without pH/DO {}, rows dropped for a missing input {})",
+        c.scored_minutes, c.segments, c.left_out_minutes, c.gap_minutes, c.unscored_rows, c.dropped_rows
+    )?;
     writeln!(out, "wall {:.2} s", result.wall_s)
 }
 
@@ -401,9 +504,11 @@ mod tests {
         .expect("replay of the shared data");
         assert_eq!(result.per_day.len(), 4);
         for (day, s) in result.per_day.iter().enumerate() {
-            assert!(s.ph_rmse < 0.10, "day {day}: {s:?}");
-            assert!(s.do_rmse_percent < 15.0, "day {day}: {s:?}");
+            assert_eq!(s.day as usize, day);
+            assert!(s.stats.ph_rmse < 0.10, "day {day}: {s:?}");
+            assert!(s.stats.do_rmse_percent < 15.0, "day {day}: {s:?}");
         }
+        assert_eq!(result.coverage.left_out_minutes, 1, "{:?}", result.coverage);
     }
 
     #[test]
@@ -425,5 +530,124 @@ mod tests {
                 && malformed.contains("abc"),
             "{malformed}"
         );
+    }
+
+    /// A file of `days` days of a calm night-and-day pattern, `day` numbered from `first_day`.
+    fn day_file(first_day: u32, days: u32) -> String {
+        let mut text = format!("{HEADER}\n");
+        for day in 0..days {
+            for minute in 0..1440u32 {
+                let hour = f64::from(minute) / 60.0;
+                let g = if (7.0..21.0).contains(&hour) {
+                    800.0 * (std::f64::consts::PI * (hour - 7.0) / 14.0).sin()
+                } else {
+                    0.0
+                };
+                let co2 = if g > 400.0 { 2.0 } else { 0.0 };
+                text.push_str(&format!(
+                    "{},{minute},{g:.1},0,200,{co2},0,0,50,25,-90,1,0.55,{:.3},{:.1},0.150,25\n",
+                    first_day + day,
+                    8.2 + 0.1 * (g / 800.0),
+                    90.0 + 0.1 * g
+                ));
+            }
+        }
+        text
+    }
+
+    #[test]
+    fn a_file_numbered_from_day_4_replays_exactly_as_from_day_0() {
+        let from_zero = run_text(&day_file(0, 2)).expect("day 0 file");
+        let from_four = run_text(&day_file(4, 2)).expect("day 4 file");
+        assert_eq!(from_four.per_day.len(), 2, "{:?}", from_four.per_day);
+        assert_eq!(from_zero.per_day, from_four.per_day);
+        assert_eq!(from_zero.overall, from_four.overall);
+        assert_eq!(from_zero.coverage, from_four.coverage);
+        assert_eq!(from_four.overall.samples, 2 * 1440 - 1);
+    }
+
+    /// Removes the rows of `text` whose (day, minute) satisfy `drop`.
+    fn without_rows(text: &str, drop: impl Fn(u32, u32) -> bool) -> String {
+        text.lines()
+            .filter(|line| {
+                let mut f = line.split(',');
+                let (Some(Ok(day)), Some(Ok(minute))) = (
+                    f.next().map(str::parse::<u32>),
+                    f.next().map(str::parse::<u32>),
+                ) else {
+                    return true;
+                };
+                !drop(day, minute)
+            })
+            .map(|l| format!("{l}\n"))
+            .collect()
+    }
+
+    #[test]
+    fn a_two_hour_gap_is_left_out_and_counted_not_interpolated() {
+        let full = day_file(0, 1);
+        let gap = without_rows(&full, |_, m| (600..720).contains(&m));
+        let result = run_text(&gap).expect("file with a gap");
+        let c = result.coverage;
+        assert_eq!(c.gap_minutes, 120, "{c:?}");
+        assert_eq!(c.segments, 2, "{c:?}");
+        // 1440 rows − 120 missing = 1320 rows; each segment's first row is its initial state.
+        assert_eq!(result.overall.samples, 1320 - 2, "{c:?}");
+        assert_eq!(c.scored_minutes, result.overall.samples);
+        assert_eq!(c.left_out_minutes, 122, "{c:?}");
+        let mut text = Vec::new();
+        write_text(&result, &mut text).expect("text");
+        let text = String::from_utf8(text).unwrap_or_default();
+        assert!(
+            text.contains("left out of scoring 122 min (gaps 120 min"),
+            "{text}"
+        );
+        let json = serde_json::to_value(&result).unwrap_or_default();
+        assert_eq!(json["coverage"]["left_out_minutes"], 122);
+        assert_eq!(json["per_day"][0]["ph_rmse"], result.overall.ph_rmse);
+        // A short hole (3 min) is bridged: one segment, its minutes not scored.
+        let hole = without_rows(&full, |_, m| (600..603).contains(&m));
+        let bridged = run_text(&hole).expect("file with a hole");
+        assert_eq!(bridged.coverage.segments, 1);
+        assert_eq!(bridged.coverage.gap_minutes, 3);
+        assert_eq!(bridged.overall.samples, 1440 - 3 - 1);
+    }
+
+    #[test]
+    fn a_missing_day_is_not_scored_and_the_days_keep_their_numbers() {
+        let gap = without_rows(&day_file(0, 3), |d, _| d == 1);
+        let result = run_text(&gap).expect("file without day 1");
+        let days: Vec<u32> = result.per_day.iter().map(|d| d.day).collect();
+        assert_eq!(days, vec![0, 2]);
+        assert_eq!(result.coverage.gap_minutes, 1440);
+        assert_eq!(result.overall.samples, 2 * 1440 - 2);
+    }
+
+    #[test]
+    fn logged_missing_values_are_excluded_and_counted() {
+        let full = night_file(61, 8.3);
+        // pH missing on line 12 (minute 10), DO "NaN" on line 22 (minute 20): kept, not scored;
+        // an empty air flow on line 32 (minute 30): the row is dropped.
+        let text = full
+            .replacen(
+                "0,10,0,0,0,0,0,0,50,22,-90,1,0.5,8.3,",
+                "0,10,0,0,0,0,0,0,50,22,-90,1,0.5,,",
+                1,
+            )
+            .replacen(
+                "0.5,8.3,90,0.150,22\n0,21,",
+                "0.5,8.3,NaN,0.150,22\n0,21,",
+                1,
+            )
+            .replacen("0,30,0,0,0,", "0,30,0,0,,", 1);
+        let result = run_text(&text).expect("valid data");
+        let c = result.coverage;
+        assert_eq!(
+            (c.unscored_rows, c.dropped_rows, c.gap_minutes),
+            (2, 1, 1),
+            "{c:?}"
+        );
+        assert_eq!(result.overall.samples, 60 - 3);
+        assert_eq!(c.left_out_minutes, 4);
     }
 }

@@ -1,0 +1,149 @@
+//! `sim-plant replay` and `simulate` as a new user runs them with bad input: the built binary,
+//! its one-line messages and exit codes for an output naming an input, impossible values, a
+//! parameter out of its range and too many days.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+const HEADER: &str = "day,minute,G_global_Wm2,PAR_sensor,Q_air_Lmin,Q_CO2_Lmin,dilution_on,harvest_on,RH_pct,T_air_C,u8_const,wind_ms,X_gL,pH,DO_pct,depth_m,T_culture_C";
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join(format!("replay-cli-{name}"));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display()));
+    dir
+}
+
+/// A dark hour of data, one row a minute, with `ph` on every row.
+fn night_csv(dir: &Path, ph: &str) -> PathBuf {
+    let mut text = format!("{HEADER}\n");
+    for minute in 0..61 {
+        text.push_str(&format!(
+            "0,{minute},0,0,200,0,0,0,50,22,-90,1,0.5,{},90,0.150,22\n",
+            if minute == 30 { ph } else { "8.3" }
+        ));
+    }
+    let path = dir.join("night.csv");
+    std::fs::write(&path, text).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    path
+}
+
+/// Runs `sim-plant args…`; returns (exit code, stdout, stderr).
+fn sim_plant(args: &[&std::ffi::OsStr]) -> (Option<i32>, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_sim-plant"))
+        .args(args)
+        .output()
+        .unwrap_or_else(|e| panic!("sim-plant: {e}"));
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+fn os(s: &str) -> &std::ffi::OsStr {
+    s.as_ref()
+}
+
+#[test]
+fn a_trajectory_naming_the_input_is_refused_and_the_input_kept() {
+    let dir = scratch("same");
+    let csv = night_csv(&dir, "8.3");
+    let before = std::fs::read(&csv).unwrap_or_default();
+    let spelled = dir.join(".").join("night.csv");
+    for target in [&csv, &spelled] {
+        let (code, _, err) = sim_plant(&[
+            os("replay"),
+            os("--csv"),
+            csv.as_os_str(),
+            os("--trajectory"),
+            target.as_os_str(),
+        ]);
+        assert_eq!(code, Some(1), "{err}");
+        assert!(
+            err.contains("same file as input") && err.contains("refused"),
+            "{err}"
+        );
+        assert_eq!(std::fs::read(&csv).unwrap_or_default(), before);
+    }
+    // A distinct trajectory is written whole, and nothing else is left in the directory.
+    let trajectory = dir.join("trajectory.csv");
+    let (code, out, err) = sim_plant(&[
+        os("replay"),
+        os("--csv"),
+        csv.as_os_str(),
+        os("--trajectory"),
+        trajectory.as_os_str(),
+    ]);
+    assert_eq!(code, Some(0), "{err}");
+    assert!(out.contains("left out of scoring 1 min"), "{out}");
+    let rows = std::fs::read_to_string(&trajectory).unwrap_or_default();
+    assert_eq!(rows.lines().count(), 1 + 60);
+    let names = std::fs::read_dir(&dir).map(|d| d.count()).unwrap_or(0);
+    assert_eq!(names, 2);
+}
+
+#[test]
+fn impossible_values_stop_the_replay_naming_line_and_column() {
+    let dir = scratch("values");
+    let csv = night_csv(&dir, "1e300");
+    let (code, out, err) = sim_plant(&[os("replay"), os("--csv"), csv.as_os_str()]);
+    assert_eq!(code, Some(1), "{out}");
+    // Minute 30 is on line 32 (the header is line 1).
+    assert!(
+        err.contains("line 32, column pH: value \"1e300\" is outside the physical range [0, 14]"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_parameter_out_of_its_range_and_too_many_days_are_refused() {
+    let dir = scratch("params");
+    let params = dir.join("fast.toml");
+    std::fs::write(&params, "[bio]\nmu_max_s = 1e300\n").unwrap_or_default();
+    let (code, _, err) = sim_plant(&[
+        os("simulate"),
+        os("--scenario"),
+        os("june-21"),
+        os("--controller"),
+        os("pi"),
+        os("--params"),
+        params.as_os_str(),
+    ]);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(
+        err.contains("bio.mu_max_s: value 1e300 must be in [0, 0.0001]"),
+        "{err}"
+    );
+    let (code, _, err) = sim_plant(&[
+        os("simulate"),
+        os("--scenario"),
+        os("june-21"),
+        os("--controller"),
+        os("pi"),
+        os("--days"),
+        os("400"),
+    ]);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(
+        err.contains("option --days: value 400 must be in 1..=366"),
+        "{err}"
+    );
+    let (code, _, err) = sim_plant(&[
+        os("simulate"),
+        os("--scenario"),
+        os("june-21"),
+        os("--controller"),
+        os("pi"),
+        os("--params"),
+        params.as_os_str(),
+        os("--csv"),
+        params.as_os_str(),
+    ]);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("same file as input"), "{err}");
+    assert_eq!(
+        std::fs::read_to_string(&params).unwrap_or_default(),
+        "[bio]\nmu_max_s = 1e300\n"
+    );
+}
