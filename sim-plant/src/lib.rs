@@ -10,9 +10,11 @@
 
 pub mod actuators;
 pub mod bio;
+pub mod calibrate;
 pub mod chem;
 pub mod clock;
 pub mod config_file;
+pub mod estimate;
 pub mod gas;
 pub mod model;
 pub mod output;

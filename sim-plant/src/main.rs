@@ -10,7 +10,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 use sim_plant::config_file::Settings;
 use sim_plant::scenario::Scenario;
 use sim_plant::summary::{self, ControllerKind, SimulateOptions};
-use sim_plant::{output, targets, validation};
+use sim_plant::{calibrate, output, targets, validation};
 
 #[derive(Parser)]
 #[command(
@@ -77,6 +77,32 @@ enum Command {
         /// Write model and measured pH/DO per logged minute to this CSV file.
         #[arg(long)]
         trajectory: Option<PathBuf>,
+        /// Leading window, h, on which the culture's alkalinity is estimated before the open-loop
+        /// replay of the rest (not scored); 0 = the parameter set's A0 from the first row.
+        #[arg(long, default_value_t = validation::DEFAULT_ESTIMATE_WINDOW_H)]
+        estimate_window_h: f64,
+    },
+    /// Fit the free parameters (bio.mu_max_s, gas.kla_factor, gas.channel_kla_co2_s) by least
+    /// squares on pH and DO, each day replayed from the state estimated on its leading window.
+    Calibrate {
+        /// Measured 1-min data (format of ifapa-raceway-4days-1min.csv).
+        #[arg(long)]
+        csv: PathBuf,
+        /// Settings TOML the fit starts from (plant parameters, [actuators]).
+        #[arg(long)]
+        params: Option<PathBuf>,
+        /// Also fit on all days but one and replay that one, for each day.
+        #[arg(long)]
+        leave_one_day_out: bool,
+        /// Leading window of each day for the state estimation, h.
+        #[arg(long, default_value_t = validation::DEFAULT_ESTIMATE_WINDOW_H)]
+        estimate_window_h: f64,
+        /// Most cost evaluations of one fit.
+        #[arg(long, default_value_t = 60)]
+        max_evaluations: usize,
+        /// Print the result as JSON.
+        #[arg(long)]
+        json: bool,
     },
     /// Compute the sanity targets of spec §13a from the model, with PASS/FAIL.
     Targets {
@@ -164,6 +190,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             params,
             json,
             trajectory,
+            estimate_window_h,
         } => {
             if let Some(out) = &trajectory {
                 let mut inputs = vec![csv.as_path()];
@@ -176,7 +203,13 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 None => None,
             };
             let out = file.as_mut().map(|f| f as &mut dyn std::io::Write);
-            let result = validation::run_replay(&csv, &settings.params, &settings.actuators, out)?;
+            let result = validation::run_replay(
+                &csv,
+                &settings.params,
+                &settings.actuators,
+                &validation::ReplayOptions { estimate_window_h },
+                out,
+            )?;
             if let Some(file) = file {
                 file.commit()?;
             }
@@ -184,6 +217,39 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 print_json(&result)?;
             } else {
                 validation::write_text(&result, &mut std::io::stdout())
+                    .context("writing the result")?;
+            }
+        }
+        Command::Calibrate {
+            csv,
+            params,
+            leave_one_day_out,
+            estimate_window_h,
+            max_evaluations,
+            json,
+        } => {
+            let settings = settings(params.as_ref())?;
+            let (y, m, d) = validation::REPLAY_FIRST_DATE;
+            let first_date = chrono::NaiveDate::from_ymd_opt(y, m, d).unwrap_or_default();
+            let data = std::sync::Arc::new(sim_plant::weather::replay::ReplayData::from_path(
+                &csv, first_date,
+            )?);
+            let options = calibrate::CalibrateOptions {
+                replay: validation::ReplayOptions { estimate_window_h },
+                max_evaluations,
+            };
+            let result = calibrate::calibrate(
+                data,
+                csv.display().to_string(),
+                &settings.params,
+                &settings.actuators,
+                &options,
+                leave_one_day_out,
+            )?;
+            if json {
+                print_json(&result)?;
+            } else {
+                calibrate::write_text(&result, &mut std::io::stdout())
                     .context("writing the result")?;
             }
         }

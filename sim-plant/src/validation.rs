@@ -28,6 +28,9 @@ use chrono::NaiveDate;
 use serde::Serialize;
 
 use crate::actuators::ActuatorConfig;
+use crate::estimate::{
+    estimate_state, EstimateError, EstimateOptions, EstimatedState, PlantRecord,
+};
 use crate::model::{ModelError, ModelInputs, Raceway, Site};
 use crate::params::PlantParams;
 use crate::weather::replay::{MeasuredSignals, ReplayData, ReplayError, ReplayWeather};
@@ -50,6 +53,27 @@ pub enum ReplayRunError {
     /// The model rejected its parameters or the measured initial state.
     #[error(transparent)]
     Model(#[from] ModelError),
+    /// The state estimation failed.
+    #[error(transparent)]
+    Estimate(#[from] EstimateError),
+    /// The estimation window leaves nothing to replay (or holds a single row).
+    #[error("replay: the estimation window of {hours} h ({rows} rows) leaves no rows to replay after it, or is too short")]
+    Window {
+        /// The window, h.
+        hours: f64,
+        /// Rows in it.
+        rows: usize,
+    },
+    /// A bad option value.
+    #[error("option {name}: value {value} {reason}")]
+    Option {
+        /// The option.
+        name: &'static str,
+        /// Its value.
+        value: String,
+        /// Why it is rejected.
+        reason: &'static str,
+    },
     /// The trajectory file could not be written.
     #[error("replay trajectory: {0}")]
     Trajectory(String),
@@ -136,8 +160,10 @@ pub struct ReplayInitial {
 pub struct ReplayResult {
     /// The data file.
     pub file: String,
-    /// Initial state.
+    /// Initial state (of the first replayed row, after the estimation window).
     pub initial: ReplayInitial,
+    /// The culture state estimated on the leading window (`None` without estimation).
+    pub estimated: Option<EstimatedState>,
     /// Per day of the file with scored minutes.
     pub per_day: Vec<DayStats>,
     /// Over the whole file.
@@ -148,12 +174,13 @@ pub struct ReplayResult {
     pub wall_s: f64,
 }
 
-struct LineDelay {
+/// A pure transport delay of a gas line, 1 s resolution.
+pub(crate) struct LineDelay {
     buffer: VecDeque<f64>,
 }
 
 impl LineDelay {
-    fn new(delay_s: f64) -> LineDelay {
+    pub(crate) fn new(delay_s: f64) -> LineDelay {
         // Seconds of an actuator config already validated non-negative and finite.
         let steps = delay_s.round().max(0.0) as usize;
         LineDelay {
@@ -161,9 +188,37 @@ impl LineDelay {
         }
     }
 
-    fn step(&mut self, input: f64) -> f64 {
+    pub(crate) fn step(&mut self, input: f64) -> f64 {
         self.buffer.push_back(input);
         self.buffer.pop_front().unwrap_or(input)
+    }
+}
+
+/// Options of a replay.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ReplayOptions {
+    /// Leading window, h, on which the culture's state is estimated (`estimate`) and which is
+    /// then not scored; 0 = no estimation (the parameter set's A₀ is used).
+    pub estimate_window_h: f64,
+}
+
+/// The default leading window of the state estimation, h.
+pub const DEFAULT_ESTIMATE_WINDOW_H: f64 = 6.0;
+
+impl Default for ReplayOptions {
+    fn default() -> Self {
+        ReplayOptions {
+            estimate_window_h: DEFAULT_ESTIMATE_WINDOW_H,
+        }
+    }
+}
+
+impl ReplayOptions {
+    /// No estimation: the parameter set's A₀, every minute after the first scored.
+    pub fn without_estimation() -> ReplayOptions {
+        ReplayOptions {
+            estimate_window_h: 0.0,
+        }
     }
 }
 
@@ -174,15 +229,19 @@ pub fn run_replay(
     path: &Path,
     params: &PlantParams,
     actuators: &ActuatorConfig,
+    options: &ReplayOptions,
     trajectory: Option<&mut dyn Write>,
 ) -> Result<ReplayResult, ReplayRunError> {
     let (y, m, d) = REPLAY_FIRST_DATE;
     let first_date = NaiveDate::from_ymd_opt(y, m, d).unwrap_or_default();
     let data = Arc::new(ReplayData::from_path(path, first_date)?);
-    replay_data(
+    let rows = 0..data.len();
+    replay_span(
         data,
+        rows,
         params,
         actuators,
+        options,
         path.display().to_string(),
         trajectory,
     )
@@ -191,20 +250,22 @@ pub fn run_replay(
 /// What of the file was scored and what was left out (see the module doc).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
 pub struct Coverage {
-    /// Rows read and kept.
+    /// Rows read and kept (of the span replayed).
     pub rows: usize,
     /// Segments replayed (the data split at gaps of more than `MAX_BRIDGED_GAP_MIN`).
     pub segments: usize,
     /// Minutes scored.
     pub scored_minutes: usize,
-    /// Minutes of the file's span (first to last row) not scored: gaps, rows without pH or DO,
-    /// each segment's starting row.
+    /// Minutes of the span (first to last row) not scored: the estimation window, gaps, rows
+    /// without pH or DO, each segment's starting row.
     pub left_out_minutes: u64,
+    /// Of those: the leading window the state was estimated on.
+    pub estimation_minutes: u64,
     /// Of those: minutes with no row in the file (dropped rows included).
     pub gap_minutes: u64,
     /// Rows kept for their inputs but not scored (pH or DO missing).
     pub unscored_rows: usize,
-    /// Rows dropped because an input was missing.
+    /// Rows dropped because an input was missing (whole file).
     pub dropped_rows: usize,
 }
 
@@ -218,23 +279,127 @@ pub struct DayStats {
     pub stats: FitStats,
 }
 
-/// Replays already loaded data: each segment (see `ReplayData::segments`) from the measured
-/// state at its first row, open loop, scored at every later row with logged pH and DO.
+/// The rows `rows` of `data` as the daemon would record them (see `estimate::PlantRecord`):
+/// the dilution flag becomes the actuator config's dilution flow; a row without pH or DO has
+/// neither reading.
+pub fn plant_records(
+    data: &ReplayData,
+    rows: Range<usize>,
+    actuators: &ActuatorConfig,
+) -> Vec<PlantRecord> {
+    rows.map(|i| {
+        let minute = data.row_minutes(i);
+        let s = data.at_minutes(minute);
+        let scored = data.row_scored(i);
+        PlantRecord {
+            time_s: minute * 60.0,
+            ph: scored.then_some(s.measured.ph),
+            do_percent: scored.then_some(s.measured.dissolved_oxygen_percent),
+            culture_temperature_c: s.measured.culture_temperature_c,
+            global_irradiance_w_m2: s.weather.global_irradiance_w_m2,
+            air_flow_l_min: s.measured.air_flow_l_min,
+            dilution_flow_l_min: if s.measured.dilution_on {
+                actuators.dilution_flow_l_min
+            } else {
+                0.0
+            },
+            co2_flow_l_min: s.measured.co2_flow_l_min,
+        }
+    })
+    .collect()
+}
+
+/// Replays the whole of already loaded data (see [`replay_span`]).
 pub fn replay_data(
     data: Arc<ReplayData>,
     params: &PlantParams,
     actuators: &ActuatorConfig,
+    options: &ReplayOptions,
+    file: String,
+    trajectory: Option<&mut dyn Write>,
+) -> Result<ReplayResult, ReplayRunError> {
+    let rows = 0..data.len();
+    replay_span(data, rows, params, actuators, options, file, trajectory)
+}
+
+/// Replays the rows `span` of `data`: with an estimation window, the culture's state is first
+/// estimated on the window's rows (`estimate::estimate_state`, depth and biomass from the
+/// window's first row) and the replay starts at the window's last row; then each segment (see
+/// `ReplayData::segments`) from the measured state at its first row, open loop, scored at every
+/// later row with logged pH and DO.
+pub fn replay_span(
+    data: Arc<ReplayData>,
+    span: Range<usize>,
+    params: &PlantParams,
+    actuators: &ActuatorConfig,
+    options: &ReplayOptions,
     file: String,
     mut trajectory: Option<&mut dyn Write>,
 ) -> Result<ReplayResult, ReplayRunError> {
     let io = |e: std::io::Error| ReplayRunError::Trajectory(e.to_string());
+    let window_h = options.estimate_window_h;
+    if !(window_h.is_finite() && (0.0..=72.0).contains(&window_h)) {
+        return Err(ReplayRunError::Option {
+            name: "--estimate-window-h",
+            value: window_h.to_string(),
+            reason: "must be in [0, 72]",
+        });
+    }
     if let Some(out) = trajectory.as_mut() {
         writeln!(out, "minute,ph_model,ph_measured,do_model_percent,do_measured_percent,co2_l_min,air_l_min,g_w_m2,depth_model_m,depth_measured_m,x_model_g_m3,x_measured_g_m3")
             .map_err(io)?;
     }
     let started = std::time::Instant::now();
-    let segments = data.segments();
-    let first_row = segments.first().map_or(0, |s| s.start);
+    let span = span.start.min(data.len())..span.end.min(data.len());
+    if span.is_empty() {
+        return Err(ReplayRunError::Data(ReplayError::Empty));
+    }
+    let mut segments: Vec<Range<usize>> = data
+        .segments()
+        .into_iter()
+        .filter_map(|s| {
+            let start = s.start.max(span.start);
+            let end = s.end.min(span.end);
+            let first = (start..end).find(|&k| data.row_scored(k))?;
+            (end - first >= 2).then_some(first..end)
+        })
+        .collect();
+    let mut p = params.clone();
+    let mut estimated = None;
+    let mut estimation_minutes = 0u64;
+    if window_h > 0.0 {
+        let Some(first_segment) = segments.first().cloned() else {
+            return Err(ReplayRunError::Data(ReplayError::Empty));
+        };
+        let t0 = data.row_minutes(first_segment.start);
+        let window_end = (first_segment.start..first_segment.end)
+            .find(|&k| data.row_minutes(k) > t0 + window_h * 60.0)
+            .unwrap_or(first_segment.end);
+        // The replay starts at the window's last row with pH and DO.
+        let Some(last) = (first_segment.start..window_end)
+            .rev()
+            .find(|&k| data.row_scored(k))
+            .filter(|&k| k > first_segment.start && first_segment.end - k >= 2)
+        else {
+            return Err(ReplayRunError::Window {
+                hours: window_h,
+                rows: window_end - first_segment.start,
+            });
+        };
+        let first = data.at_minutes(t0);
+        let estimate_options = EstimateOptions {
+            depth_m: first.measured.depth_m,
+            biomass_g_m3: first.measured.biomass_g_m3,
+            ..EstimateOptions::from_params(params)
+        };
+        let records = plant_records(&data, first_segment.start..last + 1, actuators);
+        let state = estimate_state(&records, params, actuators, &estimate_options)?;
+        p.initial.alkalinity_eq_m3 = state.alkalinity_eq_m3;
+        estimated = Some(state);
+        estimation_minutes = (data.row_minutes(last) - t0).round() as u64;
+        segments[0] = last..first_segment.end;
+    }
+    let first_row = segments.first().map_or(span.start, |s| s.start);
     let first = data.at_minutes(data.row_minutes(first_row));
     let initial = ReplayInitial {
         ph: first.measured.ph,
@@ -242,7 +407,7 @@ pub fn replay_data(
         depth_m: first.measured.depth_m,
         biomass_g_m3: first.measured.biomass_g_m3,
         culture_temperature_c: first.measured.culture_temperature_c,
-        alkalinity_eq_m3: params.initial.alkalinity_eq_m3,
+        alkalinity_eq_m3: p.initial.alkalinity_eq_m3,
     };
     let mut per_day: Vec<FitAccumulator> = Vec::new();
     let mut overall = FitAccumulator::default();
@@ -269,26 +434,36 @@ pub fn replay_data(
         run_segment(
             &data,
             segment.clone(),
-            params,
+            &p,
             actuators,
             &mut score,
             trajectory.as_mut().map(|t| &mut **t as &mut dyn Write),
         )?;
     }
-    let first_minute = data.row_minutes(0);
-    let span_minutes = (data.row_minutes(data.len() - 1) - first_minute).round() as u64 + 1;
+    let first_minute = data.row_minutes(span.start);
+    let last_minute = data.row_minutes(span.end - 1);
+    let span_minutes = (last_minute - first_minute).round() as u64 + 1;
+    let gap_minutes = (span.start..span.end - 1)
+        .map(|k| {
+            (data.row_minutes(k + 1) - data.row_minutes(k) - 1.0)
+                .max(0.0)
+                .round() as u64
+        })
+        .sum();
     let coverage = Coverage {
-        rows: data.len(),
+        rows: span.len(),
         segments: segments.len(),
         scored_minutes: overall.n,
         left_out_minutes: span_minutes.saturating_sub(overall.n as u64),
-        gap_minutes: data.missing_minutes(),
-        unscored_rows: data.unscored_rows(),
+        estimation_minutes,
+        gap_minutes,
+        unscored_rows: span.clone().filter(|&k| !data.row_scored(k)).count(),
         dropped_rows: data.dropped_rows(),
     };
     Ok(ReplayResult {
         file,
         initial,
+        estimated,
         per_day: per_day
             .iter()
             .enumerate()
@@ -402,6 +577,13 @@ pub fn write_text(result: &ReplayResult, out: &mut dyn Write) -> std::io::Result
         "replay {}: initial pH {:.3}, DO {:.1} %, depth {:.4} m, X {:.0} g/m3, T {:.2} C, A0 {:.2} eq/m3",
         result.file, i.ph, i.do_percent, i.depth_m, i.biomass_g_m3, i.culture_temperature_c, i.alkalinity_eq_m3
     )?;
+    if let Some(e) = &result.estimated {
+        writeln!(
+            out,
+            "estimated on the leading {:.0} min: A {:.2} eq/m3, DIC {:.2} mol/m3 at its end (window pH RMSE {:.3}, DO RMSE {:.1} %, {} model runs)",
+            e.window_minutes, e.alkalinity_eq_m3, e.dic_mol_m3, e.window_ph_rmse, e.window_do_rmse_percent, e.evaluations
+        )?;
+    }
     let line = |label: String, s: &FitStats, out: &mut dyn Write| {
         let verdict = |ok: bool| if ok { "PASS" } else { "FAIL" };
         writeln!(
@@ -425,8 +607,8 @@ pub fn write_text(result: &ReplayResult, out: &mut dyn Write) -> std::io::Result
     let c = &result.coverage;
     writeln!(
         out,
-        "scored {} min in {} segment(s); left out of scoring {} min (gaps {} min, rows without pH/DO {}, rows dropped for a missing input {})",
-        c.scored_minutes, c.segments, c.left_out_minutes, c.gap_minutes, c.unscored_rows, c.dropped_rows
+        "scored {} min in {} segment(s); left out of scoring {} min (estimation window {} min, gaps {} min, rows without pH/DO {}, rows dropped for a missing input {})",
+        c.scored_minutes, c.segments, c.left_out_minutes, c.estimation_minutes, c.gap_minutes, c.unscored_rows, c.dropped_rows
     )?;
     writeln!(out, "wall {:.2} s", result.wall_s)
 }
@@ -456,6 +638,7 @@ mod tests {
             data,
             &PlantParams::default(),
             &ActuatorConfig::default(),
+            &ReplayOptions::without_estimation(),
             "test".to_string(),
             None,
         )
@@ -499,6 +682,7 @@ mod tests {
             &path,
             &PlantParams::default(),
             &ActuatorConfig::default(),
+            &ReplayOptions::without_estimation(),
             None,
         )
         .expect("replay of the shared data");
@@ -599,7 +783,7 @@ mod tests {
         write_text(&result, &mut text).expect("text");
         let text = String::from_utf8(text).unwrap_or_default();
         assert!(
-            text.contains("left out of scoring 122 min (gaps 120 min"),
+            text.contains("left out of scoring 122 min (estimation window 0 min, gaps 120 min"),
             "{text}"
         );
         let json = serde_json::to_value(&result).unwrap_or_default();
@@ -649,5 +833,54 @@ mod tests {
         );
         assert_eq!(result.overall.samples, 60 - 3);
         assert_eq!(c.left_out_minutes, 4);
+    }
+
+    #[test]
+    fn the_leading_window_is_estimated_on_and_left_out_of_scoring() {
+        let data = Arc::new(
+            ReplayData::from_reader(
+                day_file(0, 1).as_bytes(),
+                NaiveDate::from_ymd_opt(2023, 7, 15).unwrap_or_default(),
+            )
+            .expect("day file"),
+        );
+        let result = replay_data(
+            data,
+            &PlantParams::default(),
+            &ActuatorConfig::default(),
+            &ReplayOptions::default(),
+            "test".to_string(),
+            None,
+        )
+        .expect("replay with estimation");
+        let e = result.estimated.expect("an estimate");
+        assert!((3.0..=25.0).contains(&e.alkalinity_eq_m3), "{e:?}");
+        assert_eq!(result.initial.alkalinity_eq_m3, e.alkalinity_eq_m3);
+        assert_eq!(e.window_minutes, 360.0);
+        assert_eq!(result.coverage.estimation_minutes, 360);
+        assert_eq!(result.overall.samples, 1440 - 361);
+        assert_eq!(result.coverage.left_out_minutes, 361);
+        let json = serde_json::to_value(&result).unwrap_or_default();
+        assert_eq!(json["estimated"]["alkalinity_eq_m3"], e.alkalinity_eq_m3);
+        // A window that leaves nothing to replay is an error naming it.
+        let short = Arc::new(
+            ReplayData::from_reader(
+                night_file(61, 8.3).as_bytes(),
+                NaiveDate::from_ymd_opt(2023, 7, 15).unwrap_or_default(),
+            )
+            .expect("night file"),
+        );
+        let err = replay_data(
+            short,
+            &PlantParams::default(),
+            &ActuatorConfig::default(),
+            &ReplayOptions::default(),
+            "test".to_string(),
+            None,
+        )
+        .err()
+        .map(|e| e.to_string())
+        .unwrap_or_default();
+        assert!(err.contains("estimation window of 6 h (61 rows)"), "{err}");
     }
 }

@@ -74,9 +74,15 @@ fn a_trajectory_naming_the_input_is_refused_and_the_input_kept() {
         csv.as_os_str(),
         os("--trajectory"),
         trajectory.as_os_str(),
+        os("--estimate-window-h"),
+        os("0"),
     ]);
     assert_eq!(code, Some(0), "{err}");
     assert!(out.contains("left out of scoring 1 min"), "{out}");
+    // The default 6 h estimation window leaves nothing of a one-hour file to replay: an error.
+    let (code, _, err) = sim_plant(&[os("replay"), os("--csv"), csv.as_os_str()]);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(err.contains("estimation window of 6 h"), "{err}");
     let rows = std::fs::read_to_string(&trajectory).unwrap_or_default();
     assert_eq!(rows.lines().count(), 1 + 60);
     let names = std::fs::read_dir(&dir).map(|d| d.count()).unwrap_or(0);
