@@ -263,33 +263,33 @@ fn with_values(base: &PlantParams, u: &[f64]) -> PlantParams {
     p
 }
 
-/// Fits the free parameters on `days`, from `params`.
-pub fn fit(
-    data: &Arc<ReplayData>,
-    days: &[(u32, Range<usize>)],
-    params: &PlantParams,
-    actuators: &ActuatorConfig,
-    options: &CalibrateOptions,
-) -> Result<Fit, CalibrateError> {
-    if days.is_empty() {
-        return Err(CalibrateError::TooFewDays { days: 0, needed: 1 });
-    }
-    let n = FREE_PARAMETERS.len();
-    let start: Vec<f64> = FREE_PARAMETERS
-        .iter()
-        .map(|f| (((f.get)(params) - f.low) / (f.high - f.low)).clamp(0.0, 1.0))
-        .collect();
+/// What [`nelder_mead`] found.
+#[derive(Clone, Debug, PartialEq)]
+pub struct NelderMead {
+    /// The best point, in [0, 1]ⁿ.
+    pub point: Vec<f64>,
+    /// Its value.
+    pub value: f64,
+    /// The value at the start.
+    pub start_value: f64,
+    /// Evaluations of the function.
+    pub evaluations: usize,
+}
+
+/// Minimises `f` over the box [0, 1]ⁿ by a Nelder–Mead simplex (every trial point clamped to the
+/// box) from `start` with steps of 0.1, within about `max_evaluations` evaluations (a started
+/// shrink finishes) or until the simplex's values agree to 1e-4.
+pub fn nelder_mead<E>(
+    start: &[f64],
+    max_evaluations: usize,
+    f: &mut dyn FnMut(&[f64]) -> Result<f64, E>,
+) -> Result<NelderMead, E> {
+    let n = start.len();
+    let start: Vec<f64> = start.iter().map(|x| x.clamp(0.0, 1.0)).collect();
     let evaluations = std::cell::Cell::new(0usize);
-    let evaluate = |u: &[f64]| -> Result<f64, CalibrateError> {
+    let mut evaluate = |u: &[f64]| -> Result<f64, E> {
         evaluations.set(evaluations.get() + 1);
-        let p = with_values(params, u);
-        Ok(cost(&replay_days(
-            data,
-            days,
-            &p,
-            actuators,
-            &options.replay,
-        )?))
+        f(u)
     };
     let clamp = |v: Vec<f64>| -> Vec<f64> { v.into_iter().map(|x| x.clamp(0.0, 1.0)).collect() };
     let mut simplex: Vec<(Vec<f64>, f64)> = Vec::with_capacity(n + 1);
@@ -305,7 +305,7 @@ pub fn fit(
         let c = evaluate(&v)?;
         simplex.push((v, c));
     }
-    while evaluations.get() < options.max_evaluations {
+    while evaluations.get() < max_evaluations {
         simplex.sort_by(|a, b| a.1.total_cmp(&b.1));
         if simplex[n].1 - simplex[0].1 < 1e-4 {
             break;
@@ -356,7 +356,42 @@ pub fn fit(
         }
     }
     simplex.sort_by(|a, b| a.1.total_cmp(&b.1));
-    let (best, best_cost) = simplex[0].clone();
+    let (point, value) = simplex[0].clone();
+    Ok(NelderMead {
+        point,
+        value,
+        start_value: start_cost,
+        evaluations: evaluations.get(),
+    })
+}
+
+/// Fits the free parameters on `days`, from `params`.
+pub fn fit(
+    data: &Arc<ReplayData>,
+    days: &[(u32, Range<usize>)],
+    params: &PlantParams,
+    actuators: &ActuatorConfig,
+    options: &CalibrateOptions,
+) -> Result<Fit, CalibrateError> {
+    if days.is_empty() {
+        return Err(CalibrateError::TooFewDays { days: 0, needed: 1 });
+    }
+    let start: Vec<f64> = FREE_PARAMETERS
+        .iter()
+        .map(|f| (((f.get)(params) - f.low) / (f.high - f.low)).clamp(0.0, 1.0))
+        .collect();
+    let mut evaluate = |u: &[f64]| -> Result<f64, CalibrateError> {
+        let p = with_values(params, u);
+        Ok(cost(&replay_days(
+            data,
+            days,
+            &p,
+            actuators,
+            &options.replay,
+        )?))
+    };
+    let found = nelder_mead(&start, options.max_evaluations, &mut evaluate)?;
+    let (best, best_cost, start_cost) = (found.point, found.value, found.start_value);
     let fitted = with_values(params, &best);
     fitted.validate()?;
     let per_day = replay_days(data, days, &fitted, actuators, &options.replay)?;
@@ -374,7 +409,7 @@ pub fn fit(
             .collect(),
         cost: best_cost,
         start_cost,
-        evaluations: evaluations.get(),
+        evaluations: found.evaluations,
         per_day,
     })
 }
@@ -554,5 +589,33 @@ mod tests {
         )
         .unwrap();
         assert_eq!(day_rows(&data), vec![(0, 0..2), (1, 2..5)]);
+    }
+
+    #[test]
+    fn nelder_mead_finds_the_minimum_of_a_bowl_inside_and_on_the_box() {
+        let mut bowl = |u: &[f64]| -> Result<f64, ()> {
+            Ok((u[0] - 0.3).powi(2) + 4.0 * (u[1] - 0.7).powi(2) + (u[2] - 0.55).powi(2))
+        };
+        let found = nelder_mead(&[0.8, 0.2, 0.5], 400, &mut bowl).unwrap();
+        for (x, want) in found.point.iter().zip([0.3, 0.7, 0.55]) {
+            assert!((x - want).abs() < 0.03, "{found:?}");
+        }
+        assert!(found.value < found.start_value && found.evaluations <= 400);
+        // A minimum outside the box is found on its face.
+        let mut outside =
+            |u: &[f64]| -> Result<f64, ()> { Ok((u[0] - 1.5).powi(2) + u[1].powi(2)) };
+        let found = nelder_mead(&[0.5, 0.5], 200, &mut outside).unwrap();
+        assert!(found.point[0] > 0.97 && found.point[1] < 0.03, "{found:?}");
+        // The budget is kept and errors pass through.
+        let mut calls = 0;
+        let mut failing = |_: &[f64]| -> Result<f64, &str> {
+            calls += 1;
+            if calls > 5 {
+                Err("stop")
+            } else {
+                Ok(1.0 / calls as f64)
+            }
+        };
+        assert_eq!(nelder_mead(&[0.5, 0.5], 100, &mut failing), Err("stop"));
     }
 }
