@@ -7,9 +7,7 @@ use std::path::{Path, PathBuf};
 use std::process::Output;
 
 use chrono::{Duration, TimeZone, Utc};
-use phagent::agent::observation::{Observation, OBSERVATION_DIM};
-use phagent::control::{Mode, Sample, TickTime};
-use phagent::historian::{Historian, TickRecord};
+use phagent::historian::Historian;
 
 use crate::hil::support::phagent;
 
@@ -46,28 +44,20 @@ fn historian(dir: &Path) -> PathBuf {
         .with_ymd_and_hms(2023, 11, 14, 10, 0, 0)
         .single()
         .unwrap();
-    let (mut h, _) = Historian::open(&db).unwrap();
-    for k in 0..30 {
-        let t = start + Duration::seconds(10 * k);
-        h.record(&TickRecord {
-            time: TickTime::new(t, 3600),
-            wall_time: t,
-            samples: [Sample::good(8.0, t); 7],
-            read_error: None,
-            mode: Mode::Pid,
-            active: true,
-            usable: true,
-            observation: Observation([0.5; OBSERVATION_DIM]),
-            co2_setpoint_l_min: 3.0,
-            reward: Some(4.0),
-            policy_version: None,
-            reason: None,
-            faults: Vec::new(),
-            write_error: None,
-        })
-        .unwrap();
-    }
+    crate::store::cli::write_historian(&db, start, Duration::seconds(10), 30);
     db
+}
+
+/// `phagent dataset import-plant --csv CSV --out OUT`.
+fn import_plant(csv: &Path, out: &Path) -> Output {
+    run(&[
+        "dataset",
+        "import-plant",
+        "--csv",
+        csv.to_str().unwrap(),
+        "--out",
+        out.to_str().unwrap(),
+    ])
 }
 
 /// Runs `args`, expects exit 2 with every needle in stderr and `input` unchanged.
@@ -123,14 +113,7 @@ fn an_output_naming_an_input_is_refused_and_the_input_kept() {
         &["is the input"],
     );
     let transitions = dir.path().join("transitions.csv");
-    let out = run(&[
-        "dataset",
-        "import-plant",
-        "--csv",
-        &d(&plant),
-        "--out",
-        &d(&transitions),
-    ]);
+    let out = import_plant(&plant, &transitions);
     assert!(out.status.success(), "{}", stderr(&out));
     refused(
         &[
@@ -186,7 +169,6 @@ fn an_output_naming_an_input_is_refused_and_the_input_kept() {
 #[test]
 fn a_failed_import_leaves_the_existing_output_as_it_was() {
     let dir = tempfile::tempdir().unwrap();
-    let d = |p: &Path| p.to_str().unwrap().to_owned();
     let out_path = dir.path().join("kept.csv");
     std::fs::write(&out_path, "yesterday's good file\n").unwrap();
     let plant = plant_csv(dir.path(), 30);
@@ -195,14 +177,7 @@ fn a_failed_import_leaves_the_existing_output_as_it_was() {
     let mut lines: Vec<String> = text.lines().map(str::to_owned).collect();
     lines[11] = lines[11].replace(",8.3,", ",eight,");
     std::fs::write(&plant, lines.join("\n")).unwrap();
-    let out = run(&[
-        "dataset",
-        "import-plant",
-        "--csv",
-        &d(&plant),
-        "--out",
-        &d(&out_path),
-    ]);
+    let out = import_plant(&plant, &out_path);
     let err = stderr(&out);
     assert_eq!(out.status.code(), Some(2), "{err}");
     assert!(
@@ -236,14 +211,7 @@ fn empty_and_binary_plant_files_are_errors_printed_once() {
         (&binary, "not utf-8"),
     ] {
         let out_path = dir.path().join("out.csv");
-        let out = run(&[
-            "dataset",
-            "import-plant",
-            "--csv",
-            &d(input),
-            "--out",
-            &d(&out_path),
-        ]);
+        let out = import_plant(input, &out_path);
         let err = stderr(&out).to_lowercase();
         assert_eq!(out.status.code(), Some(2), "{err}");
         assert_eq!(err.matches(needle).count(), 1, "{needle:?} once in {err}");
@@ -262,14 +230,7 @@ fn a_usable_row_with_a_nan_reward_is_named_by_file_and_line() {
     let d = |p: &Path| p.to_str().unwrap().to_owned();
     let plant = plant_csv(dir.path(), 30);
     let transitions = dir.path().join("transitions.csv");
-    let out = run(&[
-        "dataset",
-        "import-plant",
-        "--csv",
-        &d(&plant),
-        "--out",
-        &d(&transitions),
-    ]);
+    let out = import_plant(&plant, &transitions);
     assert!(out.status.success(), "{}", stderr(&out));
     // Line 21 (version line 1, header 2): its reward made NaN, its usable flag left set.
     let text = std::fs::read_to_string(&transitions).unwrap();

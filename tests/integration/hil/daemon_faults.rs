@@ -74,6 +74,13 @@ struct Rig {
     progress: tokio::sync::watch::Receiver<TickSummary>,
     shutdown: tokio_util::sync::CancellationToken,
     run: tokio::task::JoinHandle<Result<daemon::RunReport, daemon::DaemonError>>,
+    /// The progress once the daemon had controlled for 20 ticks.
+    in_control: TickSummary,
+}
+
+/// Whether the PLC's local PI has the valve.
+fn plc_local(server: &sim_plant::server::PlantServer) -> bool {
+    server.with_plant(|p| p.simulation().plc_local_control_active())
 }
 
 async fn late_morning_daemon() -> Rig {
@@ -96,12 +103,22 @@ async fn late_morning_daemon() -> Rig {
             ..RunOptions::default()
         },
     ));
+    let mut progress = progress;
+    // The daemon takes over and controls for a while.
+    let in_control = wait_for(
+        &mut progress,
+        "daemon in control",
+        Duration::from_secs(30),
+        |s| s.ticks >= 20 && s.mode == Some(Mode::Pid),
+    )
+    .await;
     Rig {
         server,
         dir,
         progress,
         shutdown,
         run,
+        in_control,
     }
 }
 
@@ -135,19 +152,9 @@ async fn a_five_minute_outage_goes_to_the_plc_and_back_without_a_bump() {
         mut progress,
         shutdown,
         run,
+        in_control,
     } = late_morning_daemon().await;
-    // The daemon takes over and controls for a while.
-    let before = wait_for(
-        &mut progress,
-        "daemon in control",
-        Duration::from_secs(30),
-        |s| s.ticks >= 20 && s.mode == Some(Mode::Pid),
-    )
-    .await;
-    assert!(before.field_connected);
-    let plc_local = |server: &sim_plant::server::PlantServer| {
-        server.with_plant(|p| p.simulation().plc_local_control_active())
-    };
+    assert!(in_control.field_connected);
     assert!(!plc_local(&server), "the daemon holds the valve");
 
     // Five plant minutes without a server.
@@ -249,14 +256,8 @@ async fn five_server_restarts_and_a_two_minute_hang_are_ridden_through() {
         mut progress,
         shutdown,
         run,
+        ..
     } = late_morning_daemon().await;
-    wait_for(
-        &mut progress,
-        "daemon in control",
-        Duration::from_secs(30),
-        |s| s.ticks >= 20 && s.mode == Some(Mode::Pid),
-    )
-    .await;
     let mut worst_error_ph: f64 = 0.0;
     let mut reconnects = Vec::new();
     // Five restarts, each 20 plant seconds down (under the PLC's 25 s heartbeat timeout).
@@ -345,21 +346,12 @@ async fn five_server_restarts_and_a_two_minute_hang_are_ridden_through() {
     server.shutdown().await.unwrap();
 }
 
-/// Polls the daemon's status file until `done` holds of it.
-async fn wait_for_status(
+/// Whether the daemon's status file (under `dir`) reads and `done` holds of it.
+fn status_is(
     dir: &std::path::Path,
-    what: &str,
-    limit: Duration,
     done: impl Fn(&phagent::daemon::status::Status) -> bool,
-) {
-    let deadline = Instant::now() + limit;
-    loop {
-        if phagent::daemon::status::Status::read(&dir.join("state")).is_ok_and(|s| done(&s)) {
-            return;
-        }
-        assert!(Instant::now() < deadline, "{what}: not within {limit:?}");
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
+) -> bool {
+    phagent::daemon::status::Status::read(&dir.join("state")).is_ok_and(|s| done(&s))
 }
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
@@ -367,53 +359,35 @@ async fn writes_refused_hand_the_valve_to_the_plc_and_plc_in_control_is_raised_t
     let Rig {
         server,
         dir,
-        mut progress,
         shutdown,
         run,
+        ..
     } = late_morning_daemon().await;
-    wait_for(
-        &mut progress,
-        "daemon in control",
-        Duration::from_secs(30),
-        |s| s.ticks >= 20 && s.mode == Some(Mode::Pid),
-    )
-    .await;
-    let plc_local = |server: &sim_plant::server::PlantServer| {
-        server.with_plant(|p| p.simulation().plc_local_control_active())
-    };
     assert!(!plc_local(&server));
     // The PLC refuses every Write (its panel in local): its watchdog takes the valve.
     server.apply_fault(sim_plant::server::PlantFault::RefuseWrites);
-    wait_for_status(
-        dir.path(),
-        "plc_in_control raised",
-        Duration::from_secs(30),
-        |s| {
+    let limit = Duration::from_secs(30);
+    support::eventually("plc_in_control raised", limit, || {
+        status_is(dir.path(), |s| {
             s.plc_in_control.as_deref().is_some_and(|p| {
                 p.contains("every write refused") && p.contains("BadUserAccessDenied")
             })
-        },
-    )
+        })
+    })
     .await;
-    let deadline = Instant::now() + Duration::from_secs(30);
-    while !plc_local(&server) {
-        assert!(Instant::now() < deadline, "the PLC did not take the valve");
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
+    support::eventually("the PLC takes the valve", limit, || plc_local(&server)).await;
     // Writes accepted again: the daemon has the valve back and the alarm clears.
     server.end_fault(sim_plant::server::PlantFault::RefuseWrites);
-    wait_for_status(
-        dir.path(),
-        "plc_in_control cleared",
-        Duration::from_secs(30),
-        |s| s.plc_in_control.is_none() && s.mode == "pid",
-    )
+    support::eventually("plc_in_control cleared", limit, || {
+        status_is(dir.path(), |s| {
+            s.plc_in_control.is_none() && s.mode == "pid"
+        })
+    })
     .await;
-    let deadline = Instant::now() + Duration::from_secs(30);
-    while plc_local(&server) {
-        assert!(Instant::now() < deadline, "the PLC kept the valve");
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
+    support::eventually("the PLC hands the valve back", limit, || {
+        !plc_local(&server)
+    })
+    .await;
     let rows = stop_and_read(&dir, shutdown, run).await;
     assert!(
         rows.iter().any(|r| r

@@ -62,15 +62,11 @@ fn fill(path: &Path) {
 
 /// Polls `done` until it holds; panics after 60 s or when the daemon `pid` is gone.
 async fn wait(what: &str, pid: u32, done: impl Fn() -> bool) {
-    let deadline = std::time::Instant::now() + Duration::from_secs(60);
-    while !done() {
+    support::eventually(what, Duration::from_secs(60), || {
         assert!(support::alive(pid), "{what}: the daemon exited");
-        assert!(
-            std::time::Instant::now() < deadline,
-            "{what}: not within 60 s"
-        );
-        tokio::time::sleep(Duration::from_millis(20)).await;
-    }
+        done()
+    })
+    .await;
 }
 
 /// Ticks counted by the plant (its heartbeat moves once per daemon Write in lockstep).

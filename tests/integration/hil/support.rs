@@ -276,6 +276,18 @@ pub async fn terminate(daemon: &mut tokio::process::Child, pid: u32) {
     assert!(status.success(), "clean exit on SIGTERM: {status}");
 }
 
+/// Polls `done` every 20 ms until it holds; panics naming `what` after `limit`.
+pub async fn eventually(what: &str, limit: std::time::Duration, mut done: impl FnMut() -> bool) {
+    let deadline = std::time::Instant::now() + limit;
+    while !done() {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "{what}: not within {limit:?}"
+        );
+        tokio::time::sleep(std::time::Duration::from_millis(20)).await;
+    }
+}
+
 /// Runs `server`'s plant (no controller: its PLC's local PI acts) to `elapsed_s` plant seconds
 /// after the scenario start.
 pub fn advance_to(server: &PlantServer, elapsed_s: i64) {

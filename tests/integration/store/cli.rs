@@ -3,7 +3,7 @@
 use std::path::Path;
 use std::process::{Command, Output};
 
-use chrono::{Duration, TimeZone, Utc};
+use chrono::{DateTime, Duration, TimeZone, Utc};
 use phagent::agent::artifact::Manifest;
 use phagent::agent::observation::{Observation, OBSERVATION_DIM};
 use phagent::control::{Mode, Sample, TickTime};
@@ -95,6 +95,31 @@ fn policy_commands_add_list_show_promote_rollback() {
     expect(&["policy", "--store", store_arg, "frobnicate"], 2);
 }
 
+/// A historian at `db` with `count` nominal PI ticks `step` apart from `start`.
+pub(crate) fn write_historian(db: &Path, start: DateTime<Utc>, step: Duration, count: i32) {
+    let (mut h, _) = Historian::open(db).unwrap();
+    for k in 0..count {
+        let t = start + step * k;
+        h.record(&TickRecord {
+            time: TickTime::new(t, 3600),
+            wall_time: t,
+            samples: [Sample::good(8.0, t); 7],
+            read_error: None,
+            mode: Mode::Pid,
+            active: true,
+            usable: true,
+            observation: Observation([0.5; OBSERVATION_DIM]),
+            co2_setpoint_l_min: 3.0,
+            reward: Some(4.0),
+            policy_version: None,
+            reason: None,
+            faults: Vec::new(),
+            write_error: None,
+        })
+        .unwrap();
+    }
+}
+
 #[test]
 fn export_writes_the_ticks_of_the_range_as_csv() {
     let dir = tempfile::tempdir().unwrap();
@@ -103,30 +128,8 @@ fn export_writes_the_ticks_of_the_range_as_csv() {
         .with_ymd_and_hms(2023, 11, 14, 23, 0, 0)
         .single()
         .unwrap();
-    {
-        let (mut h, _) = Historian::open(&db).unwrap();
-        // Ticks every 10 min from 23:00 on the 14th to 00:50 on the 15th: 6 on each day.
-        for k in 0..12 {
-            let t = start + Duration::minutes(10 * k);
-            h.record(&TickRecord {
-                time: TickTime::new(t, 3600),
-                wall_time: t,
-                samples: [Sample::good(8.0, t); 7],
-                read_error: None,
-                mode: Mode::Pid,
-                active: true,
-                usable: true,
-                observation: Observation([0.5; OBSERVATION_DIM]),
-                co2_setpoint_l_min: 3.0,
-                reward: Some(4.0),
-                policy_version: None,
-                reason: None,
-                faults: Vec::new(),
-                write_error: None,
-            })
-            .unwrap();
-        }
-    }
+    // Ticks every 10 min from 23:00 on the 14th to 00:50 on the 15th: 6 on each day.
+    write_historian(&db, start, Duration::minutes(10), 12);
     let db_arg = db.to_str().unwrap();
     let out_file = dir.path().join("day.csv");
     let check = |from: &str, to: &str, rows: usize| {

@@ -4,5 +4,5 @@
 // A panicking unwrap is how a test reports failure.
 #![allow(clippy::unwrap_used)]
 
-mod cli;
+pub(crate) mod cli;
 mod parent;
