@@ -45,6 +45,19 @@ fn os(s: &str) -> &std::ffi::OsStr {
     s.as_ref()
 }
 
+/// `sim-plant simulate --scenario june-21 --controller pi` with `extra` arguments.
+fn simulate_june_pi(extra: &[&std::ffi::OsStr]) -> (Option<i32>, String, String) {
+    let mut args = vec![
+        os("simulate"),
+        os("--scenario"),
+        os("june-21"),
+        os("--controller"),
+        os("pi"),
+    ];
+    args.extend_from_slice(extra);
+    sim_plant(&args)
+}
+
 #[test]
 fn a_trajectory_naming_the_input_is_refused_and_the_input_kept() {
     let dir = scratch("same");
@@ -107,40 +120,19 @@ fn a_parameter_out_of_its_range_and_too_many_days_are_refused() {
     let dir = scratch("params");
     let params = dir.join("fast.toml");
     std::fs::write(&params, "[bio]\nmu_max_s = 1e300\n").unwrap_or_default();
-    let (code, _, err) = sim_plant(&[
-        os("simulate"),
-        os("--scenario"),
-        os("june-21"),
-        os("--controller"),
-        os("pi"),
-        os("--params"),
-        params.as_os_str(),
-    ]);
+    let (code, _, err) = simulate_june_pi(&[os("--params"), params.as_os_str()]);
     assert_eq!(code, Some(1), "{err}");
     assert!(
         err.contains("bio.mu_max_s: value 1e300 must be in [0, 0.0001]"),
         "{err}"
     );
-    let (code, _, err) = sim_plant(&[
-        os("simulate"),
-        os("--scenario"),
-        os("june-21"),
-        os("--controller"),
-        os("pi"),
-        os("--days"),
-        os("400"),
-    ]);
+    let (code, _, err) = simulate_june_pi(&[os("--days"), os("400")]);
     assert_eq!(code, Some(1), "{err}");
     assert!(
         err.contains("option --days: value 400 must be in 1..=366"),
         "{err}"
     );
-    let (code, _, err) = sim_plant(&[
-        os("simulate"),
-        os("--scenario"),
-        os("june-21"),
-        os("--controller"),
-        os("pi"),
+    let (code, _, err) = simulate_june_pi(&[
         os("--params"),
         params.as_os_str(),
         os("--csv"),
