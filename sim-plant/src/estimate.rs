@@ -456,6 +456,17 @@ mod tests {
         }
     }
 
+    /// [`window_fit`] of `records` with the default plant, actuators and options, A = 10.
+    fn fit_with_defaults(records: &[PlantRecord]) -> Result<WindowFit, EstimateError> {
+        window_fit(
+            records,
+            &PlantParams::default(),
+            &ActuatorConfig::default(),
+            &EstimateOptions::from_params(&PlantParams::default()),
+            10.0,
+        )
+    }
+
     #[test]
     fn bad_records_are_named() {
         let mut records = synthetic(10.0, 0.1, 60.0);
@@ -474,13 +485,7 @@ mod tests {
         let mut backwards = synthetic(10.0, 0.1, 60.0);
         backwards[3].time_s = 0.0;
         assert!(matches!(
-            window_fit(
-                &backwards,
-                &PlantParams::default(),
-                &ActuatorConfig::default(),
-                &EstimateOptions::from_params(&PlantParams::default()),
-                10.0
-            ),
+            fit_with_defaults(&backwards),
             Err(EstimateError::NotIncreasing { index: 3, .. })
         ));
         let none: Vec<PlantRecord> = synthetic(10.0, 0.1, 60.0)
@@ -488,13 +493,7 @@ mod tests {
             .map(|r| PlantRecord { ph: None, ..r })
             .collect();
         assert!(matches!(
-            window_fit(
-                &none,
-                &PlantParams::default(),
-                &ActuatorConfig::default(),
-                &EstimateOptions::from_params(&PlantParams::default()),
-                10.0
-            ),
+            fit_with_defaults(&none),
             Err(EstimateError::TooFewRecords { records: 0 })
         ));
     }
