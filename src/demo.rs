@@ -386,8 +386,8 @@ pub async fn run_demo(options: DemoOptions) -> Result<DemoReport, DemoError> {
             max_ticks: Some(ticks),
             trainer_exe: Some(options.trainer_exe.clone()),
             shutdown: shutdown.clone(),
-            signals: false,
             progress: Some(progress_tx),
+            ..RunOptions::default()
         },
     )
     .await

@@ -16,23 +16,33 @@
 
 pub mod actuator;
 pub mod audit;
+pub mod clock;
 pub mod commission;
 pub mod config;
+mod control_loop;
+pub mod edges;
 pub mod latency;
-mod looping;
 pub mod nightly;
 pub mod recorder;
 pub mod status;
 pub mod storage;
+pub mod trigger;
 pub mod valve;
 
+#[cfg(test)]
+mod loop_tests;
+
 use std::path::PathBuf;
+use std::sync::Arc;
 use std::time::Duration;
 
 use tokio_util::sync::CancellationToken;
 
+use crate::field::{FieldIo, OpcUaField};
+
+pub use clock::{Clock, SystemClock, TokioClock};
 pub use config::{ConfigError, DaemonConfig};
-pub use looping::{TickSummary, POLICIES_DIR};
+pub use control_loop::{TickSummary, POLICIES_DIR};
 
 /// Errors that stop the daemon from starting (running, it only logs).
 #[derive(Debug, thiserror::Error)]
@@ -60,8 +70,11 @@ pub enum DaemonError {
 }
 
 /// How a run is driven (the CLI uses the defaults; tests and the demo set them).
-#[derive(Clone, Debug, Default)]
+#[derive(Clone, Debug)]
 pub struct RunOptions {
+    /// The wall clock records and status are stamped with (and the tick time, when
+    /// `loop.clock = "system"`).
+    pub clock: Arc<dyn Clock>,
     /// Stop after this many ticks.
     pub max_ticks: Option<u64>,
     /// The `phagent` executable the nightly job runs (default: this executable).
@@ -72,6 +85,19 @@ pub struct RunOptions {
     pub signals: bool,
     /// Receives a summary after every tick (the demo's live progress).
     pub progress: Option<tokio::sync::watch::Sender<TickSummary>>,
+}
+
+impl Default for RunOptions {
+    fn default() -> RunOptions {
+        RunOptions {
+            clock: Arc::new(SystemClock),
+            max_ticks: None,
+            trainer_exe: None,
+            shutdown: CancellationToken::new(),
+            signals: false,
+            progress: None,
+        }
+    }
 }
 
 /// What a run did, for tests and the demo.
@@ -103,13 +129,26 @@ enum Event {
     Shutdown(&'static str),
 }
 
-/// Runs the daemon until `options.shutdown` is cancelled (or `max_ticks`).
+/// Runs the daemon against the configured OPC UA server until `options.shutdown` is cancelled
+/// (or `max_ticks`).
 pub async fn run(config: DaemonConfig, options: RunOptions) -> Result<RunReport, DaemonError> {
+    let field = OpcUaField::new(&config.field)?;
+    run_with_field(config, field, options).await
+}
+
+/// Runs the daemon against `field` (the OPC UA client, or a scripted field in tests) until
+/// `options.shutdown` is cancelled (or `max_ticks`). Every timer of the loop is tokio's, so
+/// under `tokio::time::pause` the loop runs as fast as its work allows.
+pub async fn run_with_field<F: FieldIo>(
+    config: DaemonConfig,
+    field: F,
+    options: RunOptions,
+) -> Result<RunReport, DaemonError> {
     std::fs::create_dir_all(&config.paths.state_dir).map_err(|error| DaemonError::StateDir {
         path: config.paths.state_dir.clone(),
         error,
     })?;
-    let (mut daemon, mut inbox) = looping::Daemon::start(config, &options)?;
+    let (mut daemon, mut inbox) = control_loop::Daemon::start(config, field, &options)?;
     let shutdown = options.shutdown.clone();
     if options.signals {
         spawn_signal_tasks(shutdown.clone(), inbox.reload_sender())?;
@@ -127,7 +166,7 @@ pub async fn run(config: DaemonConfig, options: RunOptions) -> Result<RunReport,
         };
         match event {
             Event::Tick(scheduled) => {
-                daemon.tick(period, scheduled.into_std()).await;
+                daemon.tick(period, scheduled).await;
                 if options.max_ticks.is_some_and(|m| daemon.ticks() >= m) {
                     break "tick limit reached";
                 }

@@ -12,9 +12,12 @@
 //! - [`node`]: node ids by namespace index or URI, the node's own type and access, what each
 //!   tag needs of them, the value to write in the node's type, per-tag scaling (pure);
 //! - [`opcua`]: the OPC UA client (the only file naming OPC UA types): reconnection with
-//!   backoff by itself, authentication and certificate refusals reported as such.
+//!   backoff by itself, authentication and certificate refusals reported as such;
+//! - [`fake`]: a scripted field for tests of the loop (readings from a closure, writes
+//!   recorded, failures and delays injected).
 
 pub mod config;
+pub mod fake;
 pub mod node;
 pub mod opcua;
 
@@ -26,6 +29,7 @@ use chrono::{DateTime, Utc};
 use crate::control::Snapshot;
 
 pub use config::{Credentials, FieldConfig, NodeIds, Security};
+pub use fake::{FakeField, FakeFieldHandle, FakeTick};
 pub use node::{NodeSpec, Scaling};
 pub use opcua::OpcUaField;
 pub use opcua::StatusWriteRefusal;

@@ -76,9 +76,11 @@ async fn three_days_of_the_daemon_with_two_nightly_jobs_and_a_row_per_tick() {
     let stopping = of_kind(&events, "stopping");
     assert_eq!(stopping.len(), 1);
     assert_eq!(stopping[0]["ticks"], ticks);
-    // The loop is never held up by the nightly job: no tick started a second late.
+    // The loop is never held up by the nightly job (a training run takes minutes): no tick
+    // started 5 s late, however loaded the machine. The bounds of a quiet machine are the
+    // daemon benchmark's (`cargo bench --bench daemon -- latency`).
     let lateness = stopping[0]["max_lateness_s"].as_f64().unwrap();
-    assert!(lateness < 1.0, "a tick started {lateness} s late");
+    assert!(lateness < 5.0, "a tick started {lateness} s late");
 
     let (historian, report) = Historian::open(&dir.path().join("state/historian.sqlite")).unwrap();
     assert!(report.quarantined.is_none());

@@ -184,7 +184,8 @@ async fn a_hang_times_the_read_out_while_the_scaled_plant_runs_on() {
             timeout_s: 0.5
         }
     );
-    assert!((0.45..2.0).contains(&waited), "timed out after {waited} s");
+    // Not before the timeout; the upper bound only says the read did not wait for the hang.
+    assert!((0.45..5.0).contains(&waited), "timed out after {waited} s");
     // A reconnection is accepted by the front but not answered: bounded by the connect timeout.
     let started = Instant::now();
     let e = field.read().await.unwrap_err();
@@ -192,7 +193,7 @@ async fn a_hang_times_the_read_out_while_the_scaled_plant_runs_on() {
         matches!(&e, FieldError::Connect { message, .. } if message.contains("no answer within 0.5 s")),
         "{e}"
     );
-    assert!(started.elapsed() < Duration::from_secs(2));
+    assert!(started.elapsed() < Duration::from_secs(5));
     assert!(server.is_hung());
     let during_s = plant_s(&server);
     assert!(

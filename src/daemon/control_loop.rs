@@ -1,36 +1,41 @@
 //! The control loop's state and one tick: read → decide → write → record, with the audit events
 //! of what changed, the systemd notifications, and the start of the nightly job.
+//!
+//! The loop is generic over its field ([`FieldIo`]: the OPC UA client in a run, a
+//! [`FakeField`](crate::field::FakeField) in tests) and takes its wall clock from
+//! [`Clock`]; its monotonic time is tokio's. Its rules are pure types of their own
+//! ([`ClockJumpDetector`], [`NightlyTrigger`], the edge detectors of [`super::edges`],
+//! [`ValveWatch`], [`ActuatorWatch`]); this file wires them to the audit log.
 
 use std::path::PathBuf;
 use std::sync::Arc;
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use chrono::{DateTime, Utc};
 use tokio::sync::mpsc;
+use tokio::time::Instant;
 
 use super::actuator::{ActuatorEvent, ActuatorWatch};
+use super::clock::{Clock, ClockJumpDetector};
 use super::config::{ClockSource, DaemonConfig};
+use super::edges::{Burst, BurstEvent, ConnectionEvent, ConnectionWatch, ModeEvent, ModeWatch};
 use super::nightly::{self, NightlyJob, NightlyOutcome};
 use super::recorder::Recorder;
 use super::status::Status;
+use super::trigger::{NightlyDue, NightlyTrigger};
 use super::valve::{ValveEvent, ValveWatch, WriteOutcome};
 use super::{audit, DaemonError, RunOptions, RunReport};
 use crate::agent::policy::Policy;
 use crate::agent::LearnedPolicy;
 use crate::control::{
-    seconds_between, Channel, ControlConfig, Controller, Decision, Mode, Primary, Snapshot,
-    TickTime,
+    Channel, ControlConfig, Controller, Decision, Mode, Primary, Snapshot, TickTime,
 };
-use crate::field::{ControllerStatus, FieldCommand, FieldIo, FieldReading, OpcUaField};
+use crate::field::{ControllerStatus, FieldCommand, FieldIo, FieldReading};
 use crate::historian::TickRecord;
 use crate::policy_store::PolicyStore;
 
 /// Directory of the policy store in the state directory.
 pub const POLICIES_DIR: &str = "policies";
-
-/// A plant-clock step this much beyond what the ticks (or the wall time) since the last plant
-/// time explain, or this much backwards, is a clock jump, s.
-const CLOCK_JUMP_TOLERANCE_S: f64 = 30.0;
 
 /// What the loop reports after each tick (the demo's live progress).
 #[derive(Clone, Debug, Default, PartialEq)]
@@ -69,10 +74,11 @@ impl Inbox {
 }
 
 /// The loop's state.
-pub(super) struct Daemon {
+pub(super) struct Daemon<F: FieldIo> {
     config: DaemonConfig,
     controller: Controller,
-    field: OpcUaField,
+    field: F,
+    clock: Arc<dyn Clock>,
     recorder: Recorder,
     store: Option<Arc<PolicyStore>>,
     installed: Option<(String, Arc<LearnedPolicy>)>,
@@ -84,23 +90,15 @@ pub(super) struct Daemon {
     heartbeat: u64,
     ticks: u64,
     report: RunReport,
-    last_mode: Option<Mode>,
-    last_reason: Option<String>,
-    last_fallback: Option<(String, DateTime<Utc>)>,
+    modes: ModeWatch,
     last_active: bool,
-    connected: Option<bool>,
-    outage: Option<(Instant, u64)>,
-    /// Writes failed in a row.
-    failed_writes: u64,
+    connection: ConnectionWatch,
+    failed_writes: Burst,
     valve: ValveWatch,
     queue_full: bool,
-    ready: bool,
     watchdog: bool,
-    /// The last plant time read, when, and at which tick count.
-    last_plant: Option<(DateTime<Utc>, Instant, u64)>,
-    previous_local_s: Option<f64>,
-    /// Local plant date of the last nightly job started.
-    last_nightly_date: Option<chrono::NaiveDate>,
+    plant_clock: ClockJumpDetector,
+    nightly: NightlyTrigger,
     /// The setpoint written at the previous tick, if this daemon holds the valve.
     last_written_l_min: Option<f64>,
     actuator: ActuatorWatch,
@@ -113,20 +111,20 @@ fn time_text(t: DateTime<Utc>) -> String {
     t.to_rfc3339_opts(chrono::SecondsFormat::Secs, true)
 }
 
-impl Daemon {
+impl<F: FieldIo> Daemon<F> {
     /// Builds the loop state: the controller with the stored policy (or the PI), the field
     /// client (it connects on the first read), the recorder, the policy store.
     pub fn start(
         config: DaemonConfig,
+        field: F,
         options: &RunOptions,
-    ) -> Result<(Daemon, Inbox), DaemonError> {
+    ) -> Result<(Daemon<F>, Inbox), DaemonError> {
         audit::started(env!("CARGO_PKG_VERSION"), &config.paths.state_dir);
         audit::config_loaded(&config.source, false);
         let controller = Controller::new(ControlConfig {
             primary: Primary::Pi,
             ..config.control
         })?;
-        let field = OpcUaField::new(&config.field)?;
         let recorder = Recorder::start(&config.paths.state_dir);
         let store_root = config.paths.state_dir.join(POLICIES_DIR);
         let store = match PolicyStore::open(&store_root) {
@@ -152,10 +150,13 @@ impl Daemon {
             .or_else(|| std::env::current_exe().ok())
             .unwrap_or_else(|| PathBuf::from("phagent"));
         let actuator = ActuatorWatch::new(config.actuator, config.control.tick_period_s);
+        let clock = options.clock.clone();
         let mut daemon = Daemon {
             config,
             controller,
             field,
+            started: clock.now(),
+            clock,
             recorder,
             store,
             installed: None,
@@ -163,24 +164,18 @@ impl Daemon {
             nightly_task: None,
             trainer_exe,
             progress: options.progress.clone(),
-            started: Utc::now(),
             heartbeat: 0,
             ticks: 0,
             report: RunReport::default(),
-            last_mode: None,
-            last_reason: None,
-            last_fallback: None,
+            modes: ModeWatch::default(),
             last_active: false,
-            connected: None,
-            outage: None,
-            failed_writes: 0,
+            connection: ConnectionWatch::default(),
+            failed_writes: Burst::default(),
             valve: ValveWatch::default(),
             queue_full: false,
-            ready: false,
             watchdog: sd_notify::watchdog_enabled().is_some(),
-            last_plant: None,
-            previous_local_s: None,
-            last_nightly_date: None,
+            plant_clock: ClockJumpDetector::default(),
+            nightly: NightlyTrigger::default(),
             last_written_l_min: None,
             actuator,
             plc_local_control: None,
@@ -267,40 +262,31 @@ impl Daemon {
             ClockSource::PlantTag => match reading.and_then(|r| r.plant_time) {
                 Some(t) => {
                     self.note_plant_clock(t);
-                    self.last_plant = Some((t, Instant::now(), self.ticks));
                     t
                 }
-                None => match self.last_plant {
-                    Some((t, at, _)) => {
-                        t + chrono::Duration::from_std(at.elapsed()).unwrap_or_default()
-                    }
-                    None => system_now,
-                },
+                None => self
+                    .plant_clock
+                    .estimate(Instant::now())
+                    .unwrap_or(system_now),
             },
         };
         TickTime::new(utc, self.config.loop_.time_zone.utc_offset_s(utc))
     }
 
-    /// A plant time `t` read now: a step that neither the ticks since the last one nor the wall
-    /// time since then (at the configured plant seconds per wall second: a stalled loop skips
-    /// ticks) explain, back or forward, is a clock jump: audited, and the nightly trigger starts
-    /// again from the new time, so that a jump over (or back across) `nightly.at_local` starts
-    /// no job.
+    /// A plant time `t` read now: a jump ([`ClockJumpDetector`]) is audited, and the nightly
+    /// trigger starts again from the new time, so that a jump over (or back across)
+    /// `nightly.at_local` starts no job.
     fn note_plant_clock(&mut self, t: DateTime<Utc>) {
-        let Some((previous, read_at, at_tick)) = self.last_plant else {
-            return;
-        };
-        let step_s = seconds_between(previous, t);
-        let tick_period_s = self.config.control.tick_period_s;
-        let ticks = self.ticks.saturating_sub(at_tick).max(1);
-        let by_ticks_s = ticks as f64 * tick_period_s;
-        let by_wall_s =
-            read_at.elapsed().as_secs_f64() * tick_period_s / self.wall_period_s().max(1e-6);
-        let explained_s = by_ticks_s.max(by_wall_s);
-        if step_s < -CLOCK_JUMP_TOLERANCE_S || step_s > explained_s + CLOCK_JUMP_TOLERANCE_S {
-            // Reported against one period per tick: exact in lockstep and for a running loop.
-            audit::plant_clock_jumped(&time_text(previous), &time_text(t), step_s - by_ticks_s);
-            self.previous_local_s = None;
+        let jump = self.plant_clock.observe(
+            t,
+            Instant::now(),
+            self.ticks,
+            self.config.control.tick_period_s,
+            self.wall_period_s(),
+        );
+        if let Some(jump) = jump {
+            audit::plant_clock_jumped(&time_text(jump.from), &time_text(jump.to), jump.excess_s);
+            self.nightly.restart();
         }
     }
 
@@ -347,7 +333,7 @@ impl Daemon {
             .latency
             .record_lateness(lateness, nightly_running);
         let read = self.field.read().await;
-        let system_now = Utc::now();
+        let system_now = self.clock.now();
         let (reading, read_error) = match read {
             Ok(r) => (Some(r), None),
             Err(e) => (None, Some(e.to_string())),
@@ -442,53 +428,37 @@ impl Daemon {
         error: Option<&str>,
         plant_time: &str,
     ) {
-        match (reading, error) {
-            (Some(r), _) => {
-                if self.connected == Some(false) {
-                    let (since, failed) = self.outage.take().unwrap_or((Instant::now(), 0));
-                    audit::connection_restored(
-                        plant_time,
-                        since.elapsed().as_secs_f64(),
-                        failed,
-                        r.plc_local_control == Some(true),
-                    );
+        for event in self.connection.observe(reading.is_some(), Instant::now()) {
+            match event {
+                ConnectionEvent::Lost => {
+                    audit::connection_lost(plant_time, error.unwrap_or("read failed"))
                 }
-                self.connected = Some(true);
-                if !self.ready {
-                    self.ready = true;
+                ConnectionEvent::Restored {
+                    outage_s,
+                    failed_reads,
+                } => audit::connection_restored(
+                    plant_time,
+                    outage_s,
+                    failed_reads,
+                    reading.is_some_and(|r| r.plc_local_control == Some(true)),
+                ),
+                ConnectionEvent::FirstGoodRead => {
                     audit::first_good_read(plant_time);
                     let _ = sd_notify::notify(&[sd_notify::NotifyState::Ready]);
                 }
-            }
-            (None, error) => {
-                if self.connected != Some(false) {
-                    audit::connection_lost(plant_time, error.unwrap_or("read failed"));
-                    self.outage = Some((Instant::now(), 0));
-                }
-                if let Some((_, failed)) = self.outage.as_mut() {
-                    *failed += 1;
-                }
-                self.connected = Some(false);
             }
         }
     }
 
     fn note_mode(&mut self, decision: &Decision, plant_time: &str, utc: DateTime<Utc>) {
         let reason = decision.reason.as_ref().map(|r| r.to_string());
-        if decision.mode == Mode::Fallback {
-            if let Some(r) = &reason {
-                self.last_fallback = Some((r.clone(), utc));
+        match self.modes.observe(decision.mode, reason, utc) {
+            Some(ModeEvent::Changed { from, to, reason }) => {
+                audit::mode_changed(plant_time, from, to, reason.as_deref())
             }
+            Some(ModeEvent::FallbackReason(r)) => audit::fallback_reason(plant_time, &r),
+            None => {}
         }
-        if self.last_mode != Some(decision.mode) {
-            audit::mode_changed(plant_time, self.last_mode, decision.mode, reason.as_deref());
-        } else if decision.mode == Mode::Fallback && reason != self.last_reason {
-            if let Some(r) = &reason {
-                audit::fallback_reason(plant_time, r);
-            }
-        }
-        self.last_mode = Some(decision.mode);
-        self.last_reason = reason;
     }
 
     async fn write(&mut self, decision: &Decision, plant_time: &str) -> Option<String> {
@@ -503,32 +473,25 @@ impl Daemon {
                 last_fallback_reason: match self.valve.raised() {
                     Some((since, cause)) => format!("plc_in_control since {since}: {cause}"),
                     None => self
-                        .last_fallback
-                        .as_ref()
+                        .modes
+                        .last_fallback()
                         .map(|(r, _)| r.clone())
                         .unwrap_or_default(),
                 },
             }),
         };
-        match self.field.write(command).await {
-            Ok(()) => {
-                let failed = std::mem::take(&mut self.failed_writes);
-                if failed > 0 {
-                    audit::write_restored(plant_time, failed);
-                }
-                self.last_written_l_min = Some(decision.co2_setpoint_l_min);
-                None
-            }
-            Err(e) => {
-                let text = e.to_string();
-                // One event per burst; the count comes with `write_restored`.
-                if self.failed_writes == 0 {
-                    audit::write_failed(plant_time, &text);
-                }
-                self.failed_writes += 1;
-                Some(text)
-            }
+        let result = self.field.write(command).await;
+        let error = result.err().map(|e| e.to_string());
+        // One event per burst; the count comes with `write_restored`.
+        match (self.failed_writes.observe(error.is_none()), &error) {
+            (Some(BurstEvent::Began), Some(text)) => audit::write_failed(plant_time, text),
+            (Some(BurstEvent::Ended(failed)), _) => audit::write_restored(plant_time, failed),
+            _ => {}
         }
+        if error.is_none() {
+            self.last_written_l_min = Some(decision.co2_setpoint_l_min);
+        }
+        error
     }
 
     fn status(
@@ -542,7 +505,7 @@ impl Daemon {
             pid: std::process::id(),
             version: env!("CARGO_PKG_VERSION").to_string(),
             started: self.started,
-            updated: Utc::now(),
+            updated: self.clock.now(),
             ticks: self.ticks + 1,
             last_tick: Some(utc),
             mode: decision.mode.name().to_string(),
@@ -550,8 +513,8 @@ impl Daemon {
             ph: measured_ph(snapshot, decision),
             co2_setpoint_l_min: decision.co2_setpoint_l_min,
             policy_version: self.policy_version(),
-            last_fallback_reason: self.last_fallback.as_ref().map(|(r, _)| r.clone()),
-            last_fallback_time: self.last_fallback.as_ref().map(|(_, t)| *t),
+            last_fallback_reason: self.modes.last_fallback().map(|(r, _)| r.clone()),
+            last_fallback_time: self.modes.last_fallback().map(|(_, t)| *t),
             field_connected: connected,
             plc_local_control: self.plc_local_control,
             plc_in_control: self
@@ -573,26 +536,20 @@ impl Daemon {
     /// Starts the nightly job at the first tick at or after `nightly.at_local` (local plant
     /// time) of each day, when none is running.
     fn maybe_start_nightly(&mut self, time: TickTime) {
-        let local_s = time.local_seconds_of_day();
-        let previous = self.previous_local_s.replace(local_s);
         let n = &self.config.nightly;
-        let Ok(at) = n.at_local_seconds() else {
-            return;
-        };
-        let at = f64::from(at);
-        let crossed = previous.is_some_and(|p| p < at && (local_s >= at || local_s < p));
-        if !(n.enabled && crossed) {
-            return;
-        }
+        let at = n.at_local_seconds().ok().filter(|_| n.enabled);
         let plant_time = time_text(time.utc);
-        let local_date = time.local_date();
-        if self.last_nightly_date == Some(local_date) {
-            audit::nightly_skipped(
-                &plant_time,
-                &format!("the job of {local_date} already ran (the plant clock went back)"),
-            );
-            return;
-        }
+        let local_date = match self.nightly.observe(&time, at) {
+            None => return,
+            Some(NightlyDue::AlreadyRan(date)) => {
+                audit::nightly_skipped(
+                    &plant_time,
+                    &format!("the job of {date} already ran (the plant clock went back)"),
+                );
+                return;
+            }
+            Some(NightlyDue::Due(date)) => date,
+        };
         if self.nightly_running() {
             audit::nightly_failed(&plant_time, "the previous night's job is still running");
             return;
@@ -614,7 +571,7 @@ impl Daemon {
                         n.min_free_mib
                     ),
                 );
-                self.last_nightly_date = Some(local_date);
+                self.nightly.mark_ran(local_date);
                 return;
             }
             Ok(_) => {}
@@ -639,7 +596,7 @@ impl Daemon {
             started_at: time.utc,
             trainer_exe: self.trainer_exe.clone(),
         };
-        self.last_nightly_date = Some(local_date);
+        self.nightly.mark_ran(local_date);
         let tx = self.nightly_tx.clone();
         self.nightly_task = Some(tokio::spawn(async move {
             let _ = tx.send(nightly::run_job(job).await).await;
@@ -743,7 +700,7 @@ impl Daemon {
             .ok();
         if let Ok(mut status) = Status::read(&self.config.paths.state_dir) {
             status.stopped = true;
-            status.updated = Utc::now();
+            status.updated = self.clock.now();
             let _ = status.write(&self.config.paths.state_dir);
         }
         report
