@@ -12,7 +12,7 @@
 use std::time::Instant;
 
 use chrono::{Duration, TimeZone, Utc};
-use phagent::agent::observation::Observation;
+use phagent::control::observation::Observation;
 use phagent::control::{Mode, Quality, Sample, TickTime};
 use phagent::historian::{Historian, TickRecord};
 

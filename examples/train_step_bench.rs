@@ -8,10 +8,10 @@
 use std::time::Instant;
 
 use chrono::{TimeZone, Utc};
-use phagent::agent::observation::{OBSERVATION_DIM, OBSERVATION_FIELDS};
 use phagent::agent::{
     train, Dataset, DatasetWindow, InferencePolicy, Preset, TrainConfig, Transition,
 };
+use phagent::control::observation::{OBSERVATION_DIM, OBSERVATION_FIELDS};
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

@@ -13,7 +13,7 @@
 //! | `mode` | `idle`, `agent`, `pid` or `fallback` at tick k |
 //! | `active` | 1 when the controller was active at tick k |
 //! | `usable` | 1 when the row may be used for training: ticks k and k+1 active, tick k nominal (no fallback), both observations finite, reward present |
-//! | `o.<field>` × 12 | observation at tick k (layout of `agent::observation`) |
+//! | `o.<field>` × 12 | observation at tick k (layout of `control::observation`) |
 //! | `action_co2_l_min` | CO2 flow applied from tick k, L/min |
 //! | `reward` | reward of tick k+1, `−ln(e² + 1e−6)` (`NaN` when tick k+1's pH was invalid) |
 //! | `next_time_utc` | tick k+1 |
@@ -31,8 +31,8 @@ use std::io::{BufRead, BufReader, Read, Write};
 
 use chrono::{DateTime, SecondsFormat, Utc};
 
-use crate::agent::observation::{Observation, OBSERVATION_DIM, OBSERVATION_FIELDS};
 use crate::agent::{Dataset as AgentDataset, DatasetWindow, Transition as AgentTransition};
+use crate::control::observation::{Observation, OBSERVATION_DIM, OBSERVATION_FIELDS};
 use crate::control::{Decision, Mode, TickTime};
 
 /// The version line.

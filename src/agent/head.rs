@@ -4,7 +4,7 @@
 //! - [`ActorBase::Absolute`] (the paper): `a = centre + half_range·t`, clamped to the bounds.
 //! - [`ActorBase::Residual`]: `a = clamp(u_ref + range·t, bounds)`, with `u_ref` the
 //!   observation's `reference_co2_l_min` (raw, not normalised): a filtered PI with irradiance
-//!   feedforward (`agent::observation`) to start from and come back to; the network learns
+//!   feedforward (`control::observation`) to start from and come back to; the network learns
 //!   only the correction, bounded by `range`.
 //!
 //! Invariant: the reference entry is found by name in the observation; a policy whose

@@ -2,14 +2,14 @@
 //! [`Observation`] (f64, fixed layout) and the plain-Rust [`InferencePolicy`] (f32).
 //!
 //! Invariants: a policy is built only from an artifact whose observation is the control core's
-//! 10-entry layout, in the same order; a non-finite observation value (or one that overflows
+//! 13-entry layout, in the same order; a non-finite observation value (or one that overflows
 //! f32) and a non-finite actor output are a [`PolicyError`], so the step falls back to the PI
 //! instead of writing a NaN.
 
 use crate::agent::inference::{InferenceError, InferencePolicy};
-use crate::agent::observation::{Observation, OBSERVATION_DIM, OBSERVATION_FIELDS};
-use crate::agent::policy::{Policy, PolicyError};
 use crate::agent::PolicyArtifact;
+use crate::control::observation::{Observation, OBSERVATION_DIM, OBSERVATION_FIELDS};
+use crate::control::policy::{Policy, PolicyError};
 
 /// Why an artifact cannot drive the control step.
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -57,11 +57,6 @@ impl LearnedPolicy {
             name: format!("agent {}", manifest.version_id),
             inference,
         })
-    }
-
-    /// The plain forward pass behind it.
-    pub fn inference(&self) -> &InferencePolicy {
-        &self.inference
     }
 }
 

@@ -1,12 +1,11 @@
-//! The learned controller: its observation, reward and policy interface (pure), the DDPG /
-//! TD3+BC actor–critic trained offline on the PI's logged operation and fine-tuned every night,
-//! and the plain-Rust policy the control loop calls.
+//! The learned controller: the DDPG / TD3+BC actor–critic trained offline on the PI's logged
+//! operation and fine-tuned every night, and the plain-Rust policy the control loop calls.
+//! What it learns from and acts on is the control core's: the observation
+//! ([`crate::control::observation`]), the reward ([`crate::control::reward`]) and the
+//! [`Policy`](crate::control::policy::Policy) trait; `agent` depends on `control`, never the
+//! reverse.
 //!
-//! Pure parts, used by the control step (no tch):
-//! - [`observation`]: the paper's inputs in a fixed layout; [`reward`]: `−ln(e² + ε)`;
-//!   [`policy`]: the [`Policy`](policy::Policy) trait and the PI as a policy.
-//!
-//! Learning parts, in the order data flows through them (only these name tch types):
+//! In the order data flows through them (only these name tch types):
 //! - [`replay`]: [`Transition`]s and the fixed-capacity FIFO [`ReplayBuffer`] (seeded sampling,
 //!   optional protected share of historical transitions).
 //! - [`config`]: [`TrainConfig`], its documented defaults and named [`Preset`]s.
@@ -21,7 +20,7 @@
 //! - [`artifact`]: the [`PolicyArtifact`] (weights + JSON manifest), saved and verified.
 //! - [`inference`]: [`InferencePolicy`], a `Send + Sync` forward pass with no tch types.
 //! - [`learned_policy`]: [`LearnedPolicy`], the inference policy as a control
-//!   [`Policy`](policy::Policy) (f64 observation → f32; a failure makes the step fall back).
+//!   [`Policy`](crate::control::policy::Policy) (f64 observation → f32; a failure makes the step fall back).
 //! - [`gate`]: the validation gate a fine-tuned candidate passes before it may be used.
 //!
 //! Invariants kept across the module:
@@ -32,10 +31,6 @@
 //!   weights bit for bit, whatever else the process does with libtorch's global generator.
 //! - A saved artifact is never modified: a fine-tuned candidate is a new version whose manifest
 //!   names its parent.
-
-pub mod observation;
-pub mod policy;
-pub mod reward;
 
 pub mod artifact;
 pub mod config;

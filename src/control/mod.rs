@@ -11,20 +11,30 @@
 //! - [`limits`]: clamp and rate limit of the CO2 setpoint;
 //! - [`snapshot`]: the input types;
 //! - [`config`]: the configuration;
+//! - [`observation`]: the agent's inputs in a fixed layout and the [`Tracker`] that keeps
+//!   their state (filters, error integral, reference PI) tick by tick;
+//! - [`reward`]: `−ln(e² + ε)`;
+//! - [`policy`]: the [`Policy`] trait (what the step calls when the agent acts) and the PI as a
+//!   policy;
 //! - [`step`]: the tick step and its modes.
 
 pub mod activation;
 pub mod config;
 pub mod filter;
 pub mod limits;
+pub mod observation;
 pub mod pid;
+pub mod policy;
+pub mod reward;
 pub mod snapshot;
 pub mod step;
 pub mod validity;
 
 pub use activation::{ActivationConfig, ActivationState, Transition};
 pub use config::{ControlConfig, FallbackAction, PiConfig, Primary};
+pub use observation::{Observation, Tracker};
 pub use pid::{PiController, PiGains, PiLaw};
+pub use policy::{Policy, PolicyError};
 pub use snapshot::{seconds_between, Channel, Quality, Sample, Snapshot, TickTime};
 pub use step::{Controller, Decision, FallbackReason, Mode};
 

@@ -17,7 +17,7 @@
 //!
 //! [`PiLaw`] is the pure law (no state); [`PiController`] adds the integrator. The agent's
 //! observation uses the same law for its clipped error integral, so the PI is also a policy of
-//! the observation (`agent::policy::PiPolicy`).
+//! the observation (`control::policy::PiPolicy`).
 
 use serde::{Deserialize, Serialize};
 

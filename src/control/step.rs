@@ -29,16 +29,13 @@ use serde::{Deserialize, Serialize};
 use super::activation::{Activation, Transition};
 use super::config::{ControlConfig, FallbackAction, Primary};
 use super::filter::FirstOrderFilter;
+use super::observation::{Observation, Tracker};
 use super::pid::{PiController, PiLaw};
+use super::policy::{Policy, PolicyError};
+use super::reward::reward;
 use super::snapshot::{Channel, Snapshot, TickTime};
 use super::validity::{check_snapshot, ChannelFault};
 use super::ControlError;
-use crate::agent::observation::{
-    build_observation, nominal_integral_law, reference_pi_law, ErrorIntegral, Observation,
-    ObservationInputs, OBSERVATION_FILTER_TIME_CONSTANT_S, REFERENCE_FEEDFORWARD_L_MIN_PER_W_M2,
-};
-use crate::agent::policy::{Policy, PolicyError};
-use crate::agent::reward::reward;
 
 /// Who sets the CO2 flow on a tick.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, Serialize, Deserialize)]
@@ -154,16 +151,13 @@ enum Actor {
 pub struct Controller {
     config: ControlConfig,
     pi: PiController,
+    /// The PI's measurement filters (pH, irradiance for the feedforward).
     ph_filter: FirstOrderFilter,
     irradiance_filter: FirstOrderFilter,
-    /// The observation's filters of pH and irradiance.
-    observation_filters: [FirstOrderFilter; 2],
-    /// The observation's reference PI (`agent::observation`), run whoever acts.
-    reference_pi: PiController,
+    /// The observation's state, run whoever acts.
+    observation: Tracker,
     activation: Activation,
-    error_integral: ErrorIntegral,
     policy: Option<Arc<dyn Policy>>,
-    last_good: [Option<f64>; 7],
     previous_setpoint_l_min: Option<f64>,
     last_actor: Actor,
     started: bool,
@@ -198,12 +192,9 @@ impl Controller {
             pi: PiController::new(law),
             ph_filter: FirstOrderFilter::new(config.pi.ph_filter_time_constant_s),
             irradiance_filter: FirstOrderFilter::new(config.pi.ph_filter_time_constant_s),
-            observation_filters: [FirstOrderFilter::new(OBSERVATION_FILTER_TIME_CONSTANT_S); 2],
-            reference_pi: PiController::new(reference_pi_law(config.tick_period_s)),
+            observation: Tracker::new(config.setpoint_ph, config.tick_period_s),
             activation: Activation::new(config.activation),
-            error_integral: ErrorIntegral::new(nominal_integral_law(config.tick_period_s)),
             policy: None,
-            last_good: [None; 7],
             previous_setpoint_l_min: None,
             last_actor: Actor::Idle,
             started: false,
@@ -241,136 +232,43 @@ impl Controller {
         self.pi.integral_ph_s()
     }
 
-    /// One tick: the decision for `snapshot` at `now`.
+    /// One tick: the decision for `snapshot` at `now` (the phases of the module docs).
     pub fn step(&mut self, snapshot: &Snapshot, now: TickTime) -> Decision {
         let cfg = self.config;
+        // 1. Validity.
         let faults = check_snapshot(snapshot, &cfg.validity, now);
         let valid = |c: Channel| faults.iter().all(|f| f.channel != c);
-        for c in Channel::ALL {
-            if valid(c) {
-                self.last_good[c.index()] = Some(snapshot.get(c).value);
-            }
-        }
         let current = |c: Channel| valid(c).then(|| snapshot.get(c).value);
         let ph_now = current(Channel::Ph);
+        let irradiance_now = current(Channel::Irradiance);
+        let co2_now = current(Channel::Co2Flow);
+        // 2. Filters: the PI's and the observation's see every valid sample.
         if let Some(ph) = ph_now {
             self.ph_filter.update(ph, cfg.tick_period_s);
-            self.observation_filters[0].update(ph, cfg.tick_period_s);
         }
-        if let Some(irradiance) = current(Channel::Irradiance) {
+        if let Some(irradiance) = irradiance_now {
             self.irradiance_filter.update(irradiance, cfg.tick_period_s);
-            self.observation_filters[1].update(irradiance, cfg.tick_period_s);
         }
-
-        let transition = self.update_activation(
-            current(Channel::Irradiance),
-            ph_now,
-            current(Channel::Co2Flow),
-            now,
-        );
+        self.observation.feed(current);
+        // 3–4. Activation, and what it empties.
+        let transition = self.update_activation(irradiance_now, ph_now, co2_now, now);
         let active = self.activation.is_active();
-        if !active || transition == Transition::Activated {
-            self.handed_over = false;
-        }
-        if !active {
-            self.pi.reset();
-            self.error_integral.reset();
-            self.reference_pi.reset();
-            self.last_actor = Actor::Idle;
-        } else if transition == Transition::Activated {
-            self.reference_pi.reset();
-            if self.last_actor != Actor::Plc {
-                self.pi.reset();
-                self.error_integral.reset();
-                self.last_actor = Actor::Fresh;
-            }
-        }
-
+        self.follow_activation(active, transition);
+        // 5. Observation and reward.
         let error_now = ph_now.map(|ph| cfg.setpoint_ph - ph);
-        let error_filtered = self.observation_filters[0]
-            .value()
-            .map_or(f64::NAN, |ph| cfg.setpoint_ph - ph);
-        let irradiance_filtered = self.observation_filters[1].value().unwrap_or(f64::NAN);
-        let reference_feedforward = REFERENCE_FEEDFORWARD_L_MIN_PER_W_M2 * irradiance_filtered;
-        if active {
-            if let Some(e) = error_now {
-                self.error_integral.update(e);
-                if error_filtered.is_finite() && reference_feedforward.is_finite() {
-                    self.reference_pi
-                        .update(error_filtered, reference_feedforward);
-                }
-            }
-        }
-        let reference_co2_l_min = if error_filtered.is_finite() && reference_feedforward.is_finite()
-        {
-            let law = self.reference_pi.law();
-            law.output(
-                error_filtered,
-                self.reference_pi.integral_ph_s(),
-                reference_feedforward,
-            )
-        } else {
-            f64::NAN
-        };
-        let last = |c: Channel| self.last_good[c.index()].unwrap_or(f64::NAN);
-        let observation = build_observation(&ObservationInputs {
-            culture_temperature_c: last(Channel::CultureTemperature),
-            irradiance_w_m2: last(Channel::Irradiance),
-            dissolved_oxygen_percent: last(Channel::DissolvedOxygen),
-            dilution_flow_l_min: last(Channel::DilutionFlow),
-            air_flow_l_min: last(Channel::AirFlow),
-            co2_flow_l_min: last(Channel::Co2Flow),
-            local_seconds_of_day: now.local_seconds_of_day(),
-            error_ph: cfg.setpoint_ph - last(Channel::Ph),
-            error_integral_ph_s: self.error_integral.value_ph_s(),
-            error_filtered_ph: error_filtered,
-            irradiance_filtered_w_m2: irradiance_filtered,
-            reference_co2_l_min,
-        });
+        let observation = self.observation.observe(active, error_now, now);
         let reward = error_now.map(reward);
-
+        // 6. Who acts.
         let first_fault = faults.first().copied().map(FallbackReason::Measurement);
         let (requested, mode, reason) = if !active {
             (cfg.idle_co2_flow_l_min, Mode::Idle, first_fault)
         } else if let Some(r) = first_fault {
-            self.fallback(r, ph_now.is_some(), current(Channel::Co2Flow))
+            self.fallback(r, ph_now.is_some(), co2_now)
         } else {
-            match (cfg.primary, self.policy.clone()) {
-                (Primary::Pi, _) => match self.run_pi(true, current(Channel::Co2Flow)) {
-                    Some(u) => (u, Mode::Pid, None),
-                    // Not reached while this tick's pH is valid (it fed the filter); kept so
-                    // that the type, not a comment, proves the PI never acts without a pH.
-                    None => self.hold(FallbackReason::Measurement(missing_ph_fault())),
-                },
-                (Primary::Agent, None) => {
-                    self.fallback(FallbackReason::NoPolicy, true, current(Channel::Co2Flow))
-                }
-                (Primary::Agent, Some(_)) if !self.agent_owns_tick(error_now) => {
-                    match self.run_pi(true, current(Channel::Co2Flow)) {
-                        Some(u) => (u, Mode::Pid, None),
-                        None => self.hold(FallbackReason::Measurement(missing_ph_fault())),
-                    }
-                }
-                (Primary::Agent, Some(policy)) => match policy.act(&observation) {
-                    Ok(u) if u.is_finite() => {
-                        self.last_actor = Actor::Agent;
-                        (u, Mode::Agent, None)
-                    }
-                    Ok(value) => self.fallback(
-                        FallbackReason::PolicyNonFinite { value },
-                        true,
-                        current(Channel::Co2Flow),
-                    ),
-                    Err(e) => self.fallback(
-                        FallbackReason::PolicyFailed(e),
-                        true,
-                        current(Channel::Co2Flow),
-                    ),
-                },
-            }
+            self.act(&observation, error_now, co2_now)
         };
-
-        let previous = self.previous_setpoint_l_min.or(current(Channel::Co2Flow));
+        // 7. Limits.
+        let previous = self.previous_setpoint_l_min.or(co2_now);
         let co2_setpoint_l_min = cfg.limits.apply(requested, previous, cfg.tick_period_s);
         self.previous_setpoint_l_min = Some(co2_setpoint_l_min);
         Decision {
@@ -382,6 +280,61 @@ impl Controller {
             reward,
             active,
             transition,
+        }
+    }
+
+    /// Inactive: the PI's and the observation's integrators emptied; activated: both start
+    /// empty (the plant's behaviour), unless the first tick took over a dosing PLC.
+    fn follow_activation(&mut self, active: bool, transition: Transition) {
+        if !active || transition == Transition::Activated {
+            self.handed_over = false;
+        }
+        if !active {
+            self.pi.reset();
+            self.observation.deactivate();
+            self.last_actor = Actor::Idle;
+        } else if transition == Transition::Activated {
+            let took_over_plc = self.last_actor == Actor::Plc;
+            self.observation.activate(took_over_plc);
+            if !took_over_plc {
+                self.pi.reset();
+                self.last_actor = Actor::Fresh;
+            }
+        }
+    }
+
+    /// An active tick whose measurements are all valid: the PI, or the policy (once it owns
+    /// the tick), or a fallback when the policy is missing or fails.
+    fn act(
+        &mut self,
+        observation: &Observation,
+        error_now: Option<f64>,
+        co2_now: Option<f64>,
+    ) -> (f64, Mode, Option<FallbackReason>) {
+        match (self.config.primary, self.policy.clone()) {
+            (Primary::Pi, _) => self.pi_acts(co2_now),
+            (Primary::Agent, None) => self.fallback(FallbackReason::NoPolicy, true, co2_now),
+            (Primary::Agent, Some(_)) if !self.agent_owns_tick(error_now) => self.pi_acts(co2_now),
+            (Primary::Agent, Some(policy)) => match policy.act(observation) {
+                Ok(u) if u.is_finite() => {
+                    self.last_actor = Actor::Agent;
+                    (u, Mode::Agent, None)
+                }
+                Ok(value) => {
+                    self.fallback(FallbackReason::PolicyNonFinite { value }, true, co2_now)
+                }
+                Err(e) => self.fallback(FallbackReason::PolicyFailed(e), true, co2_now),
+            },
+        }
+    }
+
+    /// The PI acts on a valid pH.
+    fn pi_acts(&mut self, co2_now: Option<f64>) -> (f64, Mode, Option<FallbackReason>) {
+        match self.run_pi(true, co2_now) {
+            Some(u) => (u, Mode::Pid, None),
+            // Not reached while this tick's pH is valid (it fed the filter); kept so that the
+            // type, not a comment, proves the PI never acts without a pH.
+            None => self.hold(FallbackReason::Measurement(missing_ph_fault())),
         }
     }
 

@@ -1,10 +1,10 @@
 //! Tests of the tick step: modes, transfers, fallbacks and the output invariant.
 
 use super::*;
-use crate::agent::observation::nominal_integral_law;
-use crate::agent::policy::PiPolicy;
 use crate::control::activation::ActivationConfig;
 use crate::control::limits::ActionLimits;
+use crate::control::observation::nominal_integral_law;
+use crate::control::policy::PiPolicy;
 use crate::control::snapshot::{Quality, Sample};
 use crate::control::validity::Fault;
 use chrono::{DateTime, Duration, TimeZone, Utc};
@@ -92,7 +92,7 @@ fn the_nominal_pi_is_a_policy_of_the_observation() {
 
 #[test]
 fn the_reference_is_the_filtered_pi_with_feedforward_whoever_acts() {
-    use crate::agent::observation::{
+    use crate::control::observation::{
         OBSERVATION_FILTER_TIME_CONSTANT_S, REFERENCE_FEEDFORWARD_L_MIN_PER_W_M2,
     };
     // The PI configured with the reference's constants acts: the observation's reference is
@@ -141,7 +141,7 @@ fn the_reference_is_the_filtered_pi_with_feedforward_whoever_acts() {
     assert!(!d.active);
     let d = c.step(&snap(401, 8.2, 500.0, 0.0), at(401));
     assert!(d.active);
-    let law = crate::agent::observation::reference_pi_law(10.0);
+    let law = crate::control::observation::reference_pi_law(10.0);
     let (e, ff) = (
         d.observation.error_filtered_ph(),
         REFERENCE_FEEDFORWARD_L_MIN_PER_W_M2 * d.observation.irradiance_filtered_w_m2(),

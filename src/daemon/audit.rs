@@ -2,8 +2,8 @@
 //! stable schema (target `phagent::audit`, field `event` names the kind), written as JSON lines
 //! into a daily-rolled file in the log directory and as readable lines on stderr (journald).
 //!
-//! The loop and the nightly job call these functions only; no other module emits audit events,
-//! so the schema lives here. Per-tick detail is at DEBUG under the daemon's own target.
+//! The loop, the recorder and the nightly job call these functions only; nothing else emits an
+//! event with the audit target, so the schema lives here. Per-tick detail is at DEBUG under the daemon's own target.
 
 use std::path::Path;
 
@@ -225,8 +225,8 @@ pub fn historian_quarantined(path: &Path, kept_as: &Path, reason: &str) {
 }
 
 /// A tick could not be recorded.
-pub fn historian_write_failed(plant_time: &str, error: &str, pending: usize) {
-    tracing::error!(target: TARGET, event = "historian_write_failed", plant_time, error, pending, "tick not recorded");
+pub fn historian_write_failed(plant_time: &str, error: &str) {
+    tracing::error!(target: TARGET, event = "historian_write_failed", plant_time, error, "tick not recorded");
 }
 
 /// The historian records again after failures; `lost_rows` tick rows were not recorded.
@@ -242,6 +242,11 @@ pub fn status_write_failed(error: &str) {
 /// `status.json` is written again after `failed_writes` failures.
 pub fn status_write_recovered(failed_writes: u64) {
     tracing::info!(target: TARGET, event = "status_write_recovered", failed_writes, "status file written again");
+}
+
+/// The control settings of a reloaded config took effect (at an inactive tick).
+pub fn control_reconfigured() {
+    tracing::info!(target: TARGET, event = "control_reconfigured", "control settings of the reloaded config applied");
 }
 
 /// The mode changed (`from` is absent at the first tick).
@@ -286,6 +291,17 @@ pub fn write_failed(plant_time: &str, error: &str) {
 /// Writes go through again after `failed_writes` in a row failed.
 pub fn write_restored(plant_time: &str, failed_writes: u64) {
     tracing::info!(target: TARGET, event = "write_restored", plant_time, failed_writes, "field writes go through again");
+}
+
+/// The server refused a status string (`controller_mode`, `policy_version`,
+/// `fallback_reason`): the plant's SCADA does not show it; control goes on.
+pub fn status_tag_refused(key: &str, value: &str, status: &str) {
+    tracing::warn!(target: TARGET, event = "status_tag_refused", key, value, status, "status tag not written: the SCADA does not show it");
+}
+
+/// Every status string is written again.
+pub fn status_tag_written(key: &str) {
+    tracing::info!(target: TARGET, event = "status_tag_written", key, "status tags written again");
 }
 
 /// The PLC has held the CO2 valve while the daemon meant to control (its local-control flag,

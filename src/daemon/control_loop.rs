@@ -25,8 +25,8 @@ use super::status::Status;
 use super::trigger::{NightlyDue, NightlyTrigger};
 use super::valve::{ValveEvent, ValveWatch, WriteOutcome};
 use super::{audit, DaemonError, RunOptions, RunReport};
-use crate::agent::policy::Policy;
 use crate::agent::LearnedPolicy;
+use crate::control::policy::Policy;
 use crate::control::{
     Channel, ControlConfig, Controller, Decision, Mode, Primary, Snapshot, TickTime,
 };
@@ -103,6 +103,8 @@ pub(super) struct Daemon<F: FieldIo> {
     last_written_l_min: Option<f64>,
     actuator: ActuatorWatch,
     plc_local_control: Option<bool>,
+    /// The status tag the server refuses, while it does.
+    status_refused: Option<&'static str>,
     last_nightly: Option<String>,
     pending_control: Option<ControlConfig>,
 }
@@ -179,6 +181,7 @@ impl<F: FieldIo> Daemon<F> {
             last_written_l_min: None,
             actuator,
             plc_local_control: None,
+            status_refused: None,
             last_nightly: None,
             pending_control: None,
         };
@@ -396,7 +399,7 @@ impl<F: FieldIo> Daemon<F> {
             Ok(()) => self.queue_full = false,
             Err(e) => {
                 if !self.queue_full {
-                    audit::historian_write_failed(&plant_time, &e.to_string(), 0);
+                    audit::historian_write_failed(&plant_time, &e.to_string());
                 }
                 self.queue_full = true;
             }
@@ -490,8 +493,25 @@ impl<F: FieldIo> Daemon<F> {
         }
         if error.is_none() {
             self.last_written_l_min = Some(decision.co2_setpoint_l_min);
+            self.note_status_refusal();
         }
         error
+    }
+
+    /// A refused status string is audited when it starts (or another tag is refused) and when
+    /// every one is written again; never once per tick.
+    fn note_status_refusal(&mut self) {
+        let refusal = self.field.status_refusal();
+        let now = refusal.as_ref().map(|r| r.key);
+        if now == self.status_refused {
+            return;
+        }
+        match (&refusal, self.status_refused) {
+            (Some(r), _) => audit::status_tag_refused(r.key, &r.value, &r.status),
+            (None, Some(key)) => audit::status_tag_written(key),
+            (None, None) => {}
+        }
+        self.status_refused = now;
     }
 
     fn status(
@@ -667,7 +687,7 @@ impl<F: FieldIo> Daemon<F> {
                 }
                 self.controller = c;
                 self.config.control = control;
-                tracing::info!(target: audit::TARGET, event = "control_reconfigured", "control settings of the reloaded config applied");
+                audit::control_reconfigured();
             }
             Err(e) => audit::config_rejected(&self.config.source, &e.to_string()),
         }

@@ -472,3 +472,27 @@ async fn shutdown_stops_the_loop_marks_the_status_stopped_and_writes_nothing_aft
     assert!(status.stopped);
     assert_eq!(status.ticks, report.ticks);
 }
+
+#[tokio::test(start_paused = true)]
+async fn a_refused_status_tag_is_one_event_and_its_return_another_and_control_goes_on() {
+    let mut rig = Rig::new("", "2025-06-21T10:00:00Z");
+    rig.ticks(2).await;
+    rig.field
+        .refuse_status(Some(crate::field::StatusWriteRefusal {
+            key: "fallback_reason",
+            value: String::new(),
+            status: "BadTypeMismatch".into(),
+        }));
+    rig.ticks(5).await;
+    rig.field.refuse_status(None);
+    rig.ticks(2).await;
+    let refused = rig.audit.named("status_tag_refused");
+    assert_eq!(refused.len(), 1, "{refused:?}");
+    assert_eq!(refused[0].field("key"), "fallback_reason");
+    assert_eq!(refused[0].field("status"), "BadTypeMismatch");
+    let back = rig.audit.named("status_tag_written");
+    assert_eq!(back.len(), 1);
+    assert_eq!(back[0].field("key"), "fallback_reason");
+    assert!(rig.field.writes().iter().all(|(_, accepted)| *accepted));
+    assert!(rig.audit.named("write_failed").is_empty());
+}

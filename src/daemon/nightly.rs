@@ -236,13 +236,12 @@ async fn job_steps(job: &NightlyJob) -> Result<NightlyOutcome, String> {
 
 /// The directory of `version` in the store.
 pub fn version_dir(store: &PolicyStore, version: &str) -> Result<PathBuf, String> {
-    store
-        .list()
-        .map_err(|e| e.to_string())?
-        .into_iter()
-        .find(|v| v.version_id == version)
-        .map(|v| v.dir)
-        .ok_or_else(|| format!("policy store: no version {version:?}"))
+    let dir = store.version_dir(version).map_err(|e| e.to_string())?;
+    if dir.is_dir() {
+        Ok(dir)
+    } else {
+        Err(format!("policy store: no version {version:?}"))
+    }
 }
 
 /// The newest stored version that loads and can drive the control step, whatever its status
@@ -420,7 +419,7 @@ pub fn check_cost_of(
     };
     let mut controller =
         Controller::new(ControlConfig { primary, ..control }).map_err(|e| e.to_string())?;
-    controller.set_policy(policy.map(|p| p as Arc<dyn crate::agent::policy::Policy>));
+    controller.set_policy(policy.map(|p| p as Arc<dyn crate::control::policy::Policy>));
     let sim = crate::study::sim_config(&config.check_scenario, "default", config.check_seed)
         .map_err(|e| e.to_string())?;
     let out =

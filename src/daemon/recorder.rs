@@ -69,7 +69,7 @@ impl Recorder {
             .spawn(move || serve(&dir, receiver))
             .ok();
         if thread.is_none() {
-            audit::historian_write_failed("-", "recorder thread could not be started", 0);
+            audit::historian_write_failed("-", "recorder thread could not be started");
         }
         Recorder {
             sender: thread.as_ref().map(|_| sender),
@@ -139,7 +139,7 @@ fn open(dir: &Path) -> Option<Historian> {
             Some(historian)
         }
         Err(e) => {
-            audit::historian_write_failed("-", &format!("cannot open {}: {e}", path.display()), 0);
+            audit::historian_write_failed("-", &format!("cannot open {}: {e}", path.display()));
             None
         }
     }
@@ -190,7 +190,7 @@ fn serve(dir: &Path, receiver: Receiver<Message>) {
                         Err(e) => {
                             // One event per burst of failures, not one per tick.
                             if failures.historian_error.is_none() {
-                                audit::historian_write_failed(&plant_time, &e.to_string(), 0);
+                                audit::historian_write_failed(&plant_time, &e.to_string());
                             }
                             failures.historian_error = Some(e.to_string());
                             failures.rows_lost_now += 1;

@@ -6,7 +6,7 @@
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 
-use super::{FieldCommand, FieldError, FieldIo, FieldReading};
+use super::{FieldCommand, FieldError, FieldIo, FieldReading, StatusWriteRefusal};
 
 /// What the plant closure sees at each read.
 #[derive(Clone, Debug, Default)]
@@ -25,6 +25,7 @@ struct Script {
     read_error: Option<FieldError>,
     read_delay: Duration,
     write_error: Option<FieldError>,
+    status_refusal: Option<StatusWriteRefusal>,
     writes: Vec<(FieldCommand, bool)>,
 }
 
@@ -56,6 +57,7 @@ impl FakeField {
             read_error: None,
             read_delay: Duration::ZERO,
             write_error: None,
+            status_refusal: None,
             writes: Vec::new(),
         }));
         (
@@ -81,6 +83,12 @@ impl FakeFieldHandle {
     /// From now on every write fails with `error` (`None`: writes are accepted again).
     pub fn fail_writes(&self, error: Option<FieldError>) {
         lock(&self.script).write_error = error;
+    }
+
+    /// From now on a write that carries status strings has `refusal` refused (the setpoint
+    /// and heartbeat are accepted); `None`: every status string is accepted again.
+    pub fn refuse_status(&self, refusal: Option<StatusWriteRefusal>) {
+        lock(&self.script).status_refusal = refusal;
     }
 
     /// Reads so far (failed ones included).
@@ -121,6 +129,16 @@ impl FieldIo for FakeField {
         s.writes.push((command.clone(), result.is_ok()));
         s.tick.last_write = Some(command);
         result
+    }
+
+    fn status_refusal(&self) -> Option<StatusWriteRefusal> {
+        let s = lock(&self.script);
+        let carried = s
+            .tick
+            .last_write
+            .as_ref()
+            .is_some_and(|c| c.status.is_some());
+        s.status_refusal.clone().filter(|_| carried)
     }
 }
 

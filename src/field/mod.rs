@@ -208,9 +208,13 @@ pub trait FieldIo: Send {
     /// request by the status strings of `command.status` whose node ids are configured
     /// (bounded by the write timeout). A refusal of the setpoint or the heartbeat is an error;
     /// a refusal of a status string is not (the setpoint was applied): the client keeps it
-    /// for inspection ([`OpcUaField::status_refusal`]).
+    /// ([`FieldIo::status_refusal`]).
     fn write(
         &mut self,
         command: FieldCommand,
     ) -> impl Future<Output = Result<(), FieldError>> + Send;
+
+    /// The status string the server refused in the last Write that carried status strings,
+    /// if it refused one.
+    fn status_refusal(&self) -> Option<StatusWriteRefusal>;
 }

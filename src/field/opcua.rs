@@ -849,6 +849,10 @@ fn write_value(node_id: &NodeId, value: Variant) -> WriteValue {
 }
 
 impl FieldIo for OpcUaField {
+    fn status_refusal(&self) -> Option<StatusWriteRefusal> {
+        OpcUaField::status_refusal(self).cloned()
+    }
+
     async fn read(&mut self) -> Result<FieldReading, FieldError> {
         let session = self.session().await?;
         let tags = self.resolved()?;

@@ -14,7 +14,7 @@ use chrono::{DateTime, Utc};
 
 use super::record::{quality_name, time_text};
 use super::{Historian, HistorianError};
-use crate::agent::observation::OBSERVATION_FIELDS;
+use crate::control::observation::OBSERVATION_FIELDS;
 use crate::control::snapshot::seconds_between;
 use crate::control::Channel;
 use crate::dataset::TransitionWriter;

@@ -15,7 +15,7 @@ use rusqlite::types::Value;
 use rusqlite::Row;
 
 use super::HistorianError;
-use crate::agent::observation::{Observation, OBSERVATION_DIM, OBSERVATION_FIELDS};
+use crate::control::observation::{Observation, OBSERVATION_DIM, OBSERVATION_FIELDS};
 use crate::control::{Channel, Decision, Mode, Quality, Sample, Snapshot, TickTime};
 use crate::dataset::DatasetTick;
 

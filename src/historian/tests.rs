@@ -9,7 +9,7 @@ use super::export::csv_header;
 use super::record::{columns, to_values, LATER_OBSERVATION_ENTRIES_FROM};
 use super::schema::{self, CURRENT_VERSION};
 use super::*;
-use crate::agent::observation::{Observation, OBSERVATION_DIM};
+use crate::control::observation::{Observation, OBSERVATION_DIM};
 use crate::control::{Mode, Quality, Sample, TickTime};
 use crate::dataset::read_transitions;
 

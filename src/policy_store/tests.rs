@@ -9,10 +9,10 @@ use super::*;
 use crate::agent::artifact::{
     DatasetRecord, Manifest, ObservationRecord, TrainingMetrics, MANIFEST_FILE, WEIGHTS_FILE,
 };
-use crate::agent::observation::OBSERVATION_FIELDS;
 use crate::agent::{
     ActionBounds, Architecture, DatasetWindow, ObservationNormaliser, Preset, TrainConfig,
 };
+use crate::control::observation::OBSERVATION_FIELDS;
 
 /// A valid artifact with 3 hidden units, created `k` minutes after a fixed time, weights from
 /// seed `k`, saved under `dir/artifact-k`.

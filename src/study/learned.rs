@@ -22,12 +22,12 @@ use std::sync::Arc;
 use serde::Serialize;
 
 use crate::agent::gate::{check_actions, check_cost, CostEstimate, GateConfig};
-use crate::agent::observation::{ERROR_FILTERED_INDEX, OBSERVATION_FIELDS};
 use crate::agent::{
     fine_tune, train, Dataset, FineTuneConfig, LearnedPolicy, PolicyArtifact, Preset, TrainConfig,
     Transition,
 };
 use crate::closed_loop::{self, Indices, PhInput, TickRecord};
+use crate::control::observation::{ERROR_FILTERED_INDEX, OBSERVATION_FIELDS};
 use crate::control::{ControlConfig, Controller, Primary};
 use crate::dataset::{read_transitions, training_dataset, DatasetTick, TransitionWriter};
 use crate::study::plots::{trace_of_first_day, ControllerTrace};

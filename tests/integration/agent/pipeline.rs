@@ -6,11 +6,11 @@ use std::path::Path;
 use std::sync::Arc;
 
 use chrono::{DateTime, Duration, TimeZone, Utc};
-use phagent::agent::observation::{Observation, OBSERVATION_DIM};
 use phagent::agent::{
     train, validate_candidate, CostEstimate, GateConfig, GateRejection, LearnedPolicy,
     PolicyArtifact, Preset,
 };
+use phagent::control::observation::{Observation, OBSERVATION_DIM};
 use phagent::control::{ControlConfig, Controller, Mode, Primary, Snapshot, TickTime};
 use phagent::dataset::{read_transitions, training_dataset, DatasetTick, TransitionWriter};
 use phagent::training::{finetune_command, train_command, TrainOverrides, TrainingError};
@@ -134,10 +134,10 @@ fn train_command_gives_a_policy_that_acts_through_the_control_step() {
     let policy = LearnedPolicy::from_artifact(&loaded).unwrap();
     let mut nan = Observation([0.0; OBSERVATION_DIM]);
     nan.0[8] = f64::NAN;
-    assert!(phagent::agent::policy::Policy::act(&policy, &nan).is_err());
+    assert!(phagent::control::policy::Policy::act(&policy, &nan).is_err());
     let mut huge = Observation([0.0; OBSERVATION_DIM]);
     huge.0[1] = 1e300;
-    assert!(phagent::agent::policy::Policy::act(&policy, &huge).is_err());
+    assert!(phagent::control::policy::Policy::act(&policy, &huge).is_err());
 
     // Missing file and zero epochs are named.
     let missing = dir.path().join("missing.csv");

@@ -4,11 +4,11 @@ use std::path::{Path, PathBuf};
 
 use chrono::{DateTime, Duration, TimeZone, Utc};
 use phagent::agent::artifact::{DatasetRecord, Manifest, ObservationRecord, TrainingMetrics};
-use phagent::agent::observation::OBSERVATION_FIELDS;
 use phagent::agent::{
     ActionBounds, Architecture, Dataset, DatasetWindow, ObservationNormaliser, PolicyArtifact,
     Preset, TrainConfig, Transition,
 };
+use phagent::control::observation::OBSERVATION_FIELDS;
 use rand::{RngExt, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 

@@ -240,10 +240,12 @@ async fn scheduled_connection_faults_act_at_the_first_request_after_their_time()
         "lockstep: nothing moved during the hang"
     );
     // Drop at 40 s: the next request loses its connection, the client reconnects at once.
+    // That request is usually this read, but it may be the client library's own keep-alive
+    // (then the session is back before the read is sent and the read succeeds): whether the
+    // read saw an error first depends on that race, so it is not asserted.
     tick(&mut field, 3).await;
     tick(&mut field, 4).await;
-    let (r, errors) = read_until_ok(&mut field, Duration::from_secs(5)).await;
-    assert!(!errors.is_empty(), "the read after the drop failed first");
+    let (r, _) = read_until_ok(&mut field, Duration::from_secs(5)).await;
     assert_eq!(
         (r.plant_time.unwrap() - server.with_plant(|p| p.simulation().start_time().utc))
             .num_seconds(),

@@ -5,7 +5,7 @@ use std::process::{Command, Output};
 
 use chrono::{DateTime, Duration, TimeZone, Utc};
 use phagent::agent::artifact::Manifest;
-use phagent::agent::observation::{Observation, OBSERVATION_DIM};
+use phagent::control::observation::{Observation, OBSERVATION_DIM};
 use phagent::control::{Mode, Sample, TickTime};
 use phagent::historian::{Historian, TickRecord};
 

@@ -1,7 +1,7 @@
 //! The parent a night fine-tunes when no policy is installed: the newest stored version that
 //! can drive the control step, never one of another observation layout.
 
-use phagent::agent::observation::OBSERVATION_FIELDS;
+use phagent::control::observation::OBSERVATION_FIELDS;
 use phagent::daemon::nightly::newest_loadable;
 use phagent::policy_store::PolicyStore;
 

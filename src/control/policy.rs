@@ -2,10 +2,10 @@
 //!
 //! A [`Policy`] is `Send + Sync` so the daemon can hand one to the control loop and swap it
 //! atomically. Its output is checked by the step (a non-finite action is a fallback) and then
-//! limited, so a policy need not clamp. The learned agent implements it in a later issue;
-//! [`PiPolicy`] is the nominal PI as a policy of the observation.
+//! limited, so a policy need not clamp. The learned controller implements it (its
+//! `LearnedPolicy`); [`PiPolicy`] is the nominal PI as a policy of the observation.
 
-use crate::agent::observation::Observation;
+use crate::control::observation::Observation;
 use crate::control::pid::PiLaw;
 
 /// Why a policy could not act.
@@ -55,7 +55,7 @@ impl Policy for PiPolicy {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::agent::observation::OBSERVATION_DIM;
+    use crate::control::observation::OBSERVATION_DIM;
     use crate::control::pid::PiGains;
 
     #[test]

@@ -22,7 +22,7 @@
 //! saturation and clipping (`control::pid::PiLaw::next_integral`), emptied when the controller
 //! is inactive. Starting empty at each activation and never bumpless-initialised, it stays in
 //! `[−375, 0]` pH·s (where `Kp·I/Ti` lies inside 0–10 L/min). With it, the nominal PI is a pure
-//! function of the observation (`agent::policy::PiPolicy`), which is what behaviour cloning
+//! function of the observation (`control::policy::PiPolicy`), which is what behaviour cloning
 //! learns from. The filtered entries see through the pH sensor's noise and quantisation (the
 //! raw PI's control effort is mostly that noise, amplified by its gain): the filter's time
 //! constant, [`OBSERVATION_FILTER_TIME_CONSTANT_S`], is part of the observation's definition
@@ -35,11 +35,13 @@
 //! saturation, feedforward included), emptied when the controller is inactive and at each
 //! activation, advanced on each active tick with a valid pH. It is the filtered PI with
 //! feedforward that `pi-ff` is in the study, with constants fixed by the observation's
-//! definition (the full study's tuned ones), and what a residual actor adds its correction to
-//! (`agent::config::ActorBase`). Values are raw (not normalised: normalisation travels with
-//! the policy).
+//! definition (the full study's tuned ones), and what a residual actor of the learned
+//! controller adds its correction to. Values are raw (not normalised: normalisation travels
+//! with the policy).
 
-use crate::control::pid::{PiGains, PiLaw};
+use super::filter::FirstOrderFilter;
+use super::pid::{PiController, PiGains, PiLaw};
+use super::snapshot::{Channel, TickTime};
 
 /// Number of observation entries.
 pub const OBSERVATION_DIM: usize = 13;
@@ -226,6 +228,110 @@ impl ErrorIntegral {
     pub fn reset(&mut self) {
         let (lo, hi) = self.law.integral_bounds_ph_s();
         self.integral_ph_s = 0.0_f64.clamp(lo, hi);
+    }
+}
+
+/// The observation's state, kept tick by tick whoever acts: the last good value of every
+/// channel, the fixed filters of pH and irradiance, the error integral and the reference PI
+/// (module docs). [`crate::control::Controller::step`] feeds it every tick.
+#[derive(Clone, Debug)]
+pub struct Tracker {
+    setpoint_ph: f64,
+    tick_period_s: f64,
+    last_good: [Option<f64>; Channel::ALL.len()],
+    ph_filter: FirstOrderFilter,
+    irradiance_filter: FirstOrderFilter,
+    error_integral: ErrorIntegral,
+    reference_pi: PiController,
+}
+
+impl Tracker {
+    /// The state before the first tick, for a setpoint and a sampling period.
+    pub fn new(setpoint_ph: f64, tick_period_s: f64) -> Tracker {
+        Tracker {
+            setpoint_ph,
+            tick_period_s,
+            last_good: [None; Channel::ALL.len()],
+            ph_filter: FirstOrderFilter::new(OBSERVATION_FILTER_TIME_CONSTANT_S),
+            irradiance_filter: FirstOrderFilter::new(OBSERVATION_FILTER_TIME_CONSTANT_S),
+            error_integral: ErrorIntegral::new(nominal_integral_law(tick_period_s)),
+            reference_pi: PiController::new(reference_pi_law(tick_period_s)),
+        }
+    }
+
+    /// This tick's valid values (`None`: the channel failed its check): remembered as the last
+    /// good ones; a valid pH and irradiance go through the filters, active or not.
+    pub fn feed(&mut self, current: impl Fn(Channel) -> Option<f64>) {
+        for c in Channel::ALL {
+            if let Some(v) = current(c) {
+                self.last_good[c.index()] = Some(v);
+            }
+        }
+        if let Some(ph) = current(Channel::Ph) {
+            self.ph_filter.update(ph, self.tick_period_s);
+        }
+        if let Some(irradiance) = current(Channel::Irradiance) {
+            self.irradiance_filter
+                .update(irradiance, self.tick_period_s);
+        }
+    }
+
+    /// The controller is inactive: the error integral and the reference PI are emptied.
+    pub fn deactivate(&mut self) {
+        self.error_integral.reset();
+        self.reference_pi.reset();
+    }
+
+    /// The controller activated: the reference PI starts empty, and the error integral too
+    /// unless `keep_integral` (the first tick took over a PLC that was dosing).
+    pub fn activate(&mut self, keep_integral: bool) {
+        self.reference_pi.reset();
+        if !keep_integral {
+            self.error_integral.reset();
+        }
+    }
+
+    /// The observation of the tick at `now`, whose measured control error is `error_ph`
+    /// (`None`: the pH is invalid). Active with a valid pH, the error integral and the
+    /// reference PI advance first; entries of channels never valid are NaN.
+    pub fn observe(&mut self, active: bool, error_ph: Option<f64>, now: TickTime) -> Observation {
+        let error_filtered = self
+            .ph_filter
+            .value()
+            .map_or(f64::NAN, |ph| self.setpoint_ph - ph);
+        let irradiance_filtered = self.irradiance_filter.value().unwrap_or(f64::NAN);
+        let feedforward = REFERENCE_FEEDFORWARD_L_MIN_PER_W_M2 * irradiance_filtered;
+        let reference_ready = error_filtered.is_finite() && feedforward.is_finite();
+        if let (true, Some(e)) = (active, error_ph) {
+            self.error_integral.update(e);
+            if reference_ready {
+                self.reference_pi.update(error_filtered, feedforward);
+            }
+        }
+        let reference_co2_l_min = if reference_ready {
+            self.reference_pi.law().output(
+                error_filtered,
+                self.reference_pi.integral_ph_s(),
+                feedforward,
+            )
+        } else {
+            f64::NAN
+        };
+        let last = |c: Channel| self.last_good[c.index()].unwrap_or(f64::NAN);
+        build_observation(&ObservationInputs {
+            culture_temperature_c: last(Channel::CultureTemperature),
+            irradiance_w_m2: last(Channel::Irradiance),
+            dissolved_oxygen_percent: last(Channel::DissolvedOxygen),
+            dilution_flow_l_min: last(Channel::DilutionFlow),
+            air_flow_l_min: last(Channel::AirFlow),
+            co2_flow_l_min: last(Channel::Co2Flow),
+            local_seconds_of_day: now.local_seconds_of_day(),
+            error_ph: self.setpoint_ph - last(Channel::Ph),
+            error_integral_ph_s: self.error_integral.value_ph_s(),
+            error_filtered_ph: error_filtered,
+            irradiance_filtered_w_m2: irradiance_filtered,
+            reference_co2_l_min,
+        })
     }
 }
 
