@@ -13,7 +13,7 @@ use std::time::Instant;
 
 use chrono::{Duration, TimeZone, Utc};
 use phagent::control::observation::Observation;
-use phagent::control::{Mode, Quality, Sample, TickTime};
+use phagent::control::{Mode, PerChannel, Quality, Sample, TickTime};
 use phagent::historian::{Historian, TickRecord};
 
 fn tick(k: i64) -> TickRecord {
@@ -23,8 +23,8 @@ fn tick(k: i64) -> TickRecord {
         .unwrap_or_default();
     let t = start + Duration::seconds(10 * k);
     let phase = k as f64 / 8640.0 * std::f64::consts::TAU;
-    let samples = std::array::from_fn(|i| Sample {
-        value: 8.0 + phase.sin() * (i + 1) as f64,
+    let samples = PerChannel::from_fn(|c| Sample {
+        value: 8.0 + phase.sin() * (c.index() + 1) as f64,
         quality: Quality::Good,
         source_time: t - Duration::milliseconds(300),
     });

@@ -377,7 +377,7 @@ mod tests {
         let irradiance = |r: &RunOutput| -> Vec<f64> {
             r.ticks
                 .iter()
-                .map(|t| t.decision.observation.0[1])
+                .map(|t| t.decision.observation.irradiance_w_m2())
                 .collect()
         };
         assert_eq!(irradiance(&a), irradiance(&c));

@@ -15,7 +15,7 @@ use serde::Serialize;
 
 use crate::agent::train;
 use crate::closed_loop::{self, PhInput};
-use crate::control::{ControlConfig, Controller, Mode};
+use crate::control::{Channel, ControlConfig, Controller, Mode};
 use crate::daemon::{self, DaemonConfig, RunOptions, TickSummary};
 use crate::field::NodeIds;
 use crate::historian::Historian;
@@ -415,7 +415,7 @@ pub async fn run_demo(options: DemoOptions) -> Result<DemoReport, DemoError> {
         .map(|r| IndexInput {
             date: local_date(r.time.utc, r.time.utc_offset_s),
             active: r.active,
-            error_ph: setpoint - r.samples[0].value,
+            error_ph: setpoint - r.samples[Channel::Ph].value,
             setpoint_l_min: r.co2_setpoint_l_min,
             mode: r.mode,
         })

@@ -35,7 +35,7 @@ pub use config::{ControlConfig, FallbackAction, PiConfig, Primary};
 pub use observation::{Observation, Tracker};
 pub use pid::{PiController, PiGains, PiLaw};
 pub use policy::{Policy, PolicyError};
-pub use snapshot::{seconds_between, Channel, Quality, Sample, Snapshot, TickTime};
+pub use snapshot::{seconds_between, Channel, PerChannel, Quality, Sample, Snapshot, TickTime};
 pub use step::{Controller, Decision, FallbackReason, Mode};
 
 /// Errors of the control core.

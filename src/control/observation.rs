@@ -41,7 +41,7 @@
 
 use super::filter::FirstOrderFilter;
 use super::pid::{PiController, PiGains, PiLaw};
-use super::snapshot::{Channel, TickTime};
+use super::snapshot::{Channel, PerChannel, TickTime};
 
 /// Number of observation entries.
 pub const OBSERVATION_DIM: usize = 13;
@@ -238,7 +238,7 @@ impl ErrorIntegral {
 pub struct Tracker {
     setpoint_ph: f64,
     tick_period_s: f64,
-    last_good: [Option<f64>; Channel::ALL.len()],
+    last_good: PerChannel<Option<f64>>,
     ph_filter: FirstOrderFilter,
     irradiance_filter: FirstOrderFilter,
     error_integral: ErrorIntegral,
@@ -251,7 +251,7 @@ impl Tracker {
         Tracker {
             setpoint_ph,
             tick_period_s,
-            last_good: [None; Channel::ALL.len()],
+            last_good: PerChannel::from_fn(|_| None),
             ph_filter: FirstOrderFilter::new(OBSERVATION_FILTER_TIME_CONSTANT_S),
             irradiance_filter: FirstOrderFilter::new(OBSERVATION_FILTER_TIME_CONSTANT_S),
             error_integral: ErrorIntegral::new(nominal_integral_law(tick_period_s)),
@@ -264,7 +264,7 @@ impl Tracker {
     pub fn feed(&mut self, current: impl Fn(Channel) -> Option<f64>) {
         for c in Channel::ALL {
             if let Some(v) = current(c) {
-                self.last_good[c.index()] = Some(v);
+                self.last_good[c] = Some(v);
             }
         }
         if let Some(ph) = current(Channel::Ph) {
@@ -317,7 +317,7 @@ impl Tracker {
         } else {
             f64::NAN
         };
-        let last = |c: Channel| self.last_good[c.index()].unwrap_or(f64::NAN);
+        let last = |c: Channel| self.last_good[c].unwrap_or(f64::NAN);
         build_observation(&ObservationInputs {
             culture_temperature_c: last(Channel::CultureTemperature),
             irradiance_w_m2: last(Channel::Irradiance),

@@ -77,8 +77,11 @@ pub enum Channel {
 }
 
 impl Channel {
+    /// Number of channels.
+    pub const COUNT: usize = 7;
+
     /// Every channel, in report order (pH first: it matters most).
-    pub const ALL: [Channel; 7] = [
+    pub const ALL: [Channel; Channel::COUNT] = [
         Channel::Ph,
         Channel::Irradiance,
         Channel::CultureTemperature,
@@ -88,7 +91,8 @@ impl Channel {
         Channel::Co2Flow,
     ];
 
-    /// Position of the channel in [`Channel::ALL`].
+    /// Position of the channel in [`Channel::ALL`] (the layout of [`PerChannel`] and of the
+    /// historian's columns).
     pub fn index(self) -> usize {
         match self {
             Channel::Ph => 0,
@@ -132,6 +136,74 @@ impl std::fmt::Display for Channel {
     }
 }
 
+/// One value per channel, indexed by [`Channel`]: the one place the channels' order lives
+/// ([`Channel::ALL`]).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct PerChannel<T>([T; Channel::COUNT]);
+
+impl<T> PerChannel<T> {
+    /// The value of every channel from `f`, called in [`Channel::ALL`] order.
+    pub fn from_fn(mut f: impl FnMut(Channel) -> T) -> PerChannel<T> {
+        PerChannel(std::array::from_fn(|i| f(Channel::ALL[i])))
+    }
+
+    /// The values in [`Channel::ALL`] order.
+    pub fn iter(&self) -> std::slice::Iter<'_, T> {
+        self.0.iter()
+    }
+
+    /// The values in [`Channel::ALL`] order, mutably.
+    pub fn iter_mut(&mut self) -> std::slice::IterMut<'_, T> {
+        self.0.iter_mut()
+    }
+
+    /// Each channel with its value.
+    pub fn channels(&self) -> impl Iterator<Item = (Channel, &T)> {
+        Channel::ALL.into_iter().zip(self.0.iter())
+    }
+
+    /// Every value through `f`.
+    pub fn map<U>(&self, mut f: impl FnMut(&T) -> U) -> PerChannel<U> {
+        PerChannel::from_fn(|c| f(&self[c]))
+    }
+}
+
+/// Values given in [`Channel::ALL`] order (tests and fixtures).
+impl<T> From<[T; Channel::COUNT]> for PerChannel<T> {
+    fn from(values: [T; Channel::COUNT]) -> PerChannel<T> {
+        PerChannel(values)
+    }
+}
+
+impl<T> std::ops::Index<Channel> for PerChannel<T> {
+    type Output = T;
+    fn index(&self, channel: Channel) -> &T {
+        &self.0[channel.index()]
+    }
+}
+
+impl<T> std::ops::IndexMut<Channel> for PerChannel<T> {
+    fn index_mut(&mut self, channel: Channel) -> &mut T {
+        &mut self.0[channel.index()]
+    }
+}
+
+impl<'a, T> IntoIterator for &'a PerChannel<T> {
+    type Item = &'a T;
+    type IntoIter = std::slice::Iter<'a, T>;
+    fn into_iter(self) -> Self::IntoIter {
+        self.0.iter()
+    }
+}
+
+impl<'a, T> IntoIterator for &'a mut PerChannel<T> {
+    type Item = &'a mut T;
+    type IntoIter = std::slice::IterMut<'a, T>;
+    fn into_iter(self) -> Self::IntoIter {
+        self.0.iter_mut()
+    }
+}
+
 /// One sample of every channel, taken in one read.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Snapshot {
@@ -154,30 +226,31 @@ pub struct Snapshot {
 impl Snapshot {
     /// The snapshot of a read that failed or timed out: every sample missing.
     pub fn all_missing(time: DateTime<Utc>) -> Snapshot {
-        let m = Sample::missing(time);
+        Snapshot::from_fn(|_| Sample::missing(time))
+    }
+
+    /// A snapshot of good samples of `values`, all taken at `time`.
+    pub fn all_good(values: impl Into<PerChannel<f64>>, time: DateTime<Utc>) -> Snapshot {
+        let values = values.into();
+        Snapshot::from_fn(|c| Sample::good(values[c], time))
+    }
+
+    /// A snapshot of the sample `f` gives each channel.
+    pub fn from_fn(mut f: impl FnMut(Channel) -> Sample) -> Snapshot {
         Snapshot {
-            ph: m,
-            irradiance_w_m2: m,
-            culture_temperature_c: m,
-            dissolved_oxygen_percent: m,
-            air_flow_l_min: m,
-            dilution_flow_l_min: m,
-            co2_flow_l_min: m,
+            ph: f(Channel::Ph),
+            irradiance_w_m2: f(Channel::Irradiance),
+            culture_temperature_c: f(Channel::CultureTemperature),
+            dissolved_oxygen_percent: f(Channel::DissolvedOxygen),
+            air_flow_l_min: f(Channel::AirFlow),
+            dilution_flow_l_min: f(Channel::DilutionFlow),
+            co2_flow_l_min: f(Channel::Co2Flow),
         }
     }
 
-    /// A snapshot of good samples, all taken at `time`, from values in [`Channel::ALL`] order.
-    pub fn all_good(values: [f64; 7], time: DateTime<Utc>) -> Snapshot {
-        let s = |i: usize| Sample::good(values[i], time);
-        Snapshot {
-            ph: s(0),
-            irradiance_w_m2: s(1),
-            culture_temperature_c: s(2),
-            dissolved_oxygen_percent: s(3),
-            air_flow_l_min: s(4),
-            dilution_flow_l_min: s(5),
-            co2_flow_l_min: s(6),
-        }
+    /// The samples, indexed by channel.
+    pub fn samples(&self) -> PerChannel<Sample> {
+        PerChannel::from_fn(|c| *self.get(c))
     }
 
     /// The sample of one channel.

@@ -9,6 +9,7 @@ use serde::Deserialize;
 
 use super::node::{NodeAddress, NodeSpec, Role, Scaling};
 use super::FieldError;
+use crate::control::Channel;
 
 /// Message security of the connection.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Deserialize)]
@@ -115,21 +116,30 @@ impl NodeIds {
         .collect()
     }
 
+    /// The node of a measurement channel.
+    pub fn measurement(&self, channel: Channel) -> &NodeSpec {
+        match channel {
+            Channel::Ph => &self.ph,
+            Channel::Irradiance => &self.irradiance_w_m2,
+            Channel::CultureTemperature => &self.culture_temperature_c,
+            Channel::DissolvedOxygen => &self.dissolved_oxygen_percent,
+            Channel::AirFlow => &self.air_flow_l_min,
+            Channel::DilutionFlow => &self.dilution_flow_l_min,
+            Channel::Co2Flow => &self.co2_flow_l_min,
+        }
+    }
+
     /// (key, entry) of every configured node the client reads or writes each tick,
     /// measurements first in [`crate::control::Channel::ALL`] order, then setpoint, heartbeat
     /// and the optional plant clock and PLC flag.
     pub fn entries(&self) -> Vec<(&'static str, &NodeSpec)> {
-        let mut out = vec![
-            ("ph", &self.ph),
-            ("irradiance_w_m2", &self.irradiance_w_m2),
-            ("culture_temperature_c", &self.culture_temperature_c),
-            ("dissolved_oxygen_percent", &self.dissolved_oxygen_percent),
-            ("air_flow_l_min", &self.air_flow_l_min),
-            ("dilution_flow_l_min", &self.dilution_flow_l_min),
-            ("co2_flow_l_min", &self.co2_flow_l_min),
-            ("co2_setpoint_l_min", &self.co2_setpoint_l_min),
-            ("heartbeat", &self.heartbeat),
-        ];
+        // The measurements first, in `Channel::ALL` order: the reading is built from them.
+        let mut out: Vec<_> = Channel::ALL
+            .into_iter()
+            .map(|c| (c.name(), self.measurement(c)))
+            .collect();
+        out.push(("co2_setpoint_l_min", &self.co2_setpoint_l_min));
+        out.push(("heartbeat", &self.heartbeat));
         if let Some(c) = &self.plant_clock {
             out.push(("plant_clock", c));
         }

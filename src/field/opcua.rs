@@ -40,10 +40,7 @@ use super::node::{
     WireValue,
 };
 use super::{FieldCommand, FieldError, FieldIo, FieldReading, TagInspection};
-use crate::control::{Quality, Sample, Snapshot};
-
-/// Number of measurement nodes (the snapshot's channels) at the head of the read list.
-const MEASUREMENTS: usize = 7;
+use crate::control::{Channel, Quality, Sample, Snapshot};
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 enum LinkState {
@@ -644,6 +641,7 @@ impl OpcUaField {
     }
 
     fn reading(&self, tags: &Resolved, values: &[DataValue], now: DateTime<Utc>) -> FieldReading {
+        // The measurements are the first tags, in `Channel::ALL` order (`NodeIds::entries`).
         let sample = |i: usize| {
             let mut s = values
                 .get(i)
@@ -653,16 +651,8 @@ impl OpcUaField {
             }
             s
         };
-        let snapshot = Snapshot {
-            ph: sample(0),
-            irradiance_w_m2: sample(1),
-            culture_temperature_c: sample(2),
-            dissolved_oxygen_percent: sample(3),
-            air_flow_l_min: sample(4),
-            dilution_flow_l_min: sample(5),
-            co2_flow_l_min: sample(6),
-        };
-        let mut next = MEASUREMENTS;
+        let snapshot = Snapshot::from_fn(|c| sample(c.index()));
+        let mut next = Channel::COUNT;
         let mut status = |present: bool| {
             present.then(|| {
                 next += 1;

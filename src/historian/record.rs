@@ -16,7 +16,7 @@ use rusqlite::Row;
 
 use super::HistorianError;
 use crate::control::observation::{Observation, OBSERVATION_DIM, OBSERVATION_FIELDS};
-use crate::control::{Channel, Decision, Mode, Quality, Sample, Snapshot, TickTime};
+use crate::control::{Channel, Decision, Mode, PerChannel, Quality, Sample, Snapshot, TickTime};
 use crate::dataset::DatasetTick;
 
 /// Everything the historian keeps of one tick.
@@ -26,8 +26,8 @@ pub struct TickRecord {
     pub time: TickTime,
     /// System clock when the tick was recorded.
     pub wall_time: DateTime<Utc>,
-    /// The sample of every channel, in [`Channel::ALL`] order.
-    pub samples: [Sample; 7],
+    /// The sample of every channel.
+    pub samples: PerChannel<Sample>,
     /// Why the field read failed (its samples are then all missing).
     pub read_error: Option<String>,
     /// Who set the CO2 flow.
@@ -67,7 +67,7 @@ impl TickRecord {
         TickRecord {
             time,
             wall_time,
-            samples: Channel::ALL.map(|c| *snapshot.get(c)),
+            samples: snapshot.samples(),
             read_error: None,
             mode: decision.mode,
             active: decision.active,
@@ -98,7 +98,7 @@ impl TickRecord {
 
     /// The sample of `channel`.
     pub fn sample(&self, channel: Channel) -> &Sample {
-        &self.samples[channel.index()]
+        &self.samples[channel]
     }
 }
 
@@ -298,7 +298,7 @@ pub fn from_row(row: &Row<'_>) -> Result<TickRecord, HistorianError> {
     let utc_offset_s = i32::try_from(offset)
         .map_err(|_| c.bad(1, format!("value {offset} is not a UTC offset in seconds")))?;
     let wall_time = DateTime::<Utc>::from_timestamp_nanos(c.get::<i64>()?);
-    let mut samples = [Sample::missing(DateTime::<Utc>::UNIX_EPOCH); 7];
+    let mut samples = PerChannel::from_fn(|_| Sample::missing(DateTime::<Utc>::UNIX_EPOCH));
     for sample in &mut samples {
         let value = c.real()?;
         let name: String = c.get()?;

@@ -10,7 +10,7 @@ use super::record::{columns, to_values, LATER_OBSERVATION_ENTRIES_FROM};
 use super::schema::{self, CURRENT_VERSION};
 use super::*;
 use crate::control::observation::{Observation, OBSERVATION_DIM};
-use crate::control::{Mode, Quality, Sample, TickTime};
+use crate::control::{Channel, Mode, PerChannel, Quality, Sample, TickTime};
 use crate::dataset::read_transitions;
 
 fn start() -> DateTime<Utc> {
@@ -22,9 +22,9 @@ fn start() -> DateTime<Utc> {
 /// Tick `k` (10 s apart) in `mode`, with values that differ per tick and field.
 fn tick(k: i64, mode: Mode) -> TickRecord {
     let t = start() + Duration::seconds(10 * k);
-    let samples = std::array::from_fn(|i| {
+    let samples = PerChannel::from_fn(|c| {
         Sample::good(
-            8.0 + k as f64 + i as f64 / 7.0,
+            8.0 + k as f64 + c.index() as f64 / 7.0,
             t - Duration::milliseconds(250),
         )
     });
@@ -70,7 +70,7 @@ fn records_read_back_equal_with_nan_missing_samples_and_every_mode() {
         .collect();
     // A failed read: every sample missing, the observation partly NaN, no reward.
     let failed = &mut ticks[3];
-    failed.samples = [Sample::missing(failed.time.utc); 7];
+    failed.samples = PerChannel::from_fn(|_| Sample::missing(failed.time.utc));
     failed.read_error = Some("read timed out after 2 s".into());
     failed.reason = Some("tag ph: no value (read failed or timed out)".into());
     failed.faults = vec![
@@ -83,10 +83,11 @@ fn records_read_back_equal_with_nan_missing_samples_and_every_mode() {
     failed.write_error = Some("write timed out".into());
     // Odd values: infinity, uncertain and bad qualities, OPC UA's null source time (1601).
     let agent = &mut ticks[1];
-    agent.samples[1].value = f64::INFINITY;
-    agent.samples[2].quality = Quality::Uncertain;
-    agent.samples[3].quality = Quality::Bad;
-    agent.samples[4].source_time = Utc.with_ymd_and_hms(1601, 1, 1, 0, 0, 0).single().unwrap();
+    agent.samples[Channel::Irradiance].value = f64::INFINITY;
+    agent.samples[Channel::CultureTemperature].quality = Quality::Uncertain;
+    agent.samples[Channel::DissolvedOxygen].quality = Quality::Bad;
+    agent.samples[Channel::AirFlow].source_time =
+        Utc.with_ymd_and_hms(1601, 1, 1, 0, 0, 0).single().unwrap();
     agent.time.utc_offset_s = -7200;
     for t in &ticks {
         h.record(t).unwrap_or_else(|e| panic!("{e}"));
@@ -229,7 +230,7 @@ fn csv_export_has_the_header_and_one_row_per_tick() {
     for k in 0..5 {
         let mut t = tick(k, if k % 2 == 0 { Mode::Pid } else { Mode::Agent });
         if k == 2 {
-            t.samples[0] = Sample::missing(t.time.utc);
+            t.samples[Channel::Ph] = Sample::missing(t.time.utc);
             t.reward = None;
             t.faults = vec!["a".into(), "b".into()];
         }

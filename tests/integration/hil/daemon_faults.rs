@@ -202,7 +202,7 @@ async fn a_five_minute_outage_goes_to_the_plc_and_back_without_a_bump() {
         .skip_while(|r| r.read_error.is_none())
         .find(|r| r.read_error.is_none() && r.active)
         .expect("a good active tick after the outage");
-    let measured = first_back.samples[Channel::Co2Flow.index()].value;
+    let measured = first_back.samples[Channel::Co2Flow].value;
     assert!(
         (first_back.co2_setpoint_l_min - measured).abs() <= 0.5,
         "bump at reconnection: setpoint {} vs applied {measured}",
@@ -334,7 +334,7 @@ async fn five_server_restarts_and_a_two_minute_hang_are_ridden_through() {
         } else if failing && r.active {
             failing = false;
             returns += 1;
-            let measured = r.samples[Channel::Co2Flow.index()].value;
+            let measured = r.samples[Channel::Co2Flow].value;
             assert!(
                 (r.co2_setpoint_l_min - measured).abs() <= 0.5,
                 "bump at reconnection {returns}: setpoint {} vs applied {measured}",

@@ -11,7 +11,7 @@
 
 use std::time::Duration;
 
-use phagent::control::Mode;
+use phagent::control::{Channel, Mode};
 use phagent::historian::Historian;
 use sim_plant::model::Site;
 
@@ -258,7 +258,11 @@ async fn every_field_fault_of_a_day_falls_back_recovers_and_keeps_the_plant_in_b
     for (from, step) in [(RECAL_UP_S, 0.3_f64), (RECAL_DOWN_S, -0.3)] {
         let last: Vec<_> = rows_in(from + RECAL_S - 120, from + RECAL_S).collect();
         let n = last.len().max(1) as f64;
-        let error = last.iter().map(|r| r.samples[0].value - 8.0).sum::<f64>() / n;
+        let error = last
+            .iter()
+            .map(|r| r.samples[Channel::Ph].value - 8.0)
+            .sum::<f64>()
+            / n;
         let setpoint = last.iter().map(|r| r.co2_setpoint_l_min).sum::<f64>() / n;
         eprintln!(
             "recalibration {step:+}: after {} s measured pH error {error:+.3}, CO2 {setpoint:.2} L/min",

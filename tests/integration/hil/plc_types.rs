@@ -7,6 +7,7 @@
 use std::path::Path;
 use std::process::Output;
 
+use phagent::control::Channel;
 use phagent::field::NodeIds;
 use phagent::historian::Historian;
 use sim_plant::server::{PlantServer, ServeConfig, Tag, DEFAULT_NAMESPACE_URI};
@@ -242,11 +243,12 @@ async fn the_daemon_keeps_the_valve_of_a_plc_typed_server_configured_by_namespac
             .map(|(ph, _)| (ph - 8.0).abs() * 10.0)
             .sum()
     };
-    let iae = daylight_iae(
-        &mut rows
-            .iter()
-            .map(|r| (r.samples[0].value, r.samples[1].value)),
-    );
+    let iae = daylight_iae(&mut rows.iter().map(|r| {
+        (
+            r.samples[Channel::Ph].value,
+            r.samples[Channel::Irradiance].value,
+        )
+    }));
     let alone = support::start(plc_server_config("june-21", 4)).await;
     support::advance_to(&alone, 6 * 3600);
     let iae_alone = alone.with_plant(|p| {

@@ -6,7 +6,7 @@ use std::process::{Command, Output};
 use chrono::{DateTime, Duration, TimeZone, Utc};
 use phagent::agent::artifact::Manifest;
 use phagent::control::observation::{Observation, OBSERVATION_DIM};
-use phagent::control::{Mode, Sample, TickTime};
+use phagent::control::{Mode, PerChannel, Sample, TickTime};
 use phagent::historian::{Historian, TickRecord};
 
 use crate::agent::support::tiny_artifact;
@@ -103,7 +103,7 @@ pub(crate) fn write_historian(db: &Path, start: DateTime<Utc>, step: Duration, c
         h.record(&TickRecord {
             time: TickTime::new(t, 3600),
             wall_time: t,
-            samples: [Sample::good(8.0, t); 7],
+            samples: PerChannel::from_fn(|_| Sample::good(8.0, t)),
             read_error: None,
             mode: Mode::Pid,
             active: true,
