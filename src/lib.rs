@@ -14,11 +14,13 @@
 //! [`output`] writes the commands' output files, never over one of their inputs.
 
 pub mod agent;
+pub mod cli;
 pub mod closed_loop;
 pub mod control;
 pub mod daemon;
 pub mod dataset;
 pub mod demo;
+pub mod error;
 pub mod field;
 pub mod historian;
 pub mod output;

@@ -17,6 +17,7 @@
 //! every weather seed and averages the indices (`closed_loop`). Same seeds → same numbers.
 
 pub mod learned;
+pub mod plan;
 pub mod plots;
 
 use serde::Serialize;

@@ -48,6 +48,9 @@ pub enum TrainingError {
         /// Its value.
         value: f64,
     },
+    /// The training config file cannot be used.
+    #[error(transparent)]
+    Config(#[from] crate::agent::ConfigError),
     /// Training or fine-tuning failed.
     #[error(transparent)]
     Train(#[from] TrainError),
@@ -228,14 +231,19 @@ pub fn train_command(
     dataset_path: &Path,
     out: &Path,
     preset: Preset,
+    config_file: Option<&Path>,
     overrides: TrainOverrides,
 ) -> Result<TrainOutcome, TrainingError> {
     overrides.check()?;
     check_artifact_output(out, &[dataset_path])?;
+    let base = match config_file {
+        Some(file) => TrainConfig::from_file(file, &TrainConfig::preset(preset), false)?,
+        None => TrainConfig::preset(preset),
+    };
     let dataset = read_training_file(dataset_path)?;
     let config = TrainConfig {
         progress_bar: false,
-        ..overrides.apply_train(TrainConfig::preset(preset))
+        ..overrides.apply_train(base)
     };
     let outcome = train(&dataset, &config)?;
     outcome.artifact.save(out)?;
@@ -250,6 +258,7 @@ pub fn finetune_command(
     recent_path: &Path,
     historical_path: Option<&Path>,
     out: &Path,
+    config_file: Option<&Path>,
     overrides: TrainOverrides,
 ) -> Result<TrainOutcome, TrainingError> {
     overrides.check()?;
@@ -272,9 +281,13 @@ pub fn finetune_command(
         Some(p) => read_training_file(p)?.transitions,
         None => Vec::new(),
     };
+    let base = match config_file {
+        Some(file) => TrainConfig::from_file(file, &parent.manifest.hyperparameters, true)?,
+        None => parent.manifest.hyperparameters.clone(),
+    };
     let config = TrainConfig {
         progress_bar: false,
-        ..overrides.apply_fine_tune(parent.manifest.hyperparameters.clone())
+        ..overrides.apply_fine_tune(base)
     };
     let outcome = fine_tune(&parent, &recent, &historical, &config)?;
     outcome.artifact.save(out)?;

@@ -220,6 +220,15 @@ pub enum ConfigError {
         "train config: unknown preset {0:?} (known: paper, td3_bc, behaviour_cloning, residual)"
     )]
     UnknownPreset(String),
+    /// A training config file that cannot be read or does not parse (an unknown key, a value
+    /// of the wrong type), with the key's path.
+    #[error("train config file {file}: {message}")]
+    File {
+        /// The file.
+        file: String,
+        /// What is wrong, with the key's path.
+        message: String,
+    },
 }
 
 impl TrainConfig {
@@ -289,6 +298,66 @@ impl TrainConfig {
                 ..td3_bc
             },
         }
+    }
+
+    /// A training config file (`--train-config FILE`, `nightly.train_config`): TOML with an
+    /// optional `preset = "<name>"` and any key of this type as an override (`[fine_tune]` and
+    /// `[actor_base.residual]` as tables); an unknown key or a value of the wrong type is refused
+    /// with its path, the result is validated. The base is the preset when the file names one,
+    /// else `base`; `fine_tune` is true for a fine-tune, whose base is always its parent's
+    /// hyperparameters (`base`): the file's keys apply, its preset does not (a preset is where
+    /// a new training starts).
+    pub fn from_toml(
+        text: &str,
+        file: &str,
+        base: &TrainConfig,
+        fine_tune: bool,
+    ) -> Result<TrainConfig, ConfigError> {
+        let bad = |message: String| ConfigError::File {
+            file: file.to_owned(),
+            message,
+        };
+        let mut overrides: toml::Table = text
+            .parse()
+            .map_err(|e: toml::de::Error| bad(e.message().to_owned()))?;
+        let preset = match overrides.remove("preset") {
+            None => None,
+            Some(toml::Value::String(name)) => Some(
+                name.replace('-', "_")
+                    .parse::<Preset>()
+                    .map_err(|e| bad(format!("preset: {e}")))?,
+            ),
+            Some(other) => return Err(bad(format!("preset: value {other} is not a preset name"))),
+        };
+        let start = match preset {
+            Some(p) if !fine_tune => TrainConfig::preset(p),
+            _ => base.clone(),
+        };
+        let mut merged = toml::Value::try_from(&start)
+            .map_err(|e| bad(format!("the base config does not serialise: {e}")))?;
+        merge(&mut merged, toml::Value::Table(overrides));
+        let config: TrainConfig = serde_path_to_error::deserialize(merged)
+            .map_err(|e| bad(format!("{}: {}", e.path(), e.inner().message())))?;
+        match config.validate() {
+            Err(ConfigError::OutOfRange { key, value, range }) => {
+                Err(bad(format!("{key}: {value} is outside {range}")))
+            }
+            other => other.map(|()| config),
+        }
+    }
+
+    /// [`TrainConfig::from_toml`] of the file at `path`.
+    pub fn from_file(
+        path: &std::path::Path,
+        base: &TrainConfig,
+        fine_tune: bool,
+    ) -> Result<TrainConfig, ConfigError> {
+        let file = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|e| ConfigError::File {
+            file: file.clone(),
+            message: e.to_string(),
+        })?;
+        TrainConfig::from_toml(&text, &file, base, fine_tune)
     }
 
     /// Checks every range; the first problem found is returned.
@@ -423,6 +492,25 @@ impl TrainConfig {
     }
 }
 
+/// `overrides` written over `base`: tables key by key, anything else replaced.
+fn merge(base: &mut toml::Value, overrides: toml::Value) {
+    match (base, overrides) {
+        (toml::Value::Table(b), toml::Value::Table(o)) => {
+            for (key, value) in o {
+                match b.get_mut(&key) {
+                    Some(existing) if existing.is_table() && value.is_table() => {
+                        merge(existing, value)
+                    }
+                    _ => {
+                        b.insert(key, value);
+                    }
+                }
+            }
+        }
+        (b, o) => *b = o,
+    }
+}
+
 #[cfg(test)]
 #[allow(clippy::unwrap_used)] // a panicking unwrap is how a test reports failure
 mod tests {
@@ -490,5 +578,55 @@ mod tests {
         assert_eq!(config.seed, 9);
         assert_eq!(config.batch_size, 64);
         assert!(serde_json::from_str::<TrainConfig>(r#"{"sed": 9}"#).is_err());
+    }
+
+    #[test]
+    fn a_config_file_is_a_preset_plus_overrides_and_refuses_unknown_keys_by_path() {
+        let base = TrainConfig::default();
+        let c = TrainConfig::from_toml(
+            "preset = \"residual\"\nseed = 7\n[fine_tune]\nepochs = 5\n",
+            "t.toml",
+            &base,
+            false,
+        )
+        .unwrap();
+        let residual = TrainConfig::preset(Preset::Residual);
+        assert_eq!(c.seed, 7);
+        assert_eq!(c.fine_tune.epochs, 5);
+        assert_eq!(
+            c.fine_tune.bc_weight_floor,
+            residual.fine_tune.bc_weight_floor
+        );
+        assert_eq!(c.actor_base, residual.actor_base);
+        // No preset: the base; a fine-tune keeps its parent whatever the preset says.
+        let parent = TrainConfig::preset(Preset::Paper);
+        let ft = TrainConfig::from_toml("preset = \"residual\"\nepochs = 3\n", "t", &parent, true)
+            .unwrap();
+        assert_eq!((ft.algorithm, ft.epochs), (Algorithm::Ddpg, 3));
+        let err = |text: &str| {
+            TrainConfig::from_toml(text, "t.toml", &base, false)
+                .unwrap_err()
+                .to_string()
+        };
+        assert!(
+            err("[fine_tune]\nepoch = 5\n").contains("fine_tune"),
+            "{}",
+            err("[fine_tune]\nepoch = 5\n")
+        );
+        assert!(err("[fine_tune]\nepoch = 5\n").contains("epoch"));
+        assert!(
+            err("batch_size = \"64\"\n").contains("batch_size"),
+            "{}",
+            err("batch_size = \"64\"\n")
+        );
+        assert!(err("discount_gamma = 1.5\n").contains("discount_gamma: 1.5 is outside"));
+        assert!(err("preset = \"ppo\"\n").contains("unknown preset"));
+    }
+
+    #[test]
+    fn the_shipped_training_config_is_the_residual_preset_as_written() {
+        let path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("config/train.toml");
+        let c = TrainConfig::from_file(&path, &TrainConfig::default(), false).unwrap();
+        assert_eq!(c, TrainConfig::preset(Preset::Residual));
     }
 }

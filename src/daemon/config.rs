@@ -119,6 +119,10 @@ pub struct NightlyConfig {
     pub train_epochs: Option<usize>,
     /// Hyperparameter preset of the first offline training.
     pub train_preset: String,
+    /// A training config file (`--train-config` of the children): its keys override the
+    /// parent's hyperparameters at every fine-tune, and `train_preset` at the first training
+    /// (its own `preset` key, if any, then wins there).
+    pub train_config: Option<PathBuf>,
     /// With no policy yet, train the first one from the logged operation.
     pub train_when_no_policy: bool,
     /// Days of recent experience read from the historian.
@@ -152,6 +156,7 @@ impl Default for NightlyConfig {
             learning_rate: None,
             train_epochs: None,
             train_preset: "residual".to_string(),
+            train_config: None,
             train_when_no_policy: true,
             recent_days: 1,
             seed: 1,
@@ -440,6 +445,7 @@ impl DaemonConfig {
         };
         config.resolve_paths(base);
         problems.extend(agent_problems(&config.agent));
+        problems.extend(train_config_problems(&config.nightly));
         problems.extend(credentials_problems(&config.field));
         if problems.is_empty() {
             Ok(config)
@@ -464,6 +470,9 @@ impl DaemonConfig {
             fix(p);
         }
         if let Some(p) = self.agent.historical_dataset.as_mut() {
+            fix(p);
+        }
+        if let Some(p) = self.nightly.train_config.as_mut() {
             fix(p);
         }
     }
@@ -635,6 +644,20 @@ fn credentials_problems(f: &FieldConfig) -> Vec<String> {
             Err(e) => vec![format!("field.credentials_file: {e}")],
         },
         None => Vec::new(),
+    }
+}
+
+/// The nightly training config file, read and checked as the children will read it.
+fn train_config_problems(n: &NightlyConfig) -> Vec<String> {
+    let Some(path) = &n.train_config else {
+        return Vec::new();
+    };
+    let base = crate::training::parse_preset(&n.train_preset)
+        .map(crate::agent::TrainConfig::preset)
+        .unwrap_or_default();
+    match crate::agent::TrainConfig::from_file(path, &base, false) {
+        Ok(_) => Vec::new(),
+        Err(e) => vec![format!("nightly.train_config: {e}")],
     }
 }
 

@@ -294,6 +294,9 @@ fn finetune_args(job: &NightlyJob, parent: &Path, recent: &Path, out: &Path) -> 
     if let Some(lr) = job.config.learning_rate {
         args.extend(["--learning-rate".into(), lr.to_string()]);
     }
+    if let Some(file) = &job.config.train_config {
+        args.extend(["--train-config".into(), file.display().to_string()]);
+    }
     args
 }
 
@@ -314,6 +317,9 @@ fn train_args(job: &NightlyJob, dataset: &Path, out: &Path) -> Vec<String> {
     }
     if let Some(s) = job.config.steps_per_epoch {
         args.extend(["--steps-per-epoch".into(), s.to_string()]);
+    }
+    if let Some(file) = &job.config.train_config {
+        args.extend(["--train-config".into(), file.display().to_string()]);
     }
     args
 }

@@ -99,7 +99,7 @@ fn train_command_gives_a_policy_that_acts_through_the_control_step() {
         seed: Some(3),
         learning_rate: None,
     };
-    let outcome = train_command(&file, &out, Preset::Td3Bc, overrides).unwrap();
+    let outcome = train_command(&file, &out, Preset::Td3Bc, None, overrides).unwrap();
     assert_eq!(outcome.artifact.manifest.training.gradient_steps, 200);
     let loaded = PolicyArtifact::load(&out).unwrap();
     let mut controller = agent_controller(LearnedPolicy::from_artifact(&loaded).unwrap());
@@ -141,15 +141,21 @@ fn train_command_gives_a_policy_that_acts_through_the_control_step() {
 
     // Missing file and zero epochs are named.
     let missing = dir.path().join("missing.csv");
-    let e = train_command(&missing, &dir.path().join("p2"), Preset::Td3Bc, overrides)
-        .unwrap_err()
-        .to_string();
+    let e = train_command(
+        &missing,
+        &dir.path().join("p2"),
+        Preset::Td3Bc,
+        None,
+        overrides,
+    )
+    .unwrap_err()
+    .to_string();
     assert!(e.contains("missing.csv"), "{e}");
     let zero = TrainOverrides {
         epochs: Some(0),
         ..overrides
     };
-    let e = train_command(&file, &dir.path().join("p3"), Preset::Td3Bc, zero).unwrap_err();
+    let e = train_command(&file, &dir.path().join("p3"), Preset::Td3Bc, None, zero).unwrap_err();
     assert!(
         matches!(
             e,
@@ -224,14 +230,22 @@ fn finetune_writes_a_new_candidate_and_never_touches_the_parent() {
         seed: Some(1),
         learning_rate: None,
     };
-    train_command(&old, &parent_dir, Preset::Td3Bc, overrides).unwrap();
+    train_command(&old, &parent_dir, Preset::Td3Bc, None, overrides).unwrap();
     let before = hash_files(&parent_dir);
 
-    let e = finetune_command(&parent_dir, &new, Some(&old), &parent_dir, overrides).unwrap_err();
+    let e =
+        finetune_command(&parent_dir, &new, Some(&old), &parent_dir, None, overrides).unwrap_err();
     assert!(matches!(e, TrainingError::OutputIsParent { .. }), "{e}");
     let candidate_dir = dir.path().join("candidate");
-    let outcome =
-        finetune_command(&parent_dir, &new, Some(&old), &candidate_dir, overrides).unwrap();
+    let outcome = finetune_command(
+        &parent_dir,
+        &new,
+        Some(&old),
+        &candidate_dir,
+        None,
+        overrides,
+    )
+    .unwrap();
     assert_eq!(
         hash_files(&parent_dir),
         before,
@@ -249,6 +263,7 @@ fn finetune_writes_a_new_candidate_and_never_touches_the_parent() {
     );
     assert_ne!(candidate.weights, parent.weights);
     // A second run into the same candidate directory is refused: artifacts are never rewritten.
-    let again = finetune_command(&parent_dir, &new, None, &candidate_dir, overrides).unwrap_err();
+    let again =
+        finetune_command(&parent_dir, &new, None, &candidate_dir, None, overrides).unwrap_err();
     assert!(matches!(again, TrainingError::Artifact(_)), "{again}");
 }

@@ -198,3 +198,35 @@ fn an_unreadable_credentials_file_is_refused_unless_it_can_be_read() {
         );
     }
 }
+
+#[test]
+fn a_training_config_file_with_an_unknown_key_or_a_bad_value_exits_2_naming_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let data = dir.path().join("data.csv");
+    std::fs::write(&data, "not read: the config is checked first\n").unwrap();
+    for (text, needle) in [
+        ("[fine_tune]\nepoch = 5\n", "fine_tune"),
+        (
+            "discount_gamma = 1.5\n",
+            "discount_gamma: 1.5 is outside [0, 1)",
+        ),
+        ("preset = \"ppo\"\n", "unknown preset \"ppo\""),
+    ] {
+        let file = dir.path().join("train.toml");
+        std::fs::write(&file, text).unwrap();
+        let out = std::process::Command::new(phagent())
+            .args(["train", "--dataset"])
+            .arg(&data)
+            .arg("--out")
+            .arg(dir.path().join("policy"))
+            .arg("--train-config")
+            .arg(&file)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{text}: {stderr}");
+        assert!(stderr.contains(needle), "{text}: {stderr}");
+        assert!(stderr.contains("train.toml"), "{stderr}");
+        assert!(!dir.path().join("policy").exists());
+    }
+}

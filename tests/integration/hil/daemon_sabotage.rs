@@ -37,7 +37,7 @@ fn install_policy(dir: &Path) -> (PathBuf, String) {
         seed: Some(5),
         learning_rate: None,
     };
-    train_command(&data, &artifact, Preset::Td3Bc, overrides).unwrap();
+    train_command(&data, &artifact, Preset::Td3Bc, None, overrides).unwrap();
     let store = PolicyStore::open(&dir.join("state/policies")).unwrap();
     let id = store.add(&artifact).unwrap();
     store.promote(&id, "test set-up").unwrap();
