@@ -684,4 +684,4 @@ fn agent_problems(a: &AgentConfig) -> Vec<String> {
 
 #[cfg(test)]
 #[path = "config_tests.rs"]
-mod tests;
+pub(super) mod tests;

@@ -2,7 +2,8 @@ use std::path::Path;
 
 use super::*;
 
-const FIELD: &str = r#"
+/// A `[field]` table of sim-plant's default node ids (the loop tests add the PLC flag).
+pub(in crate::daemon) const FIELD: &str = r#"
 [field]
 endpoint_url = "opc.tcp://localhost:4840/"
 security = "none"

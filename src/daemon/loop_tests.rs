@@ -70,30 +70,13 @@ impl AuditLog {
     }
 }
 
-const FIELD: &str = r#"
-[field]
-endpoint_url = "opc.tcp://localhost:4840/"
-security = "none"
-pki_dir = "pki"
-[field.nodes]
-ph = "ns=2;s=Raceway.pH_S2"
-irradiance_w_m2 = "ns=2;s=Raceway.Irradiance_W_m2"
-culture_temperature_c = "ns=2;s=Raceway.CultureTemperature_C"
-dissolved_oxygen_percent = "ns=2;s=Raceway.DO_S2_percent"
-air_flow_l_min = "ns=2;s=Raceway.AirFlow_L_min"
-dilution_flow_l_min = "ns=2;s=Raceway.DilutionFlow_L_min"
-co2_flow_l_min = "ns=2;s=Raceway.CO2Flow_L_min"
-co2_setpoint_l_min = "ns=2;s=Raceway.CO2Setpoint_L_min"
-heartbeat = "ns=2;s=Raceway.Heartbeat"
-plant_clock = "ns=2;s=Raceway.PlantClock"
-plc_local_control = "ns=2;s=Raceway.PlcLocalControl"
-"#;
-
 /// The daemon's config in `dir` with the plant clock in UTC, `tables` added (e.g. `[nightly]`).
 fn config_text(tables: &str) -> String {
     format!(
         "[paths]\nstate_dir = \"state\"\nlog_dir = \"log\"\n\
-         [loop]\nclock = \"plant-tag\"\ntime_zone = \"utc\"\n{tables}\n{FIELD}"
+         [loop]\nclock = \"plant-tag\"\ntime_zone = \"utc\"\n{tables}\n{FIELD}\
+         plc_local_control = \"ns=2;s=Raceway.PlcLocalControl\"\n",
+        FIELD = super::config::tests::FIELD
     )
 }
 
