@@ -95,18 +95,11 @@ pub struct LearnedOptions {
 }
 
 impl LearnedOptions {
-    /// Defaults, from the measurements in the README (study section): the `residual` preset —
-    /// a residual actor of at most ±2 L/min on the observation's reference PI, TD3+BC with
-    /// α = 10 and the BC term (towards the reference) relative to the data's action variance,
-    /// 1 000 critic-only steps first, the measured CO2 flow masked (with it, behaviour cloning
-    /// copies the valve's last value) and the raw error masked (the actor sees the filtered
-    /// one: the raw error's quantisation noise would reach the valve), γ = 0.9, learning rates
-    /// 3e−4 (the paper's 1e−5 / 1e−4 need far more steps than a study run affords), 64 hidden
-    /// units — and a handover band of 0.05 pH (the PI owns the activation transient); quick: 2 training seeds, 1 000
-    /// steps, 1 data seed; full: 5 training seeds, 6 000 steps, 2 data seeds. Fine-tuning:
-    /// 50 epochs × 20 steps a night after the 1 000 critic-only steps, half of each batch from
-    /// the historical data, the BC weight decaying by 0.95 per epoch to 0.3. Gate: mean deviation ≤ 1.5 L/min, cost not worse than the
-    /// current policy's on one `april-15` day.
+    /// Defaults: the `residual` preset and a handover band of 0.05 pH (the PI owns the
+    /// activation transient); quick: 2 training seeds, 1 000 steps, 1 data seed; full: 5
+    /// training seeds, 6 000 steps, 2 data seeds. Fine-tuning: 50 epochs × 20 steps a night.
+    /// Gate: mean deviation ≤ 1.5 L/min, cost not worse than the current policy's on one
+    /// `april-15` day. How these were reached is in `docs/experiments.md`.
     pub fn new(quick: bool) -> LearnedOptions {
         let (train_seeds, epochs, data_seeds) = if quick {
             (vec![0, 1], 2, vec![11])
