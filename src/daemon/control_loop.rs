@@ -638,7 +638,7 @@ impl<F: FieldIo> Daemon<F> {
             NightlyOutcome::Rejected { version, reason } => {
                 audit::candidate_rejected(&version, &reason)
             }
-            NightlyOutcome::Failed { reason } => audit::nightly_failed("-", &reason),
+            NightlyOutcome::Failed(error) => audit::nightly_failed("-", &error.to_string()),
         }
         self.report.nightly.push(summary.clone());
         self.last_nightly = Some(summary);

@@ -17,12 +17,130 @@ use std::time::{Duration, Instant};
 use chrono::{DateTime, Utc};
 
 use super::config::NightlyConfig;
-use super::recorder::{ExportRequest, Exporter};
+use super::recorder::{ExportRequest, Exporter, RecorderError};
 use crate::agent::gate::{check_actions, check_cost, CostEstimate};
-use crate::agent::{LearnedPolicy, PolicyArtifact};
+use crate::agent::{ArtifactError, LearnedPolicy, PolicyArtifact};
 use crate::closed_loop::{self, PhInput};
 use crate::control::{ControlConfig, Controller, Primary};
-use crate::policy_store::PolicyStore;
+use crate::policy_store::{PolicyStore, StoreError};
+use crate::training::TrainingError;
+
+/// Why a night (or the initial import) ended without a candidate to judge.
+#[derive(Debug, thiserror::Error)]
+pub enum NightlyError {
+    /// The night's work directory cannot be created.
+    #[error("work directory {}: {error}", path.display())]
+    WorkDir {
+        /// The directory.
+        path: PathBuf,
+        /// Why.
+        error: std::io::Error,
+    },
+    /// The policy store refused an operation.
+    #[error(transparent)]
+    Store(#[from] StoreError),
+    /// The recorder did not take the export request.
+    #[error("recent experience: {0}")]
+    ExportRefused(#[from] RecorderError),
+    /// The recorder stopped before it answered.
+    #[error("recent experience: the recorder stopped")]
+    RecorderStopped,
+    /// The export failed (the recorder's own message).
+    #[error("recent experience: {0}")]
+    Export(String),
+    /// The exported experience cannot be read back as training data.
+    #[error("recent experience: {0}")]
+    Recent(TrainingError),
+    /// The initial import's historical dataset cannot be read.
+    #[error("historical dataset: {0}")]
+    Historical(TrainingError),
+    /// A file of the night's work cannot be read or written.
+    #[error("{what} {}: {error}", path.display())]
+    File {
+        /// What the file is (`historical dataset`, `child log`, …; empty: the path says it).
+        what: &'static str,
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        error: std::io::Error,
+    },
+    /// There is no policy and the config forbids a first training.
+    #[error("no policy to fine-tune and nightly.train_when_no_policy is false")]
+    NoPolicyToFineTune,
+    /// A version the job needs is not in the store.
+    #[error("policy store: no version {0:?}")]
+    NoSuchVersion(String),
+    /// A stored artifact does not load.
+    #[error("{role} {version}: {error}")]
+    Artifact {
+        /// `candidate`, `current policy`, `initial policy`.
+        role: &'static str,
+        /// Its version id.
+        version: String,
+        /// Why (boxed: it is large).
+        error: Box<ArtifactError>,
+    },
+    /// The training child cannot be started.
+    #[error("cannot start {}: {error}", exe.display())]
+    ChildStart {
+        /// The executable.
+        exe: PathBuf,
+        /// Why.
+        error: std::io::Error,
+    },
+    /// Waiting for the child failed.
+    #[error("child {command}: {error}")]
+    ChildWait {
+        /// `train` or `finetune`.
+        command: String,
+        /// Why.
+        error: std::io::Error,
+    },
+    /// The child exited with an error; the last line of its log says why.
+    #[error("child `phagent {command}` failed ({status}): {last_line}")]
+    ChildFailed {
+        /// `train` or `finetune`.
+        command: String,
+        /// Its exit status.
+        status: std::process::ExitStatus,
+        /// The last non-empty line of its log.
+        last_line: String,
+    },
+    /// The child was killed over the memory limit.
+    #[error("child `phagent {command}` killed: resident memory {mib} MiB over nightly.memory_limit_mib = {limit_mib}")]
+    ChildMemory {
+        /// `train` or `finetune`.
+        command: String,
+        /// Its resident memory, MiB.
+        mib: u64,
+        /// The limit, MiB.
+        limit_mib: u64,
+    },
+    /// The child was killed over the time limit.
+    #[error("child `phagent {command}` killed: still running after nightly.time_limit_s = {limit_s} s (peak {peak_mib} MiB)")]
+    ChildTime {
+        /// `train` or `finetune`.
+        command: String,
+        /// The limit, s.
+        limit_s: f64,
+        /// Its peak resident memory, MiB.
+        peak_mib: u64,
+    },
+    /// The gate's thread could not be started.
+    #[error("gate: thread not started: {0}")]
+    GateThread(std::io::Error),
+    /// The gate stopped without a verdict (it panicked).
+    #[error("gate: the check stopped without a verdict")]
+    GateStopped,
+    /// A blocking step of the job did not finish (it panicked).
+    #[error("{step}: {error}")]
+    Task {
+        /// The step.
+        step: &'static str,
+        /// Why.
+        error: tokio::task::JoinError,
+    },
+}
 
 /// Everything one night's job needs (owned: it runs on its own task).
 pub struct NightlyJob {
@@ -69,10 +187,7 @@ pub enum NightlyOutcome {
         reason: String,
     },
     /// No candidate: the job failed before (data, child crash, limits).
-    Failed {
-        /// Why.
-        reason: String,
-    },
+    Failed(NightlyError),
 }
 
 impl NightlyOutcome {
@@ -83,7 +198,7 @@ impl NightlyOutcome {
                 version, evidence, ..
             } => format!("accepted {version} ({evidence})"),
             NightlyOutcome::Rejected { version, reason } => format!("rejected {version}: {reason}"),
-            NightlyOutcome::Failed { reason } => format!("failed: {reason}"),
+            NightlyOutcome::Failed(error) => format!("failed: {error}"),
         }
     }
 }
@@ -92,30 +207,30 @@ impl NightlyOutcome {
 pub async fn run_job(job: NightlyJob) -> NightlyOutcome {
     match job_steps(&job).await {
         Ok(outcome) => outcome,
-        Err(reason) => NightlyOutcome::Failed { reason },
+        Err(error) => NightlyOutcome::Failed(error),
     }
 }
 
-async fn job_steps(job: &NightlyJob) -> Result<NightlyOutcome, String> {
-    std::fs::create_dir_all(&job.work_dir)
-        .map_err(|e| format!("work directory {}: {e}", job.work_dir.display()))?;
-    let current_at_start = job.store.current_version().map_err(|e| e.to_string())?;
+async fn job_steps(job: &NightlyJob) -> Result<NightlyOutcome, NightlyError> {
+    std::fs::create_dir_all(&job.work_dir).map_err(|error| NightlyError::WorkDir {
+        path: job.work_dir.clone(),
+        error,
+    })?;
+    let current_at_start = job.store.current_version()?;
     let recent = job.work_dir.join("recent.csv");
     let from = job.started_at - chrono::Duration::days(i64::from(job.config.recent_days));
     let (reply, rows) = tokio::sync::oneshot::channel();
-    job.exporter
-        .export(ExportRequest {
-            from,
-            to: job.started_at + chrono::Duration::seconds(1),
-            tick_period_s: job.control.tick_period_s,
-            path: recent.clone(),
-            reply,
-        })
-        .map_err(|e| format!("recent experience: {e}"))?;
+    job.exporter.export(ExportRequest {
+        from,
+        to: job.started_at + chrono::Duration::seconds(1),
+        tick_period_s: job.control.tick_period_s,
+        path: recent.clone(),
+        reply,
+    })?;
     let rows = rows
         .await
-        .map_err(|_| "recent experience: the recorder stopped".to_string())?
-        .map_err(|e| format!("recent experience: {e}"))?;
+        .map_err(|_| NightlyError::RecorderStopped)?
+        .map_err(NightlyError::Export)?;
     let parent_dir = match &job.parent {
         Some(version) => Some(version_dir(&job.store, version)?),
         None => None,
@@ -130,15 +245,13 @@ async fn job_steps(job: &NightlyJob) -> Result<NightlyOutcome, String> {
         job.parent.as_deref(),
         rows,
     );
-    let usable = crate::training::read_training_file(&recent)
-        .map_err(|e| format!("recent experience: {e}"))?;
+    let usable = crate::training::read_training_file(&recent).map_err(NightlyError::Recent)?;
     if parent_dir.is_none() && !job.config.train_when_no_policy {
-        return Err("no policy to fine-tune and nightly.train_when_no_policy is false".into());
+        return Err(NightlyError::NoPolicyToFineTune);
     }
     let staging = job
         .store
-        .staging_dir(&job.started_at.format("%Y%m%dT%H%M%SZ").to_string())
-        .map_err(|e| e.to_string())?;
+        .staging_dir(&job.started_at.format("%Y%m%dT%H%M%SZ").to_string())?;
     let candidate_dir = staging.join("candidate");
     let started = Instant::now();
     let trained = async {
@@ -150,24 +263,20 @@ async fn job_steps(job: &NightlyJob) -> Result<NightlyOutcome, String> {
             }
         };
         run_child(job, &args).await?;
-        job.store.add(&candidate_dir).map_err(|e| e.to_string())
+        Ok::<_, NightlyError>(job.store.add(&candidate_dir)?)
     }
     .await;
     // The candidate is a stored version now, or there is none: the staging copy goes.
     let _ = std::fs::remove_dir_all(&staging);
     let version = trained?;
-    let candidate = PolicyArtifact::load(&version_dir(&job.store, &version)?)
-        .map_err(|e| format!("candidate {version}: {e}"))?;
+    let candidate = load(&job.store, &version, "candidate")?;
     super::audit::nightly_trained(
         &version,
         started.elapsed().as_secs_f64(),
         &serde_json::to_string(&candidate.manifest.training).unwrap_or_default(),
     );
     let current = match &job.installed {
-        Some(version) => Some(
-            PolicyArtifact::load(&version_dir(&job.store, version)?)
-                .map_err(|e| format!("current policy {version}: {e}"))?,
-        ),
+        Some(version) => Some(load(&job.store, version, "current policy")?),
         None => None,
     };
     let gate = {
@@ -190,10 +299,8 @@ async fn job_steps(job: &NightlyJob) -> Result<NightlyOutcome, String> {
                     Some(&usable),
                 ));
             })
-            .map_err(|e| format!("gate: thread not started: {e}"))?;
-        verdict
-            .await
-            .map_err(|_| "gate: the check stopped without a verdict".to_string())?
+            .map_err(NightlyError::GateThread)?;
+        verdict.await.map_err(|_| NightlyError::GateStopped)?
     };
     match gate {
         Ok((policy, evidence)) => {
@@ -206,8 +313,10 @@ async fn job_steps(job: &NightlyJob) -> Result<NightlyOutcome, String> {
                 store.promote_if_current(expected.as_deref(), &v, &reason)
             })
             .await
-            .map_err(|e| format!("promote: {e}"))?
-            .map_err(|e| e.to_string())?;
+            .map_err(|error| NightlyError::Task {
+                step: "promote",
+                error,
+            })??;
             if let Err(found) = promoted {
                 let reason = format!(
                     "superseded: version {} was made current while the job ran (it was {})",
@@ -235,13 +344,26 @@ async fn job_steps(job: &NightlyJob) -> Result<NightlyOutcome, String> {
 }
 
 /// The directory of `version` in the store.
-pub fn version_dir(store: &PolicyStore, version: &str) -> Result<PathBuf, String> {
-    let dir = store.version_dir(version).map_err(|e| e.to_string())?;
+pub fn version_dir(store: &PolicyStore, version: &str) -> Result<PathBuf, NightlyError> {
+    let dir = store.version_dir(version)?;
     if dir.is_dir() {
         Ok(dir)
     } else {
-        Err(format!("policy store: no version {version:?}"))
+        Err(NightlyError::NoSuchVersion(version.to_owned()))
     }
+}
+
+/// The artifact of `version` (its `role` in the job names it in the error).
+fn load(
+    store: &PolicyStore,
+    version: &str,
+    role: &'static str,
+) -> Result<PolicyArtifact, NightlyError> {
+    PolicyArtifact::load(&version_dir(store, version)?).map_err(|error| NightlyError::Artifact {
+        role,
+        version: version.to_owned(),
+        error: Box::new(error),
+    })
 }
 
 /// The newest stored version that loads and can drive the control step, whatever its status
@@ -326,23 +448,26 @@ fn train_args(job: &NightlyJob, dataset: &Path, out: &Path) -> Vec<String> {
 
 /// The first training's data: the historical transitions (when configured) followed by the
 /// recent ones, in one v2 file (same header; the recent file's two header lines dropped).
-fn training_dataset_file(job: &NightlyJob, recent: &Path) -> Result<PathBuf, String> {
+fn training_dataset_file(job: &NightlyJob, recent: &Path) -> Result<PathBuf, NightlyError> {
     let Some(historical) = &job.historical else {
         return Ok(recent.to_owned());
     };
+    let file = |what: &'static str, path: &Path| {
+        let path = path.to_owned();
+        move |error| NightlyError::File { what, path, error }
+    };
     let out = job.work_dir.join("training.csv");
-    let mut text = std::fs::read_to_string(historical)
-        .map_err(|e| format!("historical dataset {}: {e}", historical.display()))?;
+    let mut text =
+        std::fs::read_to_string(historical).map_err(file("historical dataset", historical))?;
     if !text.ends_with('\n') {
         text.push('\n');
     }
-    let recent_text =
-        std::fs::read_to_string(recent).map_err(|e| format!("{}: {e}", recent.display()))?;
+    let recent_text = std::fs::read_to_string(recent).map_err(file("recent experience", recent))?;
     for line in recent_text.lines().skip(2) {
         text.push_str(line);
         text.push('\n');
     }
-    std::fs::write(&out, text).map_err(|e| format!("{}: {e}", out.display()))?;
+    std::fs::write(&out, text).map_err(file("training dataset", &out))?;
     Ok(out)
 }
 
@@ -354,13 +479,16 @@ fn resident_mib(pid: u32) -> Option<u64> {
     Some(kib / 1024)
 }
 
-async fn run_child(job: &NightlyJob, args: &[String]) -> Result<(), String> {
-    let log_path = job.work_dir.join(format!("{}.log", args[0]));
-    let log = std::fs::File::create(&log_path)
-        .map_err(|e| format!("child log {}: {e}", log_path.display()))?;
-    let log_err = log
-        .try_clone()
-        .map_err(|e| format!("child log {}: {e}", log_path.display()))?;
+async fn run_child(job: &NightlyJob, args: &[String]) -> Result<(), NightlyError> {
+    let command = args[0].clone();
+    let log_path = job.work_dir.join(format!("{command}.log"));
+    let log_error = |error| NightlyError::File {
+        what: "child log",
+        path: log_path.clone(),
+        error,
+    };
+    let log = std::fs::File::create(&log_path).map_err(log_error)?;
+    let log_err = log.try_clone().map_err(log_error)?;
     let mut child = tokio::process::Command::new(&job.trainer_exe)
         .args(args)
         .env("OMP_NUM_THREADS", "1")
@@ -373,7 +501,10 @@ async fn run_child(job: &NightlyJob, args: &[String]) -> Result<(), String> {
         .stderr(Stdio::from(log_err))
         .kill_on_drop(true)
         .spawn()
-        .map_err(|e| format!("cannot start {}: {e}", job.trainer_exe.display()))?;
+        .map_err(|error| NightlyError::ChildStart {
+            exe: job.trainer_exe.clone(),
+            error,
+        })?;
     let pid = child.id().unwrap_or(0);
     let limit = Duration::from_secs_f64(job.config.time_limit_s);
     let started = Instant::now();
@@ -381,31 +512,40 @@ async fn run_child(job: &NightlyJob, args: &[String]) -> Result<(), String> {
     loop {
         tokio::select! {
             status = child.wait() => {
-                let status = status.map_err(|e| format!("child {}: {e}", args[0]))?;
+                let status = status.map_err(|error| NightlyError::ChildWait {
+                    command: command.clone(),
+                    error,
+                })?;
                 if status.success() {
                     return Ok(());
                 }
                 let tail = std::fs::read_to_string(&log_path).unwrap_or_default();
                 let last = tail.lines().rev().find(|l| !l.trim().is_empty()).unwrap_or("");
-                return Err(format!("child `phagent {}` failed ({status}): {last}", args[0]));
+                return Err(NightlyError::ChildFailed {
+                    command,
+                    status,
+                    last_line: last.to_owned(),
+                });
             }
             _ = tokio::time::sleep(Duration::from_millis(250)) => {
                 if let Some(mib) = resident_mib(pid) {
                     peak_mib = peak_mib.max(mib);
                     if mib > job.config.memory_limit_mib {
                         let _ = child.kill().await;
-                        return Err(format!(
-                            "child `phagent {}` killed: resident memory {mib} MiB over nightly.memory_limit_mib = {}",
-                            args[0], job.config.memory_limit_mib
-                        ));
+                        return Err(NightlyError::ChildMemory {
+                            command,
+                            mib,
+                            limit_mib: job.config.memory_limit_mib,
+                        });
                     }
                 }
                 if started.elapsed() > limit {
                     let _ = child.kill().await;
-                    return Err(format!(
-                        "child `phagent {}` killed: still running after nightly.time_limit_s = {} s (peak {peak_mib} MiB)",
-                        args[0], job.config.time_limit_s
-                    ));
+                    return Err(NightlyError::ChildTime {
+                        command,
+                        limit_s: job.config.time_limit_s,
+                        peak_mib,
+                    });
                 }
             }
         }
@@ -497,17 +637,12 @@ pub struct InitialImport {
 /// Imports, gates against the PI and promotes (or rejects) the initial policy.
 pub async fn import_initial(job: InitialImport) -> NightlyOutcome {
     let steps = async {
-        let version = job
-            .store
-            .add(&job.artifact_dir)
-            .map_err(|e| e.to_string())?;
-        let artifact = PolicyArtifact::load(&version_dir(&job.store, &version)?)
-            .map_err(|e| format!("initial policy {version}: {e}"))?;
+        let version = job.store.add(&job.artifact_dir)?;
+        let artifact = load(&job.store, &version, "initial policy")?;
         let recent = match &job.historical {
-            Some(p) => Some(
-                crate::training::read_training_file(p)
-                    .map_err(|e| format!("historical dataset: {e}"))?,
-            ),
+            Some(p) => {
+                Some(crate::training::read_training_file(p).map_err(NightlyError::Historical)?)
+            }
             None => None,
         };
         let config = job.config.clone();
@@ -517,12 +652,14 @@ pub async fn import_initial(job: InitialImport) -> NightlyOutcome {
             gate(&config, control, &v, &artifact, None, recent.as_ref())
         })
         .await
-        .map_err(|e| format!("gate: {e}"))?;
-        Ok::<_, String>(match gated {
+        .map_err(|error| NightlyError::Task {
+            step: "gate",
+            error,
+        })?;
+        Ok::<_, NightlyError>(match gated {
             Ok((policy, evidence)) => {
                 job.store
-                    .promote(&version, &format!("initial policy: {evidence}"))
-                    .map_err(|e| e.to_string())?;
+                    .promote(&version, &format!("initial policy: {evidence}"))?;
                 NightlyOutcome::Accepted {
                     version,
                     policy: Arc::new(policy),
@@ -535,7 +672,5 @@ pub async fn import_initial(job: InitialImport) -> NightlyOutcome {
             }
         })
     };
-    steps
-        .await
-        .unwrap_or_else(|reason| NightlyOutcome::Failed { reason })
+    steps.await.unwrap_or_else(NightlyOutcome::Failed)
 }
