@@ -157,6 +157,34 @@ pub struct WindowFit {
     pub samples: usize,
 }
 
+/// Checks the values of record `index` (finite, in a physical range).
+pub(crate) fn check_record(index: usize, r: &PlantRecord) -> Result<(), EstimateError> {
+    for (field, value, lo, hi) in [
+        ("time_s", r.time_s, f64::MIN, f64::MAX),
+        ("culture_temperature_c", r.culture_temperature_c, -5.0, 50.0),
+        (
+            "global_irradiance_w_m2",
+            r.global_irradiance_w_m2,
+            -50.0,
+            1500.0,
+        ),
+        ("air_flow_l_min", r.air_flow_l_min, -5.0, 5000.0),
+        ("dilution_flow_l_min", r.dilution_flow_l_min, 0.0, 1000.0),
+        ("co2_flow_l_min", r.co2_flow_l_min, -0.1, 100.0),
+        ("ph", r.ph.unwrap_or(7.0), 0.0, 14.0),
+        ("do_percent", r.do_percent.unwrap_or(100.0), 0.0, 1000.0),
+    ] {
+        if !(value.is_finite() && (lo..=hi).contains(&value)) {
+            return Err(EstimateError::Value {
+                index,
+                field,
+                value,
+            });
+        }
+    }
+    Ok(())
+}
+
 fn check_records(records: &[PlantRecord]) -> Result<&[PlantRecord], EstimateError> {
     let start = records
         .iter()
@@ -164,30 +192,7 @@ fn check_records(records: &[PlantRecord]) -> Result<&[PlantRecord], EstimateErro
         .ok_or(EstimateError::TooFewRecords { records: 0 })?;
     let mut end = records.len();
     for (index, r) in records.iter().enumerate().skip(start) {
-        let bad = |field, value| EstimateError::Value {
-            index,
-            field,
-            value,
-        };
-        for (field, value, lo, hi) in [
-            ("time_s", r.time_s, f64::MIN, f64::MAX),
-            ("culture_temperature_c", r.culture_temperature_c, -5.0, 50.0),
-            (
-                "global_irradiance_w_m2",
-                r.global_irradiance_w_m2,
-                -50.0,
-                1500.0,
-            ),
-            ("air_flow_l_min", r.air_flow_l_min, -5.0, 5000.0),
-            ("dilution_flow_l_min", r.dilution_flow_l_min, 0.0, 1000.0),
-            ("co2_flow_l_min", r.co2_flow_l_min, -0.1, 100.0),
-            ("ph", r.ph.unwrap_or(7.0), 0.0, 14.0),
-            ("do_percent", r.do_percent.unwrap_or(100.0), 0.0, 1000.0),
-        ] {
-            if !(value.is_finite() && (lo..=hi).contains(&value)) {
-                return Err(bad(field, value));
-            }
-        }
+        check_record(index, r)?;
         if index > start {
             let dt = r.time_s - records[index - 1].time_s;
             if dt <= 0.0 {
@@ -210,6 +215,69 @@ fn check_records(records: &[PlantRecord]) -> Result<&[PlantRecord], EstimateErro
     }
     Ok(window)
 }
+
+/// The model with its gas-line delays, driven by records (inputs interpolated linearly between
+/// two records, 1 s steps).
+#[derive(Clone, Debug)]
+pub(crate) struct DrivenModel {
+    pub(crate) raceway: Raceway,
+    co2_line: LineDelay,
+    air_line: LineDelay,
+    /// Model time, s (the records' time base).
+    pub(crate) time_s: f64,
+}
+
+impl DrivenModel {
+    pub(crate) fn new(raceway: Raceway, actuators: &ActuatorConfig, time_s: f64) -> DrivenModel {
+        DrivenModel {
+            raceway,
+            co2_line: LineDelay::new(actuators.co2_line_delay_s),
+            air_line: LineDelay::new(actuators.air_delay_s),
+            time_s,
+        }
+    }
+
+    /// Advances from the model time (at or after `a`) to `b`'s time. With `hold_depth_m`, the
+    /// culture above that depth leaves at its own composition (harvest, overflow: what the
+    /// level control does and the records do not show), which changes no concentration.
+    pub(crate) fn advance(&mut self, a: &PlantRecord, b: &PlantRecord, hold_depth_m: Option<f64>) {
+        let span = b.time_s - a.time_s;
+        let area_m2 = self.raceway.params().geometry.surface_area_m2;
+        while self.time_s < b.time_s - 1e-9 {
+            let w = ((self.time_s - a.time_s) / span).clamp(0.0, 1.0);
+            let lerp = |x: f64, y: f64| x + w * (y - x);
+            let culture_temperature_c = lerp(a.culture_temperature_c, b.culture_temperature_c);
+            let weather = Weather {
+                global_irradiance_w_m2: lerp(a.global_irradiance_w_m2, b.global_irradiance_w_m2)
+                    .max(0.0),
+                air_temperature_c: culture_temperature_c,
+                relative_humidity_percent: 50.0,
+                wind_speed_m_s: 1.0,
+                culture_temperature_c,
+            };
+            let harvest_flow_l_min = hold_depth_m.map_or(0.0, |depth_m| {
+                ((self.raceway.depth_m() - depth_m) * area_m2 * 1000.0 / HOLD_DEPTH_TAU_MIN)
+                    .clamp(0.0, 150.0)
+            });
+            let inputs = ModelInputs {
+                co2_flow_l_min: self
+                    .co2_line
+                    .step(lerp(a.co2_flow_l_min, b.co2_flow_l_min).max(0.0)),
+                air_flow_l_min: self
+                    .air_line
+                    .step(lerp(a.air_flow_l_min, b.air_flow_l_min).max(0.0)),
+                dilution_flow_l_min: a.dilution_flow_l_min,
+                harvest_flow_l_min,
+            };
+            let dt = (b.time_s - self.time_s).min(1.0);
+            self.raceway.step(dt, &weather, &inputs);
+            self.time_s += dt;
+        }
+    }
+}
+
+/// Time constant of the depth hold of [`DrivenModel::advance`], min.
+const HOLD_DEPTH_TAU_MIN: f64 = 1.0;
 
 fn initial_params(
     first: &PlantRecord,
@@ -247,36 +315,13 @@ fn run_window(
 ) -> Result<WindowFit, EstimateError> {
     let first = &records[0];
     let p = initial_params(first, params, options, alkalinity_eq_m3);
-    let mut raceway = Raceway::new(&p, first.culture_temperature_c)?;
-    let mut co2_line = LineDelay::new(actuators.co2_line_delay_s);
-    let mut air_line = LineDelay::new(actuators.air_delay_s);
+    let raceway = Raceway::new(&p, first.culture_temperature_c)?;
+    let mut model = DrivenModel::new(raceway, actuators, first.time_s);
     let (mut ph_sq, mut do_sq, mut n) = (0.0, 0.0, 0usize);
-    let mut t = first.time_s;
     for pair in records.windows(2) {
         let (a, b) = (&pair[0], &pair[1]);
-        let span = b.time_s - a.time_s;
-        while t < b.time_s - 1e-9 {
-            let w = ((t - a.time_s) / span).clamp(0.0, 1.0);
-            let lerp = |x: f64, y: f64| x + w * (y - x);
-            let culture_temperature_c = lerp(a.culture_temperature_c, b.culture_temperature_c);
-            let weather = Weather {
-                global_irradiance_w_m2: lerp(a.global_irradiance_w_m2, b.global_irradiance_w_m2)
-                    .max(0.0),
-                air_temperature_c: culture_temperature_c,
-                relative_humidity_percent: 50.0,
-                wind_speed_m_s: 1.0,
-                culture_temperature_c,
-            };
-            let inputs = ModelInputs {
-                co2_flow_l_min: co2_line.step(lerp(a.co2_flow_l_min, b.co2_flow_l_min).max(0.0)),
-                air_flow_l_min: air_line.step(lerp(a.air_flow_l_min, b.air_flow_l_min).max(0.0)),
-                dilution_flow_l_min: a.dilution_flow_l_min,
-                harvest_flow_l_min: 0.0,
-            };
-            let dt = (b.time_s - t).min(1.0);
-            raceway.step(dt, &weather, &inputs);
-            t += dt;
-        }
+        model.advance(a, b, None);
+        let raceway = &model.raceway;
         if let (Some(ph), Some(dissolved_oxygen)) = (b.ph, b.do_percent) {
             let dp = raceway.ph(Site::S2) - ph;
             let dd = raceway.dissolved_oxygen_percent(Site::S2) - dissolved_oxygen;

@@ -9,6 +9,7 @@
 //! module that knows tokio or OPC UA.
 
 pub mod actuators;
+pub mod assimilate;
 pub mod bio;
 pub mod calibrate;
 pub mod chem;

@@ -81,6 +81,10 @@ enum Command {
         /// replay of the rest (not scored); 0 = the parameter set's A0 from the first row.
         #[arg(long, default_value_t = validation::DEFAULT_ESTIMATE_WINDOW_H)]
         estimate_window_h: f64,
+        /// Also run the twin (an EKF on DIC, alkalinity, O2 and photosynthetic activity, from
+        /// past rows only) over the file and score its 30- and 60-min-ahead forecasts.
+        #[arg(long)]
+        assimilate: bool,
     },
     /// Fit the free parameters (bio.mu_max_s, gas.kla_factor, gas.channel_kla_co2_s) by least
     /// squares on pH and DO, each day replayed from the state estimated on its leading window.
@@ -191,6 +195,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             json,
             trajectory,
             estimate_window_h,
+            assimilate,
         } => {
             if let Some(out) = &trajectory {
                 let mut inputs = vec![csv.as_path()];
@@ -207,7 +212,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 &csv,
                 &settings.params,
                 &settings.actuators,
-                &validation::ReplayOptions { estimate_window_h },
+                &validation::ReplayOptions {
+                    estimate_window_h,
+                    assimilate,
+                },
                 out,
             )?;
             if let Some(file) = file {
@@ -235,7 +243,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 &csv, first_date,
             )?);
             let options = calibrate::CalibrateOptions {
-                replay: validation::ReplayOptions { estimate_window_h },
+                replay: validation::ReplayOptions {
+                    estimate_window_h,
+                    assimilate: false,
+                },
                 max_evaluations,
             };
             let result = calibrate::calibrate(

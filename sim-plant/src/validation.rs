@@ -28,6 +28,7 @@ use chrono::NaiveDate;
 use serde::Serialize;
 
 use crate::actuators::ActuatorConfig;
+use crate::assimilate::{assimilate, AssimilateError, Assimilation, TwinOptions};
 use crate::estimate::{
     estimate_state, EstimateError, EstimateOptions, EstimatedState, PlantRecord,
 };
@@ -56,6 +57,9 @@ pub enum ReplayRunError {
     /// The state estimation failed.
     #[error(transparent)]
     Estimate(#[from] EstimateError),
+    /// The twin (`--assimilate`) failed.
+    #[error(transparent)]
+    Assimilate(#[from] AssimilateError),
     /// The estimation window leaves nothing to replay (or holds a single row).
     #[error("replay: the estimation window of {hours} h ({rows} rows) leaves no rows to replay after it, or is too short")]
     Window {
@@ -170,11 +174,16 @@ pub struct ReplayResult {
     pub overall: FitStats,
     /// What was scored and what was left out.
     pub coverage: Coverage,
-    /// Wall time, s.
+    /// With `--assimilate`: the twin's forecast errors (`prediction`, keyed by horizon in
+    /// minutes) and its run (`twin`); absent otherwise.
+    #[serde(flatten)]
+    pub assimilation: Option<Assimilation>,
+    /// Wall time, s (the twin's included).
     pub wall_s: f64,
 }
 
 /// A pure transport delay of a gas line, 1 s resolution.
+#[derive(Clone, Debug)]
 pub(crate) struct LineDelay {
     buffer: VecDeque<f64>,
 }
@@ -200,6 +209,9 @@ pub struct ReplayOptions {
     /// Leading window, h, on which the culture's state is estimated (`estimate`) and which is
     /// then not scored; 0 = no estimation (the parameter set's A₀ is used).
     pub estimate_window_h: f64,
+    /// Also run the twin over the span (`assimilate::assimilate`, from the span's first row on
+    /// the records as the daemon would have them) and score its forecasts.
+    pub assimilate: bool,
 }
 
 /// The default leading window of the state estimation, h.
@@ -209,6 +221,7 @@ impl Default for ReplayOptions {
     fn default() -> Self {
         ReplayOptions {
             estimate_window_h: DEFAULT_ESTIMATE_WINDOW_H,
+            assimilate: false,
         }
     }
 }
@@ -218,6 +231,7 @@ impl ReplayOptions {
     pub fn without_estimation() -> ReplayOptions {
         ReplayOptions {
             estimate_window_h: 0.0,
+            assimilate: false,
         }
     }
 }
@@ -460,10 +474,23 @@ pub fn replay_span(
         unscored_rows: span.clone().filter(|&k| !data.row_scored(k)).count(),
         dropped_rows: data.dropped_rows(),
     };
+    let assimilation = if options.assimilate {
+        let records = plant_records(&data, span.clone(), actuators);
+        let first = data.at_minutes(data.row_minutes(span.start));
+        let twin_options = TwinOptions {
+            depth_m: first.measured.depth_m,
+            biomass_g_m3: first.measured.biomass_g_m3,
+            ..TwinOptions::from_params(params)
+        };
+        Some(assimilate(&records, params, actuators, &twin_options)?)
+    } else {
+        None
+    };
     Ok(ReplayResult {
         file,
         initial,
         estimated,
+        assimilation,
         per_day: per_day
             .iter()
             .enumerate()
@@ -610,6 +637,33 @@ pub fn write_text(result: &ReplayResult, out: &mut dyn Write) -> std::io::Result
         "scored {} min in {} segment(s); left out of scoring {} min (estimation window {} min, gaps {} min, rows without pH/DO {}, rows dropped for a missing input {})",
         c.scored_minutes, c.segments, c.left_out_minutes, c.estimation_minutes, c.gap_minutes, c.unscored_rows, c.dropped_rows
     )?;
+    if let Some(a) = &result.assimilation {
+        let t = &a.twin;
+        let e = &t.final_estimate;
+        writeln!(
+            out,
+            "twin ({}): {} updates, {} forecasts, {} segment(s); at the end A {:.2} +- {:.2} eq/m3, DIC {:.2} mol/m3, activity {:.2} +- {:.2}; one update ahead pH RMSE {:.4}, DO RMSE {:.2} %; twin wall {:.2} s",
+            t.method, t.updates, t.forecasts, t.segments, e.alkalinity_eq_m3, e.alkalinity_sd_eq_m3, e.dic_mol_m3, e.activity, e.activity_sd, t.innovation_ph_rmse, t.innovation_do_rmse_percent, t.wall_s
+        )?;
+        writeln!(
+            out,
+            "prediction  horizon      n   pH RMSE  pH bias  DO RMSE  DO bias   persistence pH RMSE  DO RMSE"
+        )?;
+        for h in a.prediction.values() {
+            writeln!(
+                out,
+                "            {:>4} min {:>6}   {:.4}  {:+.4}  {:>5.2} %  {:+.2} %   {:>19.4}  {:>5.2} %",
+                h.horizon_min,
+                h.samples,
+                h.ph_rmse,
+                h.ph_bias,
+                h.do_rmse_percent,
+                h.do_bias_percent,
+                h.persistence_ph_rmse,
+                h.persistence_do_rmse_percent
+            )?;
+        }
+    }
     writeln!(out, "wall {:.2} s", result.wall_s)
 }
 

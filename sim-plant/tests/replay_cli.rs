@@ -145,3 +145,45 @@ fn a_parameter_out_of_its_range_and_too_many_days_are_refused() {
         "[bio]\nmu_max_s = 1e300\n"
     );
 }
+
+#[test]
+fn the_assimilating_replay_reports_forecast_errors_at_30_and_60_min() {
+    let dir = scratch("assimilate");
+    // Three hours of a morning: light rising, CO2 stepped, the pH following roughly.
+    let mut text = format!("{HEADER}\n");
+    for minute in 360..540u32 {
+        let g = 3.0 * f64::from(minute - 360);
+        let co2 = [0.0, 2.0, 4.0][(minute / 20 % 3) as usize];
+        let ph = 8.3 - 0.002 * f64::from(minute - 360) * (co2 / 4.0);
+        text.push_str(&format!(
+            "0,{minute},{g:.1},0,200,{co2},0,0,50,24,-90,1,0.5,{ph:.3},{:.1},0.150,24\n",
+            100.0 + 0.1 * g
+        ));
+    }
+    let csv = dir.join("morning.csv");
+    std::fs::write(&csv, text).unwrap_or_else(|e| panic!("{}: {e}", csv.display()));
+    let replay = |extra: &[&str]| {
+        let mut args = vec![os("replay"), os("--csv"), csv.as_os_str()];
+        args.extend(["--estimate-window-h", "1", "--json"].map(os));
+        args.extend(extra.iter().map(|s| os(s)));
+        let (code, out, err) = sim_plant(&args);
+        assert_eq!(code, Some(0), "{err}");
+        serde_json::from_str::<serde_json::Value>(&out).unwrap_or_else(|e| panic!("{e}: {out}"))
+    };
+    let json = replay(&["--assimilate"]);
+    for horizon in ["30", "60"] {
+        let h = &json["prediction"][horizon];
+        for key in ["ph_rmse", "do_rmse_percent", "persistence_ph_rmse"] {
+            let value = h[key].as_f64().unwrap_or(f64::NAN);
+            assert!(value.is_finite() && value >= 0.0, "{horizon} {key}: {h}");
+        }
+        assert!(h["samples"].as_u64().unwrap_or(0) > 5, "{horizon}: {h}");
+    }
+    // Origins every 10 min from minute 370 to 530: 60 min ahead scored up to minute 539.
+    assert_eq!(json["prediction"]["60"]["samples"], 11);
+    assert!(json["per_day"][0]["ph_rmse"].as_f64().is_some(), "{json}");
+    // Without --assimilate the result keeps its shape: no prediction, no twin.
+    let plain = replay(&[]);
+    assert!(plain.get("prediction").is_none() && plain.get("twin").is_none());
+    assert_eq!(plain["overall"], json["overall"]);
+}

@@ -508,6 +508,13 @@ impl Raceway {
             .sum()
     }
 
+    /// Dissolved-O₂ inventory Σ V_k·O_k, mol.
+    pub fn oxygen_inventory_mol(&self) -> f64 {
+        self.y[self.setup.ix(OXY, 0)..=self.setup.ix(OXY, self.setup.n)]
+            .iter()
+            .sum()
+    }
+
     /// Source terms integrated since construction.
     pub fn fluxes(&self) -> &CumulativeFluxes {
         &self.fluxes
@@ -539,6 +546,57 @@ impl Raceway {
             ph: chem::ph_from_h(sol.h_mol_m3),
             co2_aq_mol_m3: chem::speciate(dic, sol.h_mol_m3, &self.consts).co2,
         })
+    }
+
+    /// Adds `dic_mol_m3`, `alkalinity_eq_m3` and `oxygen_mol_m3` to the concentrations of every
+    /// cell (a uniform correction of the composition, as a state estimator applies it), keeping
+    /// each DIC above 1e-6 mol m⁻³ and each O₂ at or above 0; [H⁺] is solved afresh. Non-finite
+    /// shifts count as 0.
+    pub fn shift_composition(
+        &mut self,
+        dic_mol_m3: f64,
+        alkalinity_eq_m3: f64,
+        oxygen_mol_m3: f64,
+    ) {
+        let finite = |v: f64| if v.is_finite() { v } else { 0.0 };
+        let shifts = [
+            (DIC, finite(dic_mol_m3), 1e-6),
+            (ALK, finite(alkalinity_eq_m3), f64::NEG_INFINITY),
+            (OXY, finite(oxygen_mol_m3), 0.0),
+        ];
+        for k in 0..=self.setup.n {
+            let v = self.cell_volume_m3(k);
+            for &(q, shift, floor) in &shifts {
+                let i = self.setup.ix(q, k);
+                self.y[i] = (self.y[i] / v + shift).max(floor) * v;
+            }
+        }
+        self.refresh_sites();
+    }
+
+    /// Sets the biomass concentration X to `biomass_g_m3` (ignored unless finite and ≥ 0).
+    pub fn set_biomass_g_m3(&mut self, biomass_g_m3: f64) {
+        if biomass_g_m3.is_finite() && biomass_g_m3 >= 0.0 {
+            let v = self.volume_m3();
+            self.y[self.setup.biomass_index()] = biomass_g_m3 * v;
+        }
+    }
+
+    /// Sets the maximum specific photosynthesis rate μ_max, s⁻¹ (ignored unless finite and in
+    /// the parameter's range [0, 1e-4]): the photosynthetic activity a state estimator tracks.
+    pub fn set_mu_max_s(&mut self, mu_max_s: f64) {
+        if mu_max_s.is_finite() && (0.0..=1e-4).contains(&mu_max_s) {
+            self.setup.params.bio.mu_max_s = mu_max_s;
+        }
+    }
+
+    /// Solves [H⁺] in every cell for the current state and takes the sites from it.
+    fn refresh_sites(&mut self) {
+        self.solve_state();
+        let cells = [0, self.setup.s2, self.setup.n];
+        for (site, &k) in self.site_ln_h.iter_mut().zip(&cells) {
+            *site = self.ln_h[k];
+        }
     }
 
     /// The constants of the current step.
