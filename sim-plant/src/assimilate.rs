@@ -10,29 +10,36 @@
 //! # Method: an extended Kalman filter on a reduced state, Jacobians by finite differences
 //!
 //! The twin is the full model ([`Raceway`], ≈ 110 states: DIC, alkalinity and O₂ in every
-//! compartment) run with the measured inputs. The filter's state is four scalars that the data
-//! can inform: a uniform correction of the DIC (mol m⁻³), the alkalinity A (eq m⁻³), a uniform
-//! correction of the dissolved O₂ (mol m⁻³) and the photosynthetic activity φ (a factor on
-//! μ_max). Every [`TwinOptions::update_period_s`] (default 60 s) with a pH reading:
+//! compartment) run with the measured inputs. The filter's state is a few scalars that the data
+//! can inform: always a uniform correction of the DIC (mol m⁻³), the alkalinity A (eq m⁻³) and a
+//! uniform correction of the dissolved O₂ (mol m⁻³); by default also the photosynthetic activity
+//! φ (a factor on μ_max); optionally ([`TwinStates`]) a DIC and an O₂ source the model lacks
+//! (mol m⁻³ h⁻¹, carried into the forecasts) and a CO₂ gain (a factor on the measured CO₂ flow).
+//! Every [`TwinOptions::update_period_s`] (default 60 s) with a pH reading:
 //!
 //! 1. predict: the covariance P is carried by F, the Jacobian of the reduced state over the
-//!    interval, obtained by running four perturbed copies of the twin alongside it (one per
-//!    scalar), plus the process noise Q·Δt;
-//! 2. update: H, the sensitivity of pH and DO at S2 to each scalar at this instant (perturbed
-//!    copies, no run needed; φ acts only through F), and a sequential scalar Kalman update with
-//!    pH, then DO (Joseph form);
+//!    interval, obtained by running one perturbed copy of the twin alongside it per estimated
+//!    scalar, plus the process noise Q·Δt;
+//! 2. update: H, the sensitivity of pH and DO at S2 to the DIC, A and O₂ corrections at this
+//!    instant (perturbed copies, no run needed; the other scalars act only through F), and a
+//!    sequential scalar Kalman update (Joseph form) with the mean measured − twin pH, then DO,
+//!    over the interval's records (one record at the default period and 1-min data);
 //! 3. the correction is applied to the twin: DIC, A and O₂ shifted in every cell, μ_max scaled.
+//!
+//! The finite-difference steps are small (1e-3 mol m⁻³ for the DIC and A): pH depends on
+//! log CO₂(aq), and CO₂(aq) is only 0.01–0.2 mol m⁻³; steps of 0.05 gave a biased H and an
+//! overconfident, stuck estimate of A on a model plant.
 //!
 //! Why this and not the alternatives: a full-state EKF or UKF would need 110-dimensional
 //! Jacobians or 220 sigma-point runs per update (far over the 5 s per day budget); a
 //! moving-horizon re-estimation with `estimate_state`-style 1-D searches re-runs hours of model
 //! per cost evaluation (≈ 20 s per day at a window of 6 h re-estimated hourly) and estimates one
-//! parameter at a time. The reduced EKF costs five model runs per simulated interval (≈ 5× real
-//! time of the model), is deterministic, handles the near-collinearity of DIC and A in a single
-//! pH reading through the covariance (the CO₂ steps, the light and the air separate them over
-//! time), and gives an uncertainty with each estimate. A pH probe offset is not estimated: a
-//! constant offset and a DIC correction look the same to pH at any instant, and the dynamics
-//! separate them only weakly.
+//! parameter at a time. The reduced EKF costs one model run per estimated scalar plus one per
+//! simulated interval (five with the default states), is deterministic, handles the
+//! near-collinearity of DIC and A in a single pH reading through the covariance (the CO₂ steps,
+//! the light and the air separate them over time), and gives an uncertainty with each estimate.
+//! A pH probe offset is not estimated: a constant offset and a DIC correction look the same to pH
+//! at any instant, and the dynamics separate them only weakly.
 //!
 //! Prediction: every [`TwinOptions::forecast_period_s`] (default 600 s) after an update with pH
 //! and DO, a copy of the twin runs ahead with the measured inputs and no measurements, and its pH
@@ -56,20 +63,25 @@ use crate::params::PlantParams;
 /// The default forecast horizons, min.
 pub const DEFAULT_HORIZONS_MIN: [u32; 2] = [30, 60];
 
-/// Reduced state: DIC correction, alkalinity, O₂ correction, activity.
-const DIM: usize = 4;
+/// Reduced state: DIC correction, alkalinity, O₂ correction, activity, DIC and O₂ flux
+/// corrections, CO₂ gain.
+const DIM: usize = 7;
 const C: usize = 0;
 const A: usize = 1;
 const O: usize = 2;
 const F: usize = 3;
+const BC: usize = 4;
+const BO: usize = 5;
+const G: usize = 6;
 
 /// Finite-difference steps of the four scalars: small against CO₂(aq) (0.01–0.2 mol m⁻³ at
 /// pH 7.5–8.7), to which pH responds logarithmically.
-const PERTURBATION: [f64; DIM] = [1e-3, 1e-3, 1e-4, 1e-3];
+const PERTURBATION: [f64; DIM] = [1e-3, 1e-3, 1e-4, 1e-3, 1e-3, 1e-4, 1e-3];
 
 /// Bounds kept on the alkalinity, eq m⁻³, and the activity.
 const ALKALINITY_BOUNDS_EQ_M3: (f64, f64) = (1.0, 100.0);
 const ACTIVITY_BOUNDS: (f64, f64) = (0.2, 3.0);
+const CO2_GAIN_BOUNDS: (f64, f64) = (0.3, 3.0);
 
 type Matrix = [[f64; DIM]; DIM];
 
@@ -101,7 +113,10 @@ pub enum AssimilateError {
 /// 0.1 mol m⁻³ per √h (≈ 10 % of the carbon that 4 L/min of CO₂ brings in an hour: the model's
 /// uncertainty on transfer and uptake), A 0.5 eq m⁻³ per √day (a tenth of the volume replaced
 /// a day by a make-up water 5 eq m⁻³ off), O₂ 0.02 mol m⁻³ per √h (≈ 8 % of saturation),
-/// φ 0.1 per √h; the prior A = the parameter set's A₀ ± 3 eq m⁻³, φ = 1 ± 0.2.
+/// φ 0.1 per √h; the flux corrections of DIC and O₂ a random walk of 0.05 mol m⁻³ h⁻¹ per √h
+/// from a prior of 0 ± 0.15 mol m⁻³ h⁻¹ (≈ 20 % of the noon photosynthetic flux of
+/// ≈ 0.7 mol m⁻³ h⁻¹: the model's flux errors that persist over hours); the prior A = the
+/// parameter set's A₀ ± 3 eq m⁻³, φ = 1 ± 0.2.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct TwinNoise {
     /// pH measurement, pH.
@@ -124,6 +139,14 @@ pub struct TwinNoise {
     pub oxygen_prior_sd: f64,
     /// Prior of the activity.
     pub activity_prior_sd: f64,
+    /// Flux corrections (DIC and O₂) random walk, mol m⁻³ h⁻¹ per √h.
+    pub flux_sd_per_sqrt_h: f64,
+    /// Prior of the flux corrections, mol m⁻³ h⁻¹.
+    pub flux_prior_sd: f64,
+    /// CO₂ gain random walk, per √h.
+    pub co2_gain_sd_per_sqrt_h: f64,
+    /// Prior of the CO₂ gain (around 1).
+    pub co2_gain_prior_sd: f64,
 }
 
 impl Default for TwinNoise {
@@ -139,7 +162,52 @@ impl Default for TwinNoise {
             alkalinity_prior_sd: 3.0,
             oxygen_prior_sd: 0.05,
             activity_prior_sd: 0.2,
+            flux_sd_per_sqrt_h: 0.05,
+            flux_prior_sd: 0.15,
+            co2_gain_sd_per_sqrt_h: 0.05,
+            co2_gain_prior_sd: 0.3,
         }
+    }
+}
+
+/// The optional scalars of the filter's state, each estimated or held (activity 1, flux
+/// corrections 0, CO₂ gain 1). DIC, A and O₂ are always estimated. The default is the activity
+/// alone: on the shared data the others did not lower the 60-min pH error (CALIBRATION.md).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
+pub struct TwinStates {
+    /// Photosynthetic activity φ (factor on μ_max).
+    pub activity: bool,
+    /// A DIC source the model lacks, mol m⁻³ h⁻¹ (carried into the forecasts).
+    pub dic_flux: bool,
+    /// An O₂ source the model lacks, mol m⁻³ h⁻¹ (carried into the forecasts).
+    pub oxygen_flux: bool,
+    /// CO₂ gain: a factor on the measured CO₂ flow (diffuser efficiency, meter calibration).
+    pub co2_gain: bool,
+}
+
+impl Default for TwinStates {
+    fn default() -> Self {
+        TwinStates {
+            activity: true,
+            dic_flux: false,
+            oxygen_flux: false,
+            co2_gain: false,
+        }
+    }
+}
+
+impl TwinStates {
+    /// Which of the seven scalars are estimated, in the filter's order.
+    fn active(&self) -> [bool; DIM] {
+        [
+            true,
+            true,
+            true,
+            self.activity,
+            self.dic_flux,
+            self.oxygen_flux,
+            self.co2_gain,
+        ]
     }
 }
 
@@ -156,9 +224,9 @@ pub struct TwinOptions {
     pub forecast_period_s: f64,
     /// Forecast horizons, min.
     pub horizons_min: Vec<u32>,
-    /// Whether the photosynthetic activity is estimated (otherwise held at 1).
-    pub estimate_activity: bool,
-    /// Time between two entries of [`Twin::estimates`], s.
+    /// Which of the optional scalars are estimated (DIC, A and O₂ always are).
+    pub states: TwinStates,
+    /// Time between two entries of [`TwinSummary::estimates`], s.
     pub estimate_log_period_s: f64,
     /// The filter's noise.
     pub noise: TwinNoise,
@@ -174,7 +242,7 @@ impl TwinOptions {
             update_period_s: 60.0,
             forecast_period_s: 600.0,
             horizons_min: DEFAULT_HORIZONS_MIN.to_vec(),
-            estimate_activity: true,
+            states: TwinStates::default(),
             estimate_log_period_s: 3600.0,
             noise: TwinNoise::default(),
         }
@@ -230,6 +298,15 @@ impl TwinOptions {
             ),
             ("noise.oxygen_prior_sd", n.oxygen_prior_sd, 0.0, 10.0),
             ("noise.activity_prior_sd", n.activity_prior_sd, 0.0, 10.0),
+            ("noise.flux_sd_per_sqrt_h", n.flux_sd_per_sqrt_h, 0.0, 10.0),
+            ("noise.flux_prior_sd", n.flux_prior_sd, 0.0, 10.0),
+            (
+                "noise.co2_gain_sd_per_sqrt_h",
+                n.co2_gain_sd_per_sqrt_h,
+                0.0,
+                10.0,
+            ),
+            ("noise.co2_gain_prior_sd", n.co2_gain_prior_sd, 0.0, 10.0),
         ] {
             if !(value.is_finite() && (lo..=hi).contains(&value)) {
                 return bad(name, value, "is out of range");
@@ -264,6 +341,14 @@ pub struct TwinEstimate {
     pub activity: f64,
     /// Its standard deviation.
     pub activity_sd: f64,
+    /// DIC flux correction (a source the model lacks; negative: a sink), mol m⁻³ h⁻¹.
+    pub dic_flux_mol_m3_h: f64,
+    /// O₂ flux correction, mol m⁻³ h⁻¹.
+    pub oxygen_flux_mol_m3_h: f64,
+    /// CO₂ gain (factor on the measured CO₂ flow).
+    pub co2_gain: f64,
+    /// Its standard deviation.
+    pub co2_gain_sd: f64,
     /// The twin's pH at S2.
     pub ph: f64,
     /// The twin's DO at S2, %.
@@ -358,6 +443,8 @@ pub struct TwinSummary {
     pub innovation_ph_rmse: f64,
     /// The same for DO, %.
     pub innovation_do_rmse_percent: f64,
+    /// The optional scalars estimated.
+    pub states: TwinStates,
     /// The noise used.
     pub noise: TwinNoise,
     /// Wall time, s.
@@ -365,7 +452,7 @@ pub struct TwinSummary {
 }
 
 /// Method string of [`TwinSummary::method`].
-pub const METHOD: &str = "extended Kalman filter on DIC, alkalinity, O2 and photosynthetic activity over the full model, Jacobians by finite differences";
+pub const METHOD: &str = "extended Kalman filter on DIC, alkalinity, O2, photosynthetic activity and DIC/O2 flux corrections over the full model, Jacobians by finite differences";
 
 /// The running twin: the model at the current estimate and the filter's covariance.
 #[derive(Clone, Debug)]
@@ -377,9 +464,11 @@ pub struct Twin {
     /// Activity φ.
     activity: f64,
     covariance: Matrix,
-    /// Perturbed copies since the last update (for F), with the reduced state they started at.
-    perturbed: Vec<DrivenModel>,
-    start_coordinates: [f64; DIM],
+    /// Perturbed copies since the last update (for F), with the scalar each is perturbed in.
+    perturbed: Vec<(usize, DrivenModel)>,
+    /// Sums of measured − twin pH and DO at S2 since the last update, and their counts.
+    pending_ph: (f64, usize),
+    pending_do: (f64, usize),
     last_update_s: f64,
     updates: usize,
     innovation_ph_sq: f64,
@@ -402,11 +491,17 @@ impl Twin {
         let n = &options.noise;
         let mut covariance = [[0.0; DIM]; DIM];
         covariance[A][A] = n.alkalinity_prior_sd.powi(2);
-        covariance[F][F] = if options.estimate_activity {
-            n.activity_prior_sd.powi(2)
-        } else {
-            0.0
-        };
+        let active = options.states.active();
+        for (i, sd) in [
+            (F, n.activity_prior_sd),
+            (BC, n.flux_prior_sd),
+            (BO, n.flux_prior_sd),
+            (G, n.co2_gain_prior_sd),
+        ] {
+            if active[i] {
+                covariance[i][i] = sd.powi(2);
+            }
+        }
         let mut twin = Twin {
             model: start_model(
                 first,
@@ -422,7 +517,8 @@ impl Twin {
             activity: 1.0,
             covariance,
             perturbed: Vec::new(),
-            start_coordinates: [0.0; DIM],
+            pending_ph: (0.0, 0),
+            pending_do: (0.0, 0),
             last_update_s: first.time_s,
             updates: 0,
             innovation_ph_sq: 0.0,
@@ -440,6 +536,11 @@ impl Twin {
     fn restart(&mut self, record: &PlantRecord) -> Result<(), AssimilateError> {
         let gap_s = (record.time_s - self.model.time_s).max(0.0);
         let alkalinity = self.coordinates(&self.model)[A];
+        let carried = (
+            self.model.dic_flux_mol_m3_s,
+            self.model.oxygen_flux_mol_m3_s,
+            self.model.co2_gain,
+        );
         self.model = start_model(
             record,
             &self.params,
@@ -448,6 +549,11 @@ impl Twin {
             alkalinity,
             self.activity,
         )?;
+        (
+            self.model.dic_flux_mol_m3_s,
+            self.model.oxygen_flux_mol_m3_s,
+            self.model.co2_gain,
+        ) = carried;
         let q = self.process_noise(gap_s);
         for (i, row) in self.covariance.iter_mut().enumerate() {
             for (j, value) in row.iter_mut().enumerate() {
@@ -459,6 +565,8 @@ impl Twin {
         }
         self.reset_fast_states();
         self.last_update_s = record.time_s;
+        self.pending_ph = (0.0, 0);
+        self.pending_do = (0.0, 0);
         self.perturb();
         Ok(())
     }
@@ -472,20 +580,21 @@ impl Twin {
 
     fn process_noise(&self, dt_s: f64) -> [f64; DIM] {
         let n = &self.options.noise;
-        let h = dt_s / 3600.0;
-        [
+        let (h, d) = (dt_s / 3600.0, dt_s / 86400.0);
+        let q = [
             n.dic_sd_per_sqrt_h.powi(2) * h,
-            n.alkalinity_sd_per_sqrt_day.powi(2) * dt_s / 86400.0,
+            n.alkalinity_sd_per_sqrt_day.powi(2) * d,
             n.oxygen_sd_per_sqrt_h.powi(2) * h,
-            if self.options.estimate_activity {
-                n.activity_sd_per_sqrt_h.powi(2) * h
-            } else {
-                0.0
-            },
-        ]
+            n.activity_sd_per_sqrt_h.powi(2) * h,
+            n.flux_sd_per_sqrt_h.powi(2) * h,
+            n.flux_sd_per_sqrt_h.powi(2) * h,
+            n.co2_gain_sd_per_sqrt_h.powi(2) * h,
+        ];
+        let active = self.options.states.active();
+        std::array::from_fn(|i| if active[i] { q[i] } else { 0.0 })
     }
 
-    /// Mean DIC, mean A, mean O₂ of `model`, and φ.
+    /// Mean DIC, mean A, mean O₂ of `model`, φ, and the flux corrections in mol m⁻³ h⁻¹.
     fn coordinates(&self, model: &DrivenModel) -> [f64; DIM] {
         let r = &model.raceway;
         let v = r.volume_m3();
@@ -494,17 +603,21 @@ impl Twin {
             r.charge_inventory_eq() / v,
             r.oxygen_inventory_mol() / v,
             r.params().bio.mu_max_s / self.params.bio.mu_max_s.max(f64::MIN_POSITIVE),
+            model.dic_flux_mol_m3_s * 3600.0,
+            model.oxygen_flux_mol_m3_s * 3600.0,
+            model.co2_gain,
         ]
     }
 
     /// Starts the perturbed copies from the current twin.
     fn perturb(&mut self) {
-        self.start_coordinates = self.coordinates(&self.model);
+        let active = self.options.states.active();
         self.perturbed = (0..DIM)
+            .filter(|&i| active[i])
             .map(|i| {
                 let mut copy = self.model.clone();
-                apply(&mut copy.raceway, i, PERTURBATION[i], &self.params);
-                copy
+                apply(&mut copy, i, PERTURBATION[i], &self.params);
+                (i, copy)
             })
             .collect();
     }
@@ -513,25 +626,36 @@ impl Twin {
     fn advance(&mut self, a: &PlantRecord, b: &PlantRecord) {
         let hold = Some(self.options.depth_m);
         self.model.advance(a, b, hold);
-        for copy in &mut self.perturbed {
+        for (_, copy) in &mut self.perturbed {
             copy.advance(a, b, hold);
+        }
+        let r = &self.model.raceway;
+        if let Some(ph) = b.ph {
+            self.pending_ph.0 += ph - r.ph(Site::S2);
+            self.pending_ph.1 += 1;
+        }
+        if let Some(dissolved_oxygen) = b.do_percent {
+            self.pending_do.0 += dissolved_oxygen - r.dissolved_oxygen_percent(Site::S2);
+            self.pending_do.1 += 1;
         }
     }
 
     /// The filter update at the twin's current time with the readings of `record`; returns
     /// whether an update was made.
     fn update(&mut self, record: &PlantRecord) -> bool {
-        let Some(ph_measured) = record.ph else {
-            return false;
-        };
         let dt_s = record.time_s - self.last_update_s;
-        if dt_s < self.options.update_period_s - 0.5 {
+        if record.ph.is_none()
+            || self.pending_ph.1 == 0
+            || dt_s < self.options.update_period_s - 0.5
+        {
             return false;
         }
         // Predict: F from the perturbed copies, P = F P Fᵀ + Q.
         let now = self.coordinates(&self.model);
-        let mut jacobian = [[0.0; DIM]; DIM];
-        for (j, copy) in self.perturbed.iter().enumerate() {
+        // A scalar held (not estimated) has no copy: its column stays the unit one.
+        let mut jacobian: Matrix =
+            std::array::from_fn(|i| std::array::from_fn(|j| f64::from(u8::from(i == j))));
+        for &(j, ref copy) in &self.perturbed {
             let c = self.coordinates(copy);
             for i in 0..DIM {
                 jacobian[i][j] = (c[i] - now[i]) / PERTURBATION[j];
@@ -548,14 +672,15 @@ impl Twin {
         let mut h_ph = [0.0; DIM];
         let mut h_do = [0.0; DIM];
         for i in [C, A, O] {
-            let mut copy = self.model.raceway.clone();
+            let mut copy = self.model.clone();
             apply(&mut copy, i, PERTURBATION[i], &self.params);
-            h_ph[i] = (copy.ph(Site::S2) - ph0) / PERTURBATION[i];
-            h_do[i] = (copy.dissolved_oxygen_percent(Site::S2) - do0) / PERTURBATION[i];
+            h_ph[i] = (copy.raceway.ph(Site::S2) - ph0) / PERTURBATION[i];
+            h_do[i] = (copy.raceway.dissolved_oxygen_percent(Site::S2) - do0) / PERTURBATION[i];
         }
         let n = self.options.noise;
         let mut correction = [0.0; DIM];
-        let innovation_ph = ph_measured - ph0;
+        // The innovations: the mean measured − twin difference over the interval's records.
+        let innovation_ph = self.pending_ph.0 / self.pending_ph.1 as f64;
         self.innovation_ph_sq += innovation_ph * innovation_ph;
         self.innovations_ph += 1;
         scalar_update(
@@ -565,8 +690,8 @@ impl Twin {
             innovation_ph,
             n.ph_sd.powi(2),
         );
-        if let Some(do_measured) = record.do_percent {
-            let innovation_do = do_measured - do0;
+        if self.pending_do.1 > 0 {
+            let innovation_do = self.pending_do.0 / self.pending_do.1 as f64;
             self.innovation_do_sq += innovation_do * innovation_do;
             self.innovations_do += 1;
             // Linearised: the DO predicted after the pH correction.
@@ -591,6 +716,8 @@ impl Twin {
             .raceway
             .set_biomass_g_m3(self.options.biomass_g_m3);
         self.last_update_s = record.time_s;
+        self.pending_ph = (0.0, 0);
+        self.pending_do = (0.0, 0);
         self.updates += 1;
         self.perturb();
         true
@@ -608,6 +735,10 @@ impl Twin {
         self.model
             .raceway
             .set_mu_max_s(self.params.bio.mu_max_s * self.activity);
+        self.model.dic_flux_mol_m3_s += correction[BC] / 3600.0;
+        self.model.oxygen_flux_mol_m3_s += correction[BO] / 3600.0;
+        let (lo, hi) = CO2_GAIN_BOUNDS;
+        self.model.co2_gain = (self.model.co2_gain + correction[G]).clamp(lo, hi);
     }
 
     /// The current estimate.
@@ -622,6 +753,10 @@ impl Twin {
             dic_sd_mol_m3: sd(C),
             activity: self.activity,
             activity_sd: sd(F),
+            dic_flux_mol_m3_h: c[BC],
+            oxygen_flux_mol_m3_h: c[BO],
+            co2_gain: c[G],
+            co2_gain_sd: sd(G),
             ph: self.model.raceway.ph(Site::S2),
             do_percent: self.model.raceway.dissolved_oxygen_percent(Site::S2),
         }
@@ -654,17 +789,21 @@ fn start_model(
     Ok(DrivenModel::new(raceway, actuators, record.time_s))
 }
 
-/// Shifts scalar `i` of `raceway` by `delta`.
-fn apply(raceway: &mut Raceway, i: usize, delta: f64, params: &PlantParams) {
+/// Shifts scalar `i` of `model` by `delta`.
+fn apply(model: &mut DrivenModel, i: usize, delta: f64, params: &PlantParams) {
+    let raceway = &mut model.raceway;
     match i {
         C => raceway.shift_composition(delta, 0.0, 0.0),
         A => raceway.shift_composition(0.0, delta, 0.0),
         O => raceway.shift_composition(0.0, 0.0, delta),
-        _ => {
+        F => {
             let activity =
                 raceway.params().bio.mu_max_s / params.bio.mu_max_s.max(f64::MIN_POSITIVE);
             raceway.set_mu_max_s(params.bio.mu_max_s * (activity + delta));
         }
+        BC => model.dic_flux_mol_m3_s += delta / 3600.0,
+        BO => model.oxygen_flux_mol_m3_s += delta / 3600.0,
+        _ => model.co2_gain += delta,
     }
 }
 
@@ -826,6 +965,7 @@ pub fn assimilate(
             segments: segments_run,
             innovation_ph_rmse: rms(t.innovation_ph_sq, t.innovations_ph),
             innovation_do_rmse_percent: rms(t.innovation_do_sq, t.innovations_do),
+            states: options.states,
             noise: options.noise,
             wall_s: started.elapsed().as_secs_f64(),
         },
@@ -921,6 +1061,15 @@ mod tests {
     /// `records` with the readings of the model itself run with `truth` from pH 8.3, DO 100 %
     /// (depth and biomass held as the twin holds them).
     fn simulated(truth: &PlantParams, records: &[PlantRecord]) -> Vec<PlantRecord> {
+        simulated_with(truth, records, |_| {})
+    }
+
+    /// [`simulated`] with the driven model changed by `setup` first (CO₂ gain, fluxes).
+    fn simulated_with(
+        truth: &PlantParams,
+        records: &[PlantRecord],
+        setup: impl Fn(&mut DrivenModel),
+    ) -> Vec<PlantRecord> {
         let options = TwinOptions::from_params(truth);
         let first = PlantRecord {
             ph: Some(8.3),
@@ -936,6 +1085,7 @@ mod tests {
             1.0,
         )
         .unwrap();
+        setup(&mut model);
         let mut out = vec![first];
         for pair in records.windows(2) {
             model.advance(&pair[0], &pair[1], Some(options.depth_m));
@@ -976,6 +1126,27 @@ mod tests {
             assert!(h60.samples > 250, "{h60:?}");
             assert!(h60.ph_rmse < 0.2 * h60.persistence_ph_rmse, "{h60:?}");
         }
+    }
+
+    #[test]
+    fn the_optional_co2_gain_and_dic_source_of_a_model_plant_are_recovered() {
+        let defaults = PlantParams::default();
+        let records = simulated_with(&defaults, &inputs(24), |m| {
+            m.co2_gain = 0.7;
+            m.dic_flux_mol_m3_s = 0.1 / 3600.0;
+        });
+        let mut options = TwinOptions::from_params(&defaults);
+        options.states = TwinStates {
+            activity: false,
+            dic_flux: true,
+            oxygen_flux: false,
+            co2_gain: true,
+        };
+        let result = assimilate(&records, &defaults, &ActuatorConfig::default(), &options).unwrap();
+        let e = result.twin.final_estimate;
+        assert!((e.co2_gain - 0.7).abs() < 0.1, "{e:?}");
+        assert!((e.dic_flux_mol_m3_h - 0.1).abs() < 0.05, "{e:?}");
+        assert_eq!(result.twin.states, options.states);
     }
 
     #[test]

@@ -225,6 +225,13 @@ pub(crate) struct DrivenModel {
     air_line: LineDelay,
     /// Model time, s (the records' time base).
     pub(crate) time_s: f64,
+    /// Extra DIC source in every cell, mol m⁻³ s⁻¹ (a state estimator's flux correction;
+    /// applied at the end of each [`DrivenModel::advance`]).
+    pub(crate) dic_flux_mol_m3_s: f64,
+    /// Extra O₂ source in every cell, mol m⁻³ s⁻¹ (likewise).
+    pub(crate) oxygen_flux_mol_m3_s: f64,
+    /// Factor on the measured CO₂ flow (diffuser efficiency, meter calibration), 1 = as logged.
+    pub(crate) co2_gain: f64,
 }
 
 impl DrivenModel {
@@ -234,14 +241,19 @@ impl DrivenModel {
             co2_line: LineDelay::new(actuators.co2_line_delay_s),
             air_line: LineDelay::new(actuators.air_delay_s),
             time_s,
+            dic_flux_mol_m3_s: 0.0,
+            oxygen_flux_mol_m3_s: 0.0,
+            co2_gain: 1.0,
         }
     }
 
     /// Advances from the model time (at or after `a`) to `b`'s time. With `hold_depth_m`, the
     /// culture above that depth leaves at its own composition (harvest, overflow: what the
-    /// level control does and the records do not show), which changes no concentration.
+    /// level control does and the records do not show), which changes no concentration. The
+    /// flux corrections, when not 0, are added at the end.
     pub(crate) fn advance(&mut self, a: &PlantRecord, b: &PlantRecord, hold_depth_m: Option<f64>) {
         let span = b.time_s - a.time_s;
+        let from_s = self.time_s;
         let area_m2 = self.raceway.params().geometry.surface_area_m2;
         while self.time_s < b.time_s - 1e-9 {
             let w = ((self.time_s - a.time_s) / span).clamp(0.0, 1.0);
@@ -262,7 +274,7 @@ impl DrivenModel {
             let inputs = ModelInputs {
                 co2_flow_l_min: self
                     .co2_line
-                    .step(lerp(a.co2_flow_l_min, b.co2_flow_l_min).max(0.0)),
+                    .step(lerp(a.co2_flow_l_min, b.co2_flow_l_min).max(0.0) * self.co2_gain),
                 air_flow_l_min: self
                     .air_line
                     .step(lerp(a.air_flow_l_min, b.air_flow_l_min).max(0.0)),
@@ -272,6 +284,14 @@ impl DrivenModel {
             let dt = (b.time_s - self.time_s).min(1.0);
             self.raceway.step(dt, &weather, &inputs);
             self.time_s += dt;
+        }
+        if self.dic_flux_mol_m3_s != 0.0 || self.oxygen_flux_mol_m3_s != 0.0 {
+            let advanced_s = self.time_s - from_s;
+            self.raceway.shift_composition(
+                self.dic_flux_mol_m3_s * advanced_s,
+                0.0,
+                self.oxygen_flux_mol_m3_s * advanced_s,
+            );
         }
     }
 }

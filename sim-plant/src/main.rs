@@ -31,6 +31,20 @@ enum Controller {
     Pi,
 }
 
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum TwinState {
+    /// None of the optional scalars.
+    None,
+    /// Photosynthetic activity (factor on mu_max).
+    Activity,
+    /// A DIC source the model lacks.
+    DicFlux,
+    /// An O2 source the model lacks.
+    OxygenFlux,
+    /// A factor on the measured CO2 flow.
+    Co2Gain,
+}
+
 #[derive(Subcommand)]
 enum Command {
     /// List the scenarios with a one-line description each.
@@ -85,6 +99,16 @@ enum Command {
         /// past rows only) over the file and score its 30- and 60-min-ahead forecasts.
         #[arg(long)]
         assimilate: bool,
+        /// With --assimilate: the optional scalars the twin estimates besides DIC, alkalinity
+        /// and O2 (comma-separated; `none` for none).
+        #[arg(
+            long,
+            value_enum,
+            value_delimiter = ',',
+            default_value = "activity",
+            requires = "assimilate"
+        )]
+        twin_states: Vec<TwinState>,
     },
     /// Fit the free parameters (bio.mu_max_s, gas.kla_factor, gas.channel_kla_co2_s) by least
     /// squares on pH and DO, each day replayed from the state estimated on its leading window.
@@ -196,7 +220,15 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             trajectory,
             estimate_window_h,
             assimilate,
+            twin_states,
         } => {
+            let has = |s: TwinState| twin_states.contains(&s);
+            let states = sim_plant::assimilate::TwinStates {
+                activity: has(TwinState::Activity),
+                dic_flux: has(TwinState::DicFlux),
+                oxygen_flux: has(TwinState::OxygenFlux),
+                co2_gain: has(TwinState::Co2Gain),
+            };
             if let Some(out) = &trajectory {
                 let mut inputs = vec![csv.as_path()];
                 inputs.extend(params.iter().map(PathBuf::as_path));
@@ -214,7 +246,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 &settings.actuators,
                 &validation::ReplayOptions {
                     estimate_window_h,
-                    assimilate,
+                    assimilate: assimilate.then_some(states),
                 },
                 out,
             )?;
@@ -245,7 +277,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             let options = calibrate::CalibrateOptions {
                 replay: validation::ReplayOptions {
                     estimate_window_h,
-                    assimilate: false,
+                    assimilate: None,
                 },
                 max_evaluations,
             };

@@ -28,7 +28,7 @@ use chrono::NaiveDate;
 use serde::Serialize;
 
 use crate::actuators::ActuatorConfig;
-use crate::assimilate::{assimilate, AssimilateError, Assimilation, TwinOptions};
+use crate::assimilate::{assimilate, AssimilateError, Assimilation, TwinOptions, TwinStates};
 use crate::estimate::{
     estimate_state, EstimateError, EstimateOptions, EstimatedState, PlantRecord,
 };
@@ -209,9 +209,10 @@ pub struct ReplayOptions {
     /// Leading window, h, on which the culture's state is estimated (`estimate`) and which is
     /// then not scored; 0 = no estimation (the parameter set's A₀ is used).
     pub estimate_window_h: f64,
-    /// Also run the twin over the span (`assimilate::assimilate`, from the span's first row on
-    /// the records as the daemon would have them) and score its forecasts.
-    pub assimilate: bool,
+    /// With the optional scalars to estimate: also run the twin over the span
+    /// (`assimilate::assimilate`, from the span's first row on the records as the daemon would
+    /// have them) and score its forecasts.
+    pub assimilate: Option<TwinStates>,
 }
 
 /// The default leading window of the state estimation, h.
@@ -221,7 +222,7 @@ impl Default for ReplayOptions {
     fn default() -> Self {
         ReplayOptions {
             estimate_window_h: DEFAULT_ESTIMATE_WINDOW_H,
-            assimilate: false,
+            assimilate: None,
         }
     }
 }
@@ -231,7 +232,7 @@ impl ReplayOptions {
     pub fn without_estimation() -> ReplayOptions {
         ReplayOptions {
             estimate_window_h: 0.0,
-            assimilate: false,
+            assimilate: None,
         }
     }
 }
@@ -474,12 +475,13 @@ pub fn replay_span(
         unscored_rows: span.clone().filter(|&k| !data.row_scored(k)).count(),
         dropped_rows: data.dropped_rows(),
     };
-    let assimilation = if options.assimilate {
+    let assimilation = if let Some(states) = options.assimilate {
         let records = plant_records(&data, span.clone(), actuators);
         let first = data.at_minutes(data.row_minutes(span.start));
         let twin_options = TwinOptions {
             depth_m: first.measured.depth_m,
             biomass_g_m3: first.measured.biomass_g_m3,
+            states,
             ..TwinOptions::from_params(params)
         };
         Some(assimilate(&records, params, actuators, &twin_options)?)
