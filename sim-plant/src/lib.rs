@@ -17,6 +17,7 @@ pub mod clock;
 pub mod config_file;
 pub mod estimate;
 pub mod gas;
+pub mod identify;
 pub mod model;
 pub mod output;
 pub mod params;

@@ -10,7 +10,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 use sim_plant::config_file::Settings;
 use sim_plant::scenario::Scenario;
 use sim_plant::summary::{self, ControllerKind, SimulateOptions};
-use sim_plant::{calibrate, output, targets, validation};
+use sim_plant::{calibrate, identify, output, targets, validation};
 
 #[derive(Parser)]
 #[command(
@@ -128,6 +128,29 @@ enum Command {
         /// Most cost evaluations of one fit.
         #[arg(long, default_value_t = 60)]
         max_evaluations: usize,
+        /// Print the result as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Identify the CO2 -> pH FOPDT (gain, time constant, dead time) of each day's daytime
+    /// window from the data, next to the model's (same window replayed; own step response) and
+    /// the UAL benchmark's.
+    Identify {
+        /// Measured 1-min data (format of ifapa-raceway-4days-1min.csv).
+        #[arg(long)]
+        csv: PathBuf,
+        /// Settings TOML (plant parameters, [actuators]).
+        #[arg(long)]
+        params: Option<PathBuf>,
+        /// Window start, h of the local day.
+        #[arg(long, default_value_t = 8.0)]
+        from_h: f64,
+        /// Window end, h.
+        #[arg(long, default_value_t = 18.0)]
+        to_h: f64,
+        /// Size of the model's CO2 step, L/min.
+        #[arg(long, default_value_t = 2.0)]
+        model_step_l_min: f64,
         /// Print the result as JSON.
         #[arg(long)]
         json: bool,
@@ -293,6 +316,38 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 print_json(&result)?;
             } else {
                 calibrate::write_text(&result, &mut std::io::stdout())
+                    .context("writing the result")?;
+            }
+        }
+        Command::Identify {
+            csv,
+            params,
+            from_h,
+            to_h,
+            model_step_l_min,
+            json,
+        } => {
+            let settings = settings(params.as_ref())?;
+            let (y, m, d) = validation::REPLAY_FIRST_DATE;
+            let first_date = chrono::NaiveDate::from_ymd_opt(y, m, d).unwrap_or_default();
+            let data = std::sync::Arc::new(sim_plant::weather::replay::ReplayData::from_path(
+                &csv, first_date,
+            )?);
+            let result = identify::identify(
+                data,
+                csv.display().to_string(),
+                &settings.params,
+                &settings.actuators,
+                &identify::IdentifyOptions {
+                    from_h,
+                    to_h,
+                    model_step_l_min,
+                },
+            )?;
+            if json {
+                print_json(&result)?;
+            } else {
+                identify::write_text(&result, &mut std::io::stdout())
                     .context("writing the result")?;
             }
         }
