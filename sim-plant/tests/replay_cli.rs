@@ -187,3 +187,48 @@ fn the_assimilating_replay_reports_forecast_errors_at_30_and_60_min() {
     assert!(plain.get("prediction").is_none() && plain.get("twin").is_none());
     assert_eq!(plain["overall"], json["overall"]);
 }
+
+#[test]
+fn identify_prints_the_fopdt_table_of_each_day_as_json() {
+    let dir = scratch("identify");
+    // One day, CO2 stepped 0/2/6/4 L/min in 25-min blocks from 08:00 to 18:00, the pH falling
+    // with the CO2 (a first-order response, 20 min) and rising with the light.
+    let mut text = format!("{HEADER}\n");
+    let mut ph = 8.3;
+    for minute in 0..1440u32 {
+        let hour = f64::from(minute) / 60.0;
+        let g = if (7.0..21.0).contains(&hour) {
+            800.0 * (std::f64::consts::PI * (hour - 7.0) / 14.0).sin()
+        } else {
+            0.0
+        };
+        let co2 = if (480..1080).contains(&minute) {
+            [0.0, 2.0, 6.0, 4.0][((minute - 480) / 25 % 4) as usize]
+        } else {
+            0.0
+        };
+        ph += (8.3 + 0.0003 * g - 0.1 * co2 - ph) / 20.0;
+        text.push_str(&format!(
+            "0,{minute},{g:.1},0,200,{co2},0,0,50,25,-90,1,0.5,{ph:.4},120,0.150,25\n"
+        ));
+    }
+    let csv = dir.join("staircase.csv");
+    std::fs::write(&csv, text).unwrap_or_else(|e| panic!("{}: {e}", csv.display()));
+    let (code, out, err) = sim_plant(&[os("identify"), os("--csv"), csv.as_os_str(), os("--json")]);
+    assert_eq!(code, Some(0), "{err}");
+    let json: serde_json::Value =
+        serde_json::from_str(&out).unwrap_or_else(|e| panic!("{e}: {out}"));
+    let day = &json["per_day"][0];
+    for source in ["data", "model_replay", "model_step"] {
+        let k = day[source]["gain_ph_per_l_min"]
+            .as_f64()
+            .unwrap_or(f64::NAN);
+        assert!(k.is_finite() && k < 0.0, "{source}: {day}");
+    }
+    // The data's gain is the file's −0.1 pH per L/min.
+    let k = day["data"]["gain_ph_per_l_min"]
+        .as_f64()
+        .unwrap_or(f64::NAN);
+    assert!((k + 0.1).abs() < 0.02, "{day}");
+    assert_eq!(json["benchmark"][0], -0.047);
+}
