@@ -452,11 +452,11 @@ pub struct TwinSummary {
 }
 
 /// Method string of [`TwinSummary::method`].
-pub const METHOD: &str = "extended Kalman filter on DIC, alkalinity, O2, photosynthetic activity and DIC/O2 flux corrections over the full model, Jacobians by finite differences";
+pub const METHOD: &str = "extended Kalman filter on DIC, alkalinity, O2 and the optional scalars of 'states' over the full model, Jacobians by finite differences";
 
 /// The running twin: the model at the current estimate and the filter's covariance.
 #[derive(Clone, Debug)]
-pub struct Twin {
+struct Twin {
     model: DrivenModel,
     params: PlantParams,
     actuators: ActuatorConfig,
@@ -480,7 +480,7 @@ pub struct Twin {
 impl Twin {
     /// A twin started at `first` (which must have pH and DO) from the prior: A₀ of `params`,
     /// φ = 1, DIC from the measured pH at A₀, O₂ from the measured DO.
-    pub fn new(
+    fn new(
         first: &PlantRecord,
         params: &PlantParams,
         actuators: &ActuatorConfig,
@@ -742,7 +742,7 @@ impl Twin {
     }
 
     /// The current estimate.
-    pub fn estimate(&self) -> TwinEstimate {
+    fn estimate(&self) -> TwinEstimate {
         let c = self.coordinates(&self.model);
         let sd = |i: usize| self.covariance[i][i].max(0.0).sqrt();
         TwinEstimate {
@@ -760,11 +760,6 @@ impl Twin {
             ph: self.model.raceway.ph(Site::S2),
             do_percent: self.model.raceway.dissolved_oxygen_percent(Site::S2),
         }
-    }
-
-    /// The model at the current estimate (e.g. to start a simulation from the plant's state).
-    pub fn raceway(&self) -> &Raceway {
-        &self.model.raceway
     }
 }
 
