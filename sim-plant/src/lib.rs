@@ -9,6 +9,7 @@
 //! module that knows tokio or OPC UA.
 
 pub mod actuators;
+pub mod assimilate;
 pub mod bio;
 pub mod calibrate;
 pub mod chem;
@@ -16,6 +17,7 @@ pub mod clock;
 pub mod config_file;
 pub mod estimate;
 pub mod gas;
+pub mod identify;
 pub mod model;
 pub mod output;
 pub mod params;

@@ -10,7 +10,7 @@ use clap::{Parser, Subcommand, ValueEnum};
 use sim_plant::config_file::Settings;
 use sim_plant::scenario::Scenario;
 use sim_plant::summary::{self, ControllerKind, SimulateOptions};
-use sim_plant::{calibrate, output, targets, validation};
+use sim_plant::{calibrate, identify, output, targets, validation};
 
 #[derive(Parser)]
 #[command(
@@ -29,6 +29,20 @@ enum Controller {
     None,
     /// The PLC's local PI (nominal controller), forced on.
     Pi,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, ValueEnum)]
+enum TwinState {
+    /// None of the optional scalars.
+    None,
+    /// Photosynthetic activity (factor on mu_max).
+    Activity,
+    /// A DIC source the model lacks.
+    DicFlux,
+    /// An O2 source the model lacks.
+    OxygenFlux,
+    /// A factor on the measured CO2 flow.
+    Co2Gain,
 }
 
 #[derive(Subcommand)]
@@ -81,6 +95,20 @@ enum Command {
         /// replay of the rest (not scored); 0 = the parameter set's A0 from the first row.
         #[arg(long, default_value_t = validation::DEFAULT_ESTIMATE_WINDOW_H)]
         estimate_window_h: f64,
+        /// Also run the twin (an EKF on DIC, alkalinity, O2 and photosynthetic activity, from
+        /// past rows only) over the file and score its 30- and 60-min-ahead forecasts.
+        #[arg(long)]
+        assimilate: bool,
+        /// With --assimilate: the optional scalars the twin estimates besides DIC, alkalinity
+        /// and O2 (comma-separated; `none` for none).
+        #[arg(
+            long,
+            value_enum,
+            value_delimiter = ',',
+            default_value = "activity",
+            requires = "assimilate"
+        )]
+        twin_states: Vec<TwinState>,
     },
     /// Fit the free parameters (bio.mu_max_s, gas.kla_factor, gas.channel_kla_co2_s) by least
     /// squares on pH and DO, each day replayed from the state estimated on its leading window.
@@ -100,6 +128,29 @@ enum Command {
         /// Most cost evaluations of one fit.
         #[arg(long, default_value_t = 60)]
         max_evaluations: usize,
+        /// Print the result as JSON.
+        #[arg(long)]
+        json: bool,
+    },
+    /// Identify the CO2 -> pH FOPDT (gain, time constant, dead time) of each day's daytime
+    /// window from the data, next to the model's (same window replayed; own step response) and
+    /// the UAL benchmark's.
+    Identify {
+        /// Measured 1-min data (format of ifapa-raceway-4days-1min.csv).
+        #[arg(long)]
+        csv: PathBuf,
+        /// Settings TOML (plant parameters, [actuators]).
+        #[arg(long)]
+        params: Option<PathBuf>,
+        /// Window start, h of the local day.
+        #[arg(long, default_value_t = 8.0)]
+        from_h: f64,
+        /// Window end, h.
+        #[arg(long, default_value_t = 18.0)]
+        to_h: f64,
+        /// Size of the model's CO2 step, L/min.
+        #[arg(long, default_value_t = 2.0)]
+        model_step_l_min: f64,
         /// Print the result as JSON.
         #[arg(long)]
         json: bool,
@@ -191,7 +242,16 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             json,
             trajectory,
             estimate_window_h,
+            assimilate,
+            twin_states,
         } => {
+            let has = |s: TwinState| twin_states.contains(&s);
+            let states = sim_plant::assimilate::TwinStates {
+                activity: has(TwinState::Activity),
+                dic_flux: has(TwinState::DicFlux),
+                oxygen_flux: has(TwinState::OxygenFlux),
+                co2_gain: has(TwinState::Co2Gain),
+            };
             if let Some(out) = &trajectory {
                 let mut inputs = vec![csv.as_path()];
                 inputs.extend(params.iter().map(PathBuf::as_path));
@@ -207,7 +267,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 &csv,
                 &settings.params,
                 &settings.actuators,
-                &validation::ReplayOptions { estimate_window_h },
+                &validation::ReplayOptions {
+                    estimate_window_h,
+                    assimilate: assimilate.then_some(states),
+                },
                 out,
             )?;
             if let Some(file) = file {
@@ -235,7 +298,10 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 &csv, first_date,
             )?);
             let options = calibrate::CalibrateOptions {
-                replay: validation::ReplayOptions { estimate_window_h },
+                replay: validation::ReplayOptions {
+                    estimate_window_h,
+                    assimilate: None,
+                },
                 max_evaluations,
             };
             let result = calibrate::calibrate(
@@ -250,6 +316,38 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                 print_json(&result)?;
             } else {
                 calibrate::write_text(&result, &mut std::io::stdout())
+                    .context("writing the result")?;
+            }
+        }
+        Command::Identify {
+            csv,
+            params,
+            from_h,
+            to_h,
+            model_step_l_min,
+            json,
+        } => {
+            let settings = settings(params.as_ref())?;
+            let (y, m, d) = validation::REPLAY_FIRST_DATE;
+            let first_date = chrono::NaiveDate::from_ymd_opt(y, m, d).unwrap_or_default();
+            let data = std::sync::Arc::new(sim_plant::weather::replay::ReplayData::from_path(
+                &csv, first_date,
+            )?);
+            let result = identify::identify(
+                data,
+                csv.display().to_string(),
+                &settings.params,
+                &settings.actuators,
+                &identify::IdentifyOptions {
+                    from_h,
+                    to_h,
+                    model_step_l_min,
+                },
+            )?;
+            if json {
+                print_json(&result)?;
+            } else {
+                identify::write_text(&result, &mut std::io::stdout())
                     .context("writing the result")?;
             }
         }
