@@ -28,7 +28,7 @@ fn tick(k: i64) -> TickRecord {
         quality: Quality::Good,
         source_time: t - Duration::milliseconds(300),
     });
-    let mode = [Mode::Idle, Mode::Agent, Mode::Pid, Mode::Fallback][(k / 100 % 4) as usize];
+    let mode = [Mode::Idle, Mode::Agent, Mode::Pi, Mode::Fallback][(k / 100 % 4) as usize];
     TickRecord {
         time: TickTime::new(t, 3600),
         wall_time: t + Duration::milliseconds(12),

@@ -30,7 +30,7 @@ use serde::Serialize;
 use sim_plant::model::Site;
 use sim_plant::sim::{Measurement, Readings, SimConfig, SimError, Simulation};
 
-use crate::control::{Controller, Decision, Mode, Quality, Sample, Snapshot, TickTime, Transition};
+use crate::control::{Controller, Decision, Mode, Quality, Sample, Snapshot, Switch, TickTime};
 
 /// Errors of a closed-loop run.
 #[derive(Debug, thiserror::Error)]
@@ -55,7 +55,7 @@ pub enum PhInput {
 
 /// One recorded tick.
 #[derive(Clone, Debug, PartialEq)]
-pub struct TickRecord {
+pub struct SimTick {
     /// The tick's time.
     pub time: TickTime,
     /// The controller's decision.
@@ -168,7 +168,7 @@ pub fn compute_indices(ticks: &[IndexTick], tick_period_s: f64, co2_used_m3: f64
 #[derive(Clone, Debug, PartialEq)]
 pub struct RunOutput {
     /// Every tick.
-    pub ticks: Vec<TickRecord>,
+    pub ticks: Vec<SimTick>,
     /// The indices.
     pub indices: Indices,
 }
@@ -214,7 +214,7 @@ pub fn run_with_nightly(
     sim_config: SimConfig,
     controller: &mut Controller,
     ph_input: PhInput,
-    mut nightly: impl FnMut(&mut Controller, &[TickRecord]),
+    mut nightly: impl FnMut(&mut Controller, &[SimTick]),
 ) -> Result<RunOutput, ClosedLoopError> {
     let tick_period_s = controller.config().tick_period_s;
     if !(tick_period_s >= 1.0 && tick_period_s.fract() == 0.0 && tick_period_s <= 3600.0) {
@@ -251,7 +251,7 @@ pub fn run_with_nightly(
         heartbeat = heartbeat.wrapping_add(1);
         sim.set_co2_setpoint_l_min(decision.co2_setpoint_l_min);
         sim.set_heartbeat(heartbeat);
-        ticks.push(TickRecord {
+        ticks.push(SimTick {
             time: now,
             measured_ph: ph.usable().unwrap_or(f64::NAN),
             true_ph_s2: sim.truth().ph(Site::S2),
@@ -264,7 +264,7 @@ pub fn run_with_nightly(
         .iter()
         .map(|t| IndexTick {
             active: t.decision.active,
-            activated: t.decision.transition == Transition::Activated,
+            activated: t.decision.switch == Switch::Activated,
             true_error_ph: setpoint_ph - t.true_ph_s2,
             measured_error_ph: setpoint_ph - t.measured_ph,
             co2_setpoint_l_min: t.decision.co2_setpoint_l_min,

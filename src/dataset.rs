@@ -161,7 +161,7 @@ impl DatasetTick {
 
 /// One transition read back.
 #[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Transition {
+pub struct TransitionRow {
     /// Tick k.
     pub time_utc: DateTime<Utc>,
     /// Local offset at tick k, s.
@@ -186,7 +186,8 @@ pub struct Transition {
     pub next_observation: Observation,
 }
 
-fn time_text(t: DateTime<Utc>) -> String {
+/// A tick time as the transition file writes it: RFC 3339 UTC with milliseconds.
+fn transition_time_text(t: DateTime<Utc>) -> String {
     t.to_rfc3339_opts(SecondsFormat::Millis, true)
 }
 
@@ -233,7 +234,7 @@ impl<W: Write> TransitionWriter<W> {
                 && p.action_co2_l_min.is_finite()
                 && tick.reward.is_some_and(f64::is_finite);
             let mut row: Vec<String> = vec![
-                time_text(p.time.utc),
+                transition_time_text(p.time.utc),
                 p.time.utc_offset_s.to_string(),
                 p.mode.name().to_owned(),
                 flag(p.active).to_owned(),
@@ -242,7 +243,7 @@ impl<W: Write> TransitionWriter<W> {
             row.extend(p.observation.0.iter().map(|v| v.to_string()));
             row.push(p.action_co2_l_min.to_string());
             row.push(tick.reward.unwrap_or(f64::NAN).to_string());
-            row.push(time_text(tick.time.utc));
+            row.push(transition_time_text(tick.time.utc));
             row.push(flag(tick.active).to_owned());
             row.extend(tick.observation.0.iter().map(|v| v.to_string()));
             self.out.write_record(&row)?;
@@ -320,8 +321,8 @@ impl RowReader<'_> {
 /// observation names are the control core's layout; a row is terminal when the controller was
 /// inactive at tick k+1 (never the case for a usable row, kept for the format's sake); the
 /// window spans the first kept tick to the last kept next tick.
-pub fn training_dataset(rows: &[Transition]) -> Result<AgentDataset, DatasetError> {
-    let kept: Vec<&Transition> = rows.iter().filter(|r| r.usable).collect();
+pub fn training_dataset(rows: &[TransitionRow]) -> Result<AgentDataset, DatasetError> {
+    let kept: Vec<&TransitionRow> = rows.iter().filter(|r| r.usable).collect();
     let (Some(first), Some(last)) = (kept.first(), kept.last()) else {
         return Err(DatasetError::NoUsableRows { rows: rows.len() });
     };
@@ -348,7 +349,7 @@ pub fn training_dataset(rows: &[Transition]) -> Result<AgentDataset, DatasetErro
 }
 
 /// Reads every transition of a v2 file, checking the version line and the header.
-pub fn read_transitions<R: Read>(input: R) -> Result<Vec<Transition>, DatasetError> {
+pub fn read_transitions<R: Read>(input: R) -> Result<Vec<TransitionRow>, DatasetError> {
     let mut input = BufReader::new(input);
     let mut first = String::new();
     input.read_line(&mut first)?;
@@ -381,7 +382,7 @@ pub fn read_transitions<R: Read>(input: R) -> Result<Vec<Transition>, DatasetErr
             .text(1)
             .parse::<i32>()
             .map_err(|_| r.err(1, "is not a whole number of seconds"))?;
-        let transition = Transition {
+        let transition = TransitionRow {
             time_utc: r.time(0)?,
             utc_offset_s: offset,
             mode,
@@ -426,7 +427,7 @@ mod tests {
         }
         DatasetTick {
             time: TickTime::new(t, 7200),
-            mode: if active { Mode::Pid } else { Mode::Idle },
+            mode: if active { Mode::Pi } else { Mode::Idle },
             active,
             usable: active,
             observation: Observation(o),
@@ -489,7 +490,7 @@ mod tests {
             tick(4, true, Some(3.0)),
         ];
         let read = read_transitions(write(&ticks).as_slice()).unwrap_or_else(|e| panic!("{e}"));
-        let usable: Vec<&Transition> = read.iter().filter(|r| r.usable).collect();
+        let usable: Vec<&TransitionRow> = read.iter().filter(|r| r.usable).collect();
         assert_eq!(usable.len(), 2, "rows 2→3 and 3→4 only");
         let d = training_dataset(&read).unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(d.observation_names, OBSERVATION_FIELDS.to_vec());

@@ -89,7 +89,7 @@ fn mode_index(mode: Mode) -> usize {
     match mode {
         Mode::Idle => 0,
         Mode::Agent => 1,
-        Mode::Pid => 2,
+        Mode::Pi => 2,
         Mode::Fallback => 3,
     }
 }
@@ -422,7 +422,7 @@ pub async fn run_demo(options: DemoOptions) -> Result<DemoReport, DemoError> {
         .collect();
     let pi_ticks = {
         let sim_config = sim_config.clone();
-        tokio::task::spawn_blocking(move || -> Result<Vec<closed_loop::TickRecord>, DemoError> {
+        tokio::task::spawn_blocking(move || -> Result<Vec<closed_loop::SimTick>, DemoError> {
             let mut controller =
                 Controller::new(ControlConfig::default()).map_err(err("PI reference"))?;
             Ok(
@@ -468,7 +468,7 @@ pub async fn run_demo(options: DemoOptions) -> Result<DemoReport, DemoError> {
 fn write_plots(
     out: &Path,
     rows: &[crate::historian::TickRecord],
-    pi: &[closed_loop::TickRecord],
+    pi: &[closed_loop::SimTick],
     setpoint_ph: f64,
 ) -> Result<Vec<PathBuf>, DemoError> {
     use crate::control::{Channel, Quality};

@@ -107,7 +107,7 @@ pub enum ActivationState {
 /// What one update did.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
-pub enum Transition {
+pub enum Switch {
     /// No change.
     None,
     /// Switched on at this tick.
@@ -147,14 +147,14 @@ impl Activation {
     }
 
     /// Switches on at `now` regardless of pH: taking over a plant whose PLC is dosing CO2.
-    pub fn force_active(&mut self, now: DateTime<Utc>) -> Transition {
+    pub fn force_active(&mut self, now: DateTime<Utc>) -> Switch {
         self.below_since = None;
         if self.is_active() {
-            return Transition::None;
+            return Switch::None;
         }
         self.state = ActivationState::Active;
         self.changed_at = Some(now);
-        Transition::Activated
+        Switch::Activated
     }
 
     /// One tick with the (valid) irradiance and pH; NaN inputs never switch on.
@@ -164,7 +164,7 @@ impl Activation {
         ph: f64,
         setpoint_ph: f64,
         now: DateTime<Utc>,
-    ) -> Transition {
+    ) -> Switch {
         let c = &self.config;
         let held_s = self
             .changed_at
@@ -178,9 +178,9 @@ impl Activation {
                     self.state = ActivationState::Active;
                     self.changed_at = Some(now);
                     self.below_since = None;
-                    return Transition::Activated;
+                    return Switch::Activated;
                 }
-                Transition::None
+                Switch::None
             }
             ActivationState::Active => {
                 if irradiance_w_m2 < c.irradiance_off_below_w_m2 {
@@ -189,12 +189,12 @@ impl Activation {
                         self.state = ActivationState::Inactive;
                         self.changed_at = Some(now);
                         self.below_since = None;
-                        return Transition::Deactivated;
+                        return Switch::Deactivated;
                     }
                 } else {
                     self.below_since = None;
                 }
-                Transition::None
+                Switch::None
             }
         }
     }
@@ -215,7 +215,7 @@ mod tests {
     }
 
     /// Runs `ticks` = (time s, irradiance, pH) through a machine and checks the state after each.
-    fn check(config: ActivationConfig, ticks: &[(i64, f64, f64, Transition, ActivationState)]) {
+    fn check(config: ActivationConfig, ticks: &[(i64, f64, f64, Switch, ActivationState)]) {
         let mut a = Activation::new(config);
         for &(s, irr, ph, transition, state) in ticks {
             let got = a.update(irr, ph, SP, t(s));
@@ -228,7 +228,7 @@ mod tests {
     }
 
     use ActivationState::{Active as On, Inactive as Off};
-    use Transition::{Activated as Up, Deactivated as Down, None as Stay};
+    use Switch::{Activated as Up, Deactivated as Down, None as Stay};
 
     #[test]
     fn paper_rule_transitions() {

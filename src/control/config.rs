@@ -14,7 +14,7 @@ use super::ControlError;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Primary {
-    /// The PI (mode `Pid`).
+    /// The PI (mode `Pi`).
     Pi,
     /// The policy (mode `Agent`); the PI is its fallback.
     Agent,

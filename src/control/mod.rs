@@ -30,7 +30,7 @@ pub mod snapshot;
 pub mod step;
 pub mod validity;
 
-pub use activation::{ActivationConfig, ActivationState, Transition};
+pub use activation::{ActivationConfig, ActivationState, Switch};
 pub use config::{ControlConfig, FallbackAction, PiConfig, Primary};
 pub use observation::{Observation, Tracker};
 pub use pid::{PiController, PiGains, PiLaw};

@@ -12,7 +12,7 @@
 //!    emptied (mode `Idle`); activated: both integrators start empty (the plant's behaviour);
 //! 5. the observation (last good values where a channel is invalid) and the reward (only when
 //!    the pH is valid);
-//! 6. active: the policy (`Agent`) or the PI (`Pid`) when all is well; otherwise `Fallback`
+//! 6. active: the policy (`Agent`) or the PI (`Pi`) when all is well; otherwise `Fallback`
 //!    with the first reason: the PI on last good values (its integrator frozen while the pH is
 //!    invalid) or a hold, as configured. A transfer to the PI from anything but itself or a
 //!    fresh activation is bumpless (integrator initialised from the setpoint last written, or
@@ -26,7 +26,7 @@ use std::sync::Arc;
 
 use serde::{Deserialize, Serialize};
 
-use super::activation::{Activation, Transition};
+use super::activation::{Activation, Switch};
 use super::config::{ControlConfig, FallbackAction, Primary};
 use super::filter::FirstOrderFilter;
 use super::observation::{Observation, Tracker};
@@ -45,8 +45,10 @@ pub enum Mode {
     Idle,
     /// The policy acts.
     Agent,
-    /// The nominal PI acts.
-    Pid,
+    /// The nominal PI acts (`pid` in files, logs, the status and the SCADA's mode tag, as the
+    /// plant names its controller).
+    #[serde(rename = "pid")]
+    Pi,
     /// Something is wrong: the PI on last good values, or a hold.
     Fallback,
 }
@@ -57,7 +59,7 @@ impl Mode {
         match self {
             Mode::Idle => "idle",
             Mode::Agent => "agent",
-            Mode::Pid => "pid",
+            Mode::Pi => "pid",
             Mode::Fallback => "fallback",
         }
     }
@@ -66,7 +68,7 @@ impl Mode {
 impl Mode {
     /// The mode called `name` (as written by [`Mode::name`]).
     pub fn from_name(name: &str) -> Option<Mode> {
-        [Mode::Idle, Mode::Agent, Mode::Pid, Mode::Fallback]
+        [Mode::Idle, Mode::Agent, Mode::Pi, Mode::Fallback]
             .into_iter()
             .find(|m| m.name() == name)
     }
@@ -117,7 +119,7 @@ pub struct Decision {
     /// Whether the controller is active (the activation rule).
     pub active: bool,
     /// What the activation rule did at this tick.
-    pub transition: Transition,
+    pub switch: Switch,
 }
 
 impl Decision {
@@ -251,9 +253,9 @@ impl Controller {
         }
         self.observation.feed(current);
         // 3–4. Activation, and what it empties.
-        let transition = self.update_activation(irradiance_now, ph_now, co2_now, now);
+        let switch = self.update_activation(irradiance_now, ph_now, co2_now, now);
         let active = self.activation.is_active();
-        self.follow_activation(active, transition);
+        self.follow_activation(active, switch);
         // 5. Observation and reward.
         let error_now = ph_now.map(|ph| cfg.setpoint_ph - ph);
         let observation = self.observation.observe(active, error_now, now);
@@ -279,21 +281,21 @@ impl Controller {
             observation,
             reward,
             active,
-            transition,
+            switch,
         }
     }
 
     /// Inactive: the PI's and the observation's integrators emptied; activated: both start
     /// empty (the plant's behaviour), unless the first tick took over a dosing PLC.
-    fn follow_activation(&mut self, active: bool, transition: Transition) {
-        if !active || transition == Transition::Activated {
+    fn follow_activation(&mut self, active: bool, switch: Switch) {
+        if !active || switch == Switch::Activated {
             self.handed_over = false;
         }
         if !active {
             self.pi.reset();
             self.observation.deactivate();
             self.last_actor = Actor::Idle;
-        } else if transition == Transition::Activated {
+        } else if switch == Switch::Activated {
             let took_over_plc = self.last_actor == Actor::Plc;
             self.observation.activate(took_over_plc);
             if !took_over_plc {
@@ -331,7 +333,7 @@ impl Controller {
     /// The PI acts on a valid pH.
     fn pi_acts(&mut self, co2_now: Option<f64>) -> (f64, Mode, Option<FallbackReason>) {
         match self.run_pi(true, co2_now) {
-            Some(u) => (u, Mode::Pid, None),
+            Some(u) => (u, Mode::Pi, None),
             // Not reached while this tick's pH is valid (it fed the filter); kept so that the
             // type, not a comment, proves the PI never acts without a pH.
             None => self.hold(FallbackReason::Measurement(missing_ph_fault())),
@@ -344,11 +346,11 @@ impl Controller {
         ph: Option<f64>,
         measured_co2_l_min: Option<f64>,
         now: TickTime,
-    ) -> Transition {
+    ) -> Switch {
         let first = !self.started;
         self.started = true;
         let (Some(irradiance), Some(ph)) = (irradiance_w_m2, ph) else {
-            return Transition::None;
+            return Switch::None;
         };
         let on = self.config.activation.irradiance_on_above_w_m2;
         let dosing =

@@ -80,7 +80,7 @@ fn the_nominal_pi_is_a_policy_of_the_observation() {
             &snap(k, ph_trace(k), 500.0, if k == 0 { 0.0 } else { 3.0 }),
             at(k),
         );
-        assert_eq!(d.mode, Mode::Pid, "tick {k}");
+        assert_eq!(d.mode, Mode::Pi, "tick {k}");
         let u = policy.act(&d.observation).unwrap_or(f64::NAN);
         assert!(
             (u - d.co2_setpoint_l_min).abs() < 1e-12,
@@ -119,7 +119,7 @@ fn the_reference_is_the_filtered_pi_with_feedforward_whoever_acts() {
     let mut reference = Vec::new();
     for k in 0..400 {
         let d = tick(&mut c, k);
-        assert_eq!(d.mode, Mode::Pid, "tick {k}");
+        assert_eq!(d.mode, Mode::Pi, "tick {k}");
         let r = d.observation.reference_co2_l_min();
         assert!(
             (r - d.co2_setpoint_l_min).abs() < 1e-12,
@@ -160,7 +160,7 @@ fn inactive_means_idle_flow_and_empty_integrators() {
     );
     assert!(night.reward.is_some() && night.reason.is_none());
     let on = c.step(&snap(1, 8.3, 150.0, 0.0), at(1));
-    assert_eq!((on.mode, on.transition), (Mode::Pid, Transition::Activated));
+    assert_eq!((on.mode, on.switch), (Mode::Pi, Switch::Activated));
     // 0.3 pH above the setpoint: 9.6 L/min of P action plus one tick of integral.
     assert!(on.co2_setpoint_l_min > 9.6, "{}", on.co2_setpoint_l_min);
     for k in 2..50 {
@@ -169,8 +169,8 @@ fn inactive_means_idle_flow_and_empty_integrators() {
     assert!(c.pi_integral_ph_s() < -10.0);
     let off = c.step(&snap(50, 8.05, 90.0, 5.0), at(50));
     assert_eq!(
-        (off.mode, off.transition, off.co2_setpoint_l_min),
-        (Mode::Idle, Transition::Deactivated, 0.0)
+        (off.mode, off.switch, off.co2_setpoint_l_min),
+        (Mode::Idle, Switch::Deactivated, 0.0)
     );
     assert_eq!(off.observation.error_integral_ph_s(), 0.0);
     assert_eq!(c.pi_integral_ph_s(), 0.0);
@@ -204,7 +204,7 @@ fn invalid_ph_falls_back_to_p_action_on_the_last_good_value_and_comes_back() {
     let expected = nominal_integral_law(10.0).output(-0.1, integral, 0.0);
     assert!((d.co2_setpoint_l_min - expected).abs() < 1e-12);
     let back = c.step(&snap(31, 8.1, 500.0, 3.0), at(31));
-    assert_eq!((back.mode, back.reason.is_none()), (Mode::Pid, true));
+    assert_eq!((back.mode, back.reason.is_none()), (Mode::Pi, true));
 }
 
 #[test]
@@ -254,7 +254,7 @@ fn hold_fallback_keeps_the_setpoint() {
     assert_eq!((d.mode, d.co2_setpoint_l_min), (Mode::Fallback, last));
     // Back to the PI: bumpless from the held value.
     let back = c.step(&snap(21, 8.1, 500.0, 3.0), at(21));
-    assert_eq!(back.mode, Mode::Pid);
+    assert_eq!(back.mode, Mode::Pi);
     assert!(
         (back.co2_setpoint_l_min - last).abs() < 0.05,
         "{} vs {last}",
@@ -304,7 +304,7 @@ fn first_tick_takes_over_a_dosing_plc_without_a_bump() {
     let mut c = controller(ControlConfig::default());
     // pH below the setpoint would not activate by the rule, but the PLC is dosing 4 L/min.
     let d = c.step(&snap(0, 7.98, 600.0, 4.0), at(0));
-    assert_eq!((d.mode, d.transition), (Mode::Pid, Transition::Activated));
+    assert_eq!((d.mode, d.switch), (Mode::Pi, Switch::Activated));
     assert!(
         (d.co2_setpoint_l_min - 4.0).abs() < 0.01,
         "{}",
@@ -457,7 +457,7 @@ proptest! {
             let d = c.step(&s, at(k));
             prop_assert!(d.co2_setpoint_l_min.is_finite(), "tick {}: {}", k, d.co2_setpoint_l_min);
             prop_assert!((0.0..=10.0).contains(&d.co2_setpoint_l_min), "tick {}: {}", k, d.co2_setpoint_l_min);
-            if d.mode == Mode::Agent || d.mode == Mode::Pid {
+            if d.mode == Mode::Agent || d.mode == Mode::Pi {
                 prop_assert!(d.reason.is_none() && d.faults.is_empty());
             }
         }
@@ -488,7 +488,7 @@ fn with_a_handover_band_the_pi_owns_the_transient_then_the_agent_keeps_the_tick(
     let first_agent = banded.iter().position(|m| *m == Mode::Agent);
     let first_agent = first_agent.unwrap_or_else(|| panic!("never handed over: {banded:?}"));
     assert!(first_agent > 10, "handed over at tick {first_agent}");
-    assert!(banded[..first_agent].iter().all(|m| *m == Mode::Pid));
+    assert!(banded[..first_agent].iter().all(|m| *m == Mode::Pi));
     assert!(banded[first_agent..].iter().all(|m| *m == Mode::Agent));
     assert!((ph_trace(first_agent as i64) - 8.0).abs() <= 0.05);
     assert!((ph_trace(first_agent as i64 - 1) - 8.0).abs() > 0.05);
@@ -519,7 +519,7 @@ fn switching_primary_hands_over_between_pi_and_agent_without_a_bump() {
     assert_eq!(d.mode, Mode::Agent);
     c.set_primary(Primary::Pi);
     let d = c.step(&snap(51, ph_trace(51), 500.0, last), at(51));
-    assert_eq!(d.mode, Mode::Pid);
+    assert_eq!(d.mode, Mode::Pi);
     // The PI starts from what the agent wrote, plus one tick of its own action.
     assert!(
         (d.co2_setpoint_l_min - last).abs() < 0.5,
@@ -537,7 +537,7 @@ fn after_the_plc_held_the_valve_the_pi_starts_from_the_measured_flow() {
     // The link was down; the PLC's local PI has been dosing 7.5 L/min meanwhile.
     c.note_plc_local_control();
     let d = c.step(&snap(50, 8.05, 500.0, 7.5), at(50));
-    assert_eq!(d.mode, Mode::Pid);
+    assert_eq!(d.mode, Mode::Pi);
     assert!(
         (d.co2_setpoint_l_min - 7.5).abs() < 0.5,
         "took over at {}",

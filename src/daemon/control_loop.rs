@@ -30,7 +30,7 @@ use crate::control::policy::Policy;
 use crate::control::{
     Channel, ControlConfig, Controller, Decision, Mode, Primary, Snapshot, TickTime,
 };
-use crate::field::{ControllerStatus, FieldCommand, FieldIo, FieldReading};
+use crate::field::{ControllerStatus, FieldCommand, FieldError, FieldIo, FieldReading};
 use crate::historian::TickRecord;
 use crate::policy_store::PolicyStore;
 
@@ -109,7 +109,8 @@ pub(super) struct Daemon<F: FieldIo> {
     pending_control: Option<ControlConfig>,
 }
 
-fn time_text(t: DateTime<Utc>) -> String {
+/// A plant time as the audit events give it: RFC 3339 UTC, whole seconds.
+fn audit_time_text(t: DateTime<Utc>) -> String {
     t.to_rfc3339_opts(chrono::SecondsFormat::Secs, true)
 }
 
@@ -288,7 +289,11 @@ impl<F: FieldIo> Daemon<F> {
             self.wall_period_s(),
         );
         if let Some(jump) = jump {
-            audit::plant_clock_jumped(&time_text(jump.from), &time_text(jump.to), jump.excess_s);
+            audit::plant_clock_jumped(
+                &audit_time_text(jump.from),
+                &audit_time_text(jump.to),
+                jump.excess_s,
+            );
             self.nightly.restart();
         }
     }
@@ -337,17 +342,18 @@ impl<F: FieldIo> Daemon<F> {
             .record_lateness(lateness, nightly_running);
         let read = self.field.read().await;
         let system_now = self.clock.now();
+        // The error stays typed until it is recorded and audited as text.
         let (reading, read_error) = match read {
             Ok(r) => (Some(r), None),
-            Err(e) => (None, Some(e.to_string())),
+            Err(e) => (None, Some(e)),
         };
         let time = self.tick_time(reading.as_ref(), system_now);
-        let plant_time = time_text(time.utc);
+        let plant_time = audit_time_text(time.utc);
         let snapshot = reading
             .as_ref()
             .map(|r| r.snapshot)
             .unwrap_or_else(|| Snapshot::all_missing(time.utc));
-        self.note_connection(reading.as_ref(), read_error.as_deref(), &plant_time);
+        self.note_connection(reading.as_ref(), read_error.as_ref(), &plant_time);
         if let Some(r) = &reading {
             self.plc_local_control = r.plc_local_control;
             if r.plc_local_control == Some(true) {
@@ -392,7 +398,7 @@ impl<F: FieldIo> Daemon<F> {
             system_now,
             self.policy_version().as_deref(),
         );
-        record.read_error = read_error.clone();
+        record.read_error = read_error.as_ref().map(ToString::to_string);
         record.write_error = write_error;
         let status = self.status(&decision, &snapshot, time.utc, read_error.is_none());
         match self.recorder.record(record, status) {
@@ -428,14 +434,15 @@ impl<F: FieldIo> Daemon<F> {
     fn note_connection(
         &mut self,
         reading: Option<&FieldReading>,
-        error: Option<&str>,
+        error: Option<&FieldError>,
         plant_time: &str,
     ) {
         for event in self.connection.observe(reading.is_some(), Instant::now()) {
             match event {
-                ConnectionEvent::Lost => {
-                    audit::connection_lost(plant_time, error.unwrap_or("read failed"))
-                }
+                ConnectionEvent::Lost => audit::connection_lost(
+                    plant_time,
+                    &error.map_or_else(|| "read failed".to_owned(), ToString::to_string),
+                ),
                 ConnectionEvent::Restored {
                     outage_s,
                     failed_reads,
@@ -558,7 +565,7 @@ impl<F: FieldIo> Daemon<F> {
     fn maybe_start_nightly(&mut self, time: TickTime) {
         let n = &self.config.nightly;
         let at = n.at_local_seconds().ok().filter(|_| n.enabled);
-        let plant_time = time_text(time.utc);
+        let plant_time = audit_time_text(time.utc);
         let local_date = match self.nightly.observe(&time, at) {
             None => return,
             Some(NightlyDue::AlreadyRan(date)) => {

@@ -291,9 +291,7 @@ mod tests {
         // After 10:01 the dilution pump is on: 35 L/min.
         assert_eq!(t[6].observation.0[3], 35.0);
         // Irradiance above 100 and pH above 8 from the first tick: active all along.
-        assert!(t
-            .iter()
-            .all(|r| r.active && r.mode == Mode::Pid && r.usable));
+        assert!(t.iter().all(|r| r.active && r.mode == Mode::Pi && r.usable));
         assert!(t[5].observation.error_integral_ph_s() < 0.0);
     }
 

@@ -12,7 +12,7 @@ use std::io::Write;
 
 use chrono::{DateTime, Utc};
 
-use super::record::{quality_name, time_text};
+use super::record::{exact_time_text, quality_name};
 use super::{Historian, HistorianError};
 use crate::control::observation::OBSERVATION_FIELDS;
 use crate::control::snapshot::seconds_between;
@@ -104,14 +104,14 @@ impl Historian {
         writer.write_record(csv_header())?;
         let rows = self.for_each_tick(from, to, |tick| {
             let mut row = vec![
-                time_text(tick.time.utc),
+                exact_time_text(tick.time.utc),
                 tick.time.utc_offset_s.to_string(),
-                time_text(tick.wall_time),
+                exact_time_text(tick.wall_time),
             ];
             for s in &tick.samples {
                 row.push(s.value.to_string());
                 row.push(quality_name(s.quality).to_owned());
-                row.push(time_text(s.source_time));
+                row.push(exact_time_text(s.source_time));
             }
             row.push(optional(&tick.read_error));
             row.push(tick.mode.name().to_owned());

@@ -179,8 +179,9 @@ pub fn nanos_clamped(time: DateTime<Utc>) -> i64 {
         })
 }
 
-/// A time as RFC 3339 UTC text with nanoseconds.
-pub fn time_text(time: DateTime<Utc>) -> String {
+/// A time as RFC 3339 UTC text with nanoseconds: the historian's stored and exported form
+/// (it reads back to the same instant).
+pub fn exact_time_text(time: DateTime<Utc>) -> String {
     time.to_rfc3339_opts(SecondsFormat::Nanos, true)
 }
 
@@ -206,7 +207,7 @@ pub fn to_values(tick: &TickRecord) -> Result<Vec<Value>, HistorianError> {
     for s in &tick.samples {
         v.push(real(s.value));
         v.push(Value::Text(quality_name(s.quality).to_owned()));
-        v.push(Value::Text(time_text(s.source_time)));
+        v.push(Value::Text(exact_time_text(s.source_time)));
     }
     v.push(text(&tick.read_error));
     v.push(Value::Text(tick.mode.name().to_owned()));

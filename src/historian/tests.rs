@@ -63,7 +63,7 @@ fn records_read_back_equal_with_nan_missing_samples_and_every_mode() {
     let path = dir.path().join("historian.sqlite");
     let (mut h, report) = open(&path);
     assert!(report.created && report.migrated_from.is_none() && report.quarantined.is_none());
-    let mut ticks: Vec<TickRecord> = [Mode::Idle, Mode::Agent, Mode::Pid, Mode::Fallback]
+    let mut ticks: Vec<TickRecord> = [Mode::Idle, Mode::Agent, Mode::Pi, Mode::Fallback]
         .iter()
         .enumerate()
         .map(|(k, m)| tick(k as i64, *m))
@@ -117,7 +117,7 @@ fn ticks_select_the_half_open_range_by_tick_time() {
     // Rows come back in the order they were recorded (a_repeated_or_earlier_tick_time_is_kept
     // covers times that go back).
     for k in [0, 1, 2, 3, 4] {
-        h.record(&tick(k, Mode::Pid)).unwrap();
+        h.record(&tick(k, Mode::Pi)).unwrap();
     }
     let at = |k: i64| start() + Duration::seconds(10 * k);
     let check = |from: i64, to: i64, expected: &[i64]| {
@@ -145,13 +145,13 @@ fn ticks_select_the_half_open_range_by_tick_time() {
 fn a_repeated_or_earlier_tick_time_is_kept_in_call_order() {
     let dir = tempfile::tempdir().unwrap();
     let (mut h, _) = open(&dir.path().join("h.sqlite"));
-    let first = tick(1, Mode::Pid);
+    let first = tick(1, Mode::Pi);
     h.record(&first).unwrap();
     // The plant clock stalls, then jumps back one tick.
     let mut again = tick(1, Mode::Fallback);
     again.co2_setpoint_l_min = 9.0;
     h.record(&again).unwrap();
-    let earlier = tick(0, Mode::Pid);
+    let earlier = tick(0, Mode::Pi);
     h.record(&earlier).unwrap();
     assert_eq!(h.count().unwrap(), 3);
     let all = h
@@ -228,7 +228,7 @@ fn csv_export_has_the_header_and_one_row_per_tick() {
     let dir = tempfile::tempdir().unwrap();
     let (mut h, _) = open(&dir.path().join("h.sqlite"));
     for k in 0..5 {
-        let mut t = tick(k, if k % 2 == 0 { Mode::Pid } else { Mode::Agent });
+        let mut t = tick(k, if k % 2 == 0 { Mode::Pi } else { Mode::Agent });
         if k == 2 {
             t.samples[Channel::Ph] = Sample::missing(t.time.utc);
             t.reward = None;
@@ -305,7 +305,7 @@ fn a_file_that_is_not_a_database_is_renamed_aside_with_its_wal() {
         reason.contains("not a readable SQLite database"),
         "{reason}"
     );
-    h.record(&tick(0, Mode::Pid)).unwrap();
+    h.record(&tick(0, Mode::Pi)).unwrap();
     assert_eq!(h.count().unwrap(), 1);
 }
 
@@ -326,7 +326,7 @@ fn a_database_of_another_application_or_damaged_is_renamed_aside() {
     {
         let (mut h, _) = open(&damaged);
         for k in 0..3000 {
-            h.record(&tick(k, Mode::Pid)).unwrap();
+            h.record(&tick(k, Mode::Pi)).unwrap();
         }
     }
     let mut bytes = std::fs::read(&damaged).unwrap();
@@ -353,7 +353,7 @@ fn a_newer_schema_is_refused_and_left_untouched() {
     let path = dir.path().join("h.sqlite");
     {
         let (mut h, _) = open(&path);
-        h.record(&tick(0, Mode::Pid)).unwrap();
+        h.record(&tick(0, Mode::Pi)).unwrap();
     }
     Connection::open(&path)
         .unwrap()
@@ -446,9 +446,9 @@ fn read_only_open_reads_beside_a_writer_and_never_creates_or_renames() {
     assert!(e.to_string().contains("h.sqlite"), "{e}");
     assert!(!path.exists());
     let (mut writer, _) = open(&path);
-    writer.record(&tick(0, Mode::Pid)).unwrap();
+    writer.record(&tick(0, Mode::Pi)).unwrap();
     let reader = Historian::open_read_only(&path).unwrap_or_else(|e| panic!("{e}"));
-    writer.record(&tick(1, Mode::Pid)).unwrap();
+    writer.record(&tick(1, Mode::Pi)).unwrap();
     assert_eq!(reader.count().unwrap(), 2, "sees the writer's commits");
     drop((reader, writer));
     // After a clean close (no -wal, -shm left).
@@ -505,7 +505,7 @@ fn checkpoints_run_off_the_recording_connection() {
     let main_file_bytes = || std::fs::metadata(&path).unwrap().len();
     let before = main_file_bytes();
     for k in 0..i64::from(super::checkpoint::ROWS_PER_CHECKPOINT) + 10 {
-        h.record(&tick(k, Mode::Pid)).unwrap();
+        h.record(&tick(k, Mode::Pi)).unwrap();
     }
     // Only a checkpoint moves pages from the WAL into the main file.
     let deadline = std::time::Instant::now() + std::time::Duration::from_secs(20);

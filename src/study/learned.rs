@@ -26,7 +26,7 @@ use crate::agent::{
     fine_tune, train, Dataset, FineTuneConfig, LearnedPolicy, PolicyArtifact, Preset, TrainConfig,
     Transition,
 };
-use crate::closed_loop::{self, Indices, PhInput, TickRecord};
+use crate::closed_loop::{self, Indices, PhInput, SimTick};
 use crate::control::observation::{ERROR_FILTERED_INDEX, OBSERVATION_FIELDS};
 use crate::control::{ControlConfig, Controller, Primary};
 use crate::dataset::{read_transitions, training_dataset, DatasetTick, TransitionWriter};
@@ -243,7 +243,7 @@ pub fn sample_sd(values: &[f64]) -> f64 {
 }
 
 /// Ticks of a run as transition rows (the format training reads).
-fn rows_of_ticks(ticks: &[TickRecord]) -> Result<Vec<crate::dataset::Transition>, StudyError> {
+fn rows_of_ticks(ticks: &[SimTick]) -> Result<Vec<crate::dataset::TransitionRow>, StudyError> {
     let mut buffer = Vec::new();
     let mut writer = TransitionWriter::new(&mut buffer)?;
     for t in ticks {
@@ -325,7 +325,7 @@ impl Nightly<'_> {
     fn night(
         &mut self,
         controller: &mut Controller,
-        ticks: &[TickRecord],
+        ticks: &[SimTick],
         record: &mut NightRecord,
     ) -> Result<(), StudyError> {
         let rows = rows_of_ticks(ticks)?;
@@ -369,7 +369,7 @@ impl Nightly<'_> {
         Ok(())
     }
 
-    fn hook(&mut self, controller: &mut Controller, ticks: &[TickRecord]) {
+    fn hook(&mut self, controller: &mut Controller, ticks: &[SimTick]) {
         if self.error.is_some() {
             return;
         }

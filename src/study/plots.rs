@@ -16,7 +16,7 @@ use std::sync::OnceLock;
 use plotters::prelude::*;
 use plotters::style::{register_font, FontStyle};
 
-use crate::closed_loop::TickRecord;
+use crate::closed_loop::SimTick;
 
 /// Width and height of every plot, pixels.
 pub const PLOT_SIZE_PX: (u32, u32) = (1200, 480);
@@ -87,7 +87,7 @@ pub enum PlotError {
 /// trace named `controller`, against `setpoint_ph`.
 pub fn trace_of_first_day(
     controller: &str,
-    ticks: &[TickRecord],
+    ticks: &[SimTick],
     setpoint_ph: f64,
 ) -> ControllerTrace {
     let mut points = Vec::new();

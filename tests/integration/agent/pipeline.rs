@@ -51,7 +51,7 @@ fn write_pi_like_file(path: &Path, count: i64, seed_phase: f64) {
         writer
             .push(DatasetTick {
                 time: TickTime::new(start() + Duration::seconds(10 * k), 7200),
-                mode: if active { Mode::Pid } else { Mode::Idle },
+                mode: if active { Mode::Pi } else { Mode::Idle },
                 active,
                 usable: active,
                 observation,

@@ -109,7 +109,7 @@ async fn late_morning_daemon() -> Rig {
         &mut progress,
         "daemon in control",
         Duration::from_secs(30),
-        |s| s.ticks >= 20 && s.mode == Some(Mode::Pid),
+        |s| s.ticks >= 20 && s.mode == Some(Mode::Pi),
     )
     .await;
     Rig {
@@ -177,7 +177,7 @@ async fn a_five_minute_outage_goes_to_the_plc_and_back_without_a_bump() {
     server.restart().await.unwrap();
     let back = Instant::now();
     let after = wait_for(&mut progress, "reconnected", Duration::from_secs(10), |s| {
-        s.field_connected && s.mode == Some(Mode::Pid)
+        s.field_connected && s.mode == Some(Mode::Pi)
     })
     .await;
     let reconnect = back.elapsed();
@@ -307,7 +307,7 @@ async fn five_server_restarts_and_a_two_minute_hang_are_ridden_through() {
         &mut progress,
         "reconnected after the hang",
         Duration::from_secs(10),
-        |s| s.field_connected && s.mode == Some(Mode::Pid),
+        |s| s.field_connected && s.mode == Some(Mode::Pi),
     )
     .await;
     reconnects.push(after_hang.elapsed());

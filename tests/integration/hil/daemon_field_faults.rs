@@ -226,7 +226,7 @@ async fn every_field_fault_of_a_day_falls_back_recovers_and_keeps_the_plant_in_b
             );
         }
         let after = at(w.at_s + TAG_FAULT_S + 60);
-        assert_eq!(after.mode, Mode::Pid, "{what}: control back a minute after");
+        assert_eq!(after.mode, Mode::Pi, "{what}: control back a minute after");
     }
     // The true pH stays in the band while the tags are faulty (09:00–13:40) and while the
     // valve sticks.

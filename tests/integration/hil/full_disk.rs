@@ -163,7 +163,7 @@ async fn a_full_state_disk_costs_rows_never_control_and_everything_resumes() {
     );
     assert_eq!(final_status.historian_rows_lost, lost);
     assert_eq!(final_status.storage_problem, None);
-    assert_eq!(final_status.mode, Mode::Pid.name());
+    assert_eq!(final_status.mode, Mode::Pi.name());
     let store = phagent::policy_store::PolicyStore::open_existing(&state.join("policies")).unwrap();
     store.load_current().unwrap();
 }

@@ -9,7 +9,7 @@
 //! difference is a defect of the field path (a dropped tick, a wrong quality, a lost digit).
 
 use phagent::closed_loop::{self, compute_indices, IndexTick, PhInput};
-use phagent::control::{ControlConfig, Controller, Mode, Quality, TickTime, Transition};
+use phagent::control::{ControlConfig, Controller, Mode, Quality, Switch, TickTime};
 use phagent::field::{ControllerStatus, FieldCommand, FieldIo, Security};
 use sim_plant::clock::PlantTime;
 use sim_plant::model::Site;
@@ -83,7 +83,7 @@ async fn a_day_over_opc_ua_in_lockstep_gives_the_closed_loop_indices() {
         };
         ticks.push(IndexTick {
             active: decision.active,
-            activated: decision.transition == Transition::Activated,
+            activated: decision.switch == Switch::Activated,
             true_error_ph: setpoint_ph - true_ph,
             measured_error_ph: setpoint_ph - measured_ph,
             co2_setpoint_l_min: decision.co2_setpoint_l_min,

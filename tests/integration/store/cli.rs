@@ -105,7 +105,7 @@ pub(crate) fn write_historian(db: &Path, start: DateTime<Utc>, step: Duration, c
             wall_time: t,
             samples: PerChannel::from_fn(|_| Sample::good(8.0, t)),
             read_error: None,
-            mode: Mode::Pid,
+            mode: Mode::Pi,
             active: true,
             usable: true,
             observation: Observation([0.5; OBSERVATION_DIM]),
