@@ -14,7 +14,7 @@ use chrono::{DateTime, NaiveDate, Utc};
 use serde::Serialize;
 
 use crate::agent::train;
-use crate::closed_loop::{self, PhInput};
+use crate::closed_loop::{self, IndexTick, PhInput};
 use crate::control::{Channel, ControlConfig, Controller, Mode};
 use crate::daemon::{self, DaemonConfig, RunOptions, TickSummary};
 use crate::field::NodeIds;
@@ -94,49 +94,38 @@ fn mode_index(mode: Mode) -> usize {
     }
 }
 
+/// The indices of each local day, by the study's own [`closed_loop::compute_indices`] on the
+/// measured error (a tick without a valid pH does not count), and the ticks per mode.
 fn per_day(ticks: &[IndexInput], tick_period_s: f64) -> Vec<DayIndices> {
-    let mut days: Vec<(DayIndices, u32, u32)> = Vec::new();
-    let mut previous: Option<&IndexInput> = None;
-    for t in ticks {
-        let date = t.date.to_string();
-        if days.last().is_none_or(|(d, _, _)| d.date != date) {
-            days.push((
-                DayIndices {
-                    date,
-                    ..DayIndices::default()
-                },
-                0,
-                0,
-            ));
+    let mut days = Vec::new();
+    for day in ticks.chunk_by(|a, b| a.date == b.date) {
+        let mut mode_ticks = [0; 4];
+        for t in day {
+            mode_ticks[mode_index(t.mode)] += 1;
         }
-        let Some((day, active, within)) = days.last_mut() else {
-            continue;
-        };
-        day.mode_ticks[mode_index(t.mode)] += 1;
-        if t.active && t.error_ph.is_finite() {
-            *active += 1;
-            let e = t.error_ph.abs();
-            day.iae_ph_s += e * tick_period_s;
-            day.max_abs_error_ph = day.max_abs_error_ph.max(e);
-            if e <= 0.1 {
-                *within += 1;
-            }
-            if let Some(p) = previous.filter(|p| p.active && p.date == t.date) {
-                day.cce_l_min += (t.setpoint_l_min - p.setpoint_l_min).abs();
-            }
-        }
-        previous = Some(t);
+        let measured: Vec<IndexTick> = day
+            .iter()
+            .filter(|t| t.error_ph.is_finite())
+            .map(|t| IndexTick {
+                active: t.active,
+                activated: false,
+                true_error_ph: t.error_ph,
+                measured_error_ph: t.error_ph,
+                co2_setpoint_l_min: t.setpoint_l_min,
+                fallback: t.mode == Mode::Fallback,
+            })
+            .collect();
+        let indices = closed_loop::compute_indices(&measured, tick_period_s, 0.0);
+        days.push(DayIndices {
+            date: day[0].date.to_string(),
+            iae_ph_s: indices.iae_ph_s,
+            cce_l_min: indices.cce_l_min,
+            max_abs_error_ph: indices.max_abs_error_ph,
+            within_0_1_fraction: indices.within_0_1_fraction,
+            mode_ticks,
+        });
     }
-    days.into_iter()
-        .map(|(mut d, active, within)| {
-            d.within_0_1_fraction = if active > 0 {
-                f64::from(within) / f64::from(active)
-            } else {
-                0.0
-            };
-            d
-        })
-        .collect()
+    days
 }
 
 /// What the demo did.
