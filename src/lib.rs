@@ -2,16 +2,18 @@
 //! controller that starts as a copy of the plant's PI and a PI fallback.
 //!
 //! Module map: [`control`] is the pure decision core (PI, activation, validity, limits, the
-//! tick step); [`agent`] holds the learned controller (observation, reward, the policy trait,
-//! networks, training, artifacts, inference);
-//! [`field`] reads the plant and writes to it (the `FieldIo` trait, its OPC UA client);
+//! observation, the reward, the policy trait, the tick step); [`agent`] holds the learned
+//! controller (networks, training, artifacts, inference, the gate) and depends on `control`;
+//! [`field`] reads the plant and writes to it (the `FieldIo` trait, its OPC UA client, a scripted
+//! `FakeField` for tests); [`daemon`] is `phagent run`, generic over its field;
 //! [`dataset`] is the one transition file format training reads; [`closed_loop`] drives the
 //! `sim-plant` simulation with any controller and computes the performance indices;
 //! [`study`] runs the comparisons and the baseline tuning; [`training`] holds the `train` and
 //! `finetune` commands (transition files → policy artifacts); [`historian`] records every tick
 //! in SQLite and exports transitions and CSV; [`policy_store`] keeps every policy version with
 //! the current pointer, promotion, rollback and the fallback past a corrupt version;
-//! [`output`] writes the commands' output files, never over one of their inputs.
+//! [`output`] writes the commands' output files, never over one of their inputs; [`cli`] is
+//! the command line and [`error`] the one error type its commands end with.
 
 pub mod agent;
 pub mod cli;
