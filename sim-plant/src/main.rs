@@ -292,11 +292,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             json,
         } => {
             let settings = settings(params.as_ref())?;
-            let (y, m, d) = validation::REPLAY_FIRST_DATE;
-            let first_date = chrono::NaiveDate::from_ymd_opt(y, m, d).unwrap_or_default();
-            let data = std::sync::Arc::new(sim_plant::weather::replay::ReplayData::from_path(
-                &csv, first_date,
-            )?);
+            let data = validation::read_measured(&csv)?;
             let options = calibrate::CalibrateOptions {
                 replay: validation::ReplayOptions {
                     estimate_window_h,
@@ -328,11 +324,7 @@ fn run(cli: Cli) -> anyhow::Result<()> {
             json,
         } => {
             let settings = settings(params.as_ref())?;
-            let (y, m, d) = validation::REPLAY_FIRST_DATE;
-            let first_date = chrono::NaiveDate::from_ymd_opt(y, m, d).unwrap_or_default();
-            let data = std::sync::Arc::new(sim_plant::weather::replay::ReplayData::from_path(
-                &csv, first_date,
-            )?);
+            let data = validation::read_measured(&csv)?;
             let result = identify::identify(
                 data,
                 csv.display().to_string(),

@@ -237,6 +237,14 @@ impl ReplayOptions {
     }
 }
 
+/// The measured file at `path`, its first day dated [`REPLAY_FIRST_DATE`] (what `replay`,
+/// `calibrate` and `identify` read).
+pub fn read_measured(path: &Path) -> Result<Arc<ReplayData>, ReplayError> {
+    let (y, m, d) = REPLAY_FIRST_DATE;
+    let first_date = NaiveDate::from_ymd_opt(y, m, d).unwrap_or_default();
+    Ok(Arc::new(ReplayData::from_path(path, first_date)?))
+}
+
 /// Replays the file at `path` open loop with `params` and `actuators`.
 /// With `trajectory`, writes one CSV row per logged minute (model and measured pH/DO at S2, the
 /// gas flows, G, and model and measured depth and biomass).
@@ -247,9 +255,7 @@ pub fn run_replay(
     options: &ReplayOptions,
     trajectory: Option<&mut dyn Write>,
 ) -> Result<ReplayResult, ReplayRunError> {
-    let (y, m, d) = REPLAY_FIRST_DATE;
-    let first_date = NaiveDate::from_ymd_opt(y, m, d).unwrap_or_default();
-    let data = Arc::new(ReplayData::from_path(path, first_date)?);
+    let data = read_measured(path)?;
     let rows = 0..data.len();
     replay_span(
         data,
