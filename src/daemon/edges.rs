@@ -138,6 +138,11 @@ pub enum BurstEvent {
 }
 
 impl Burst {
+    /// Failures since the last success (0: the last outcome was a success).
+    pub fn failing(&self) -> u64 {
+        self.failed
+    }
+
     /// One outcome.
     pub fn observe(&mut self, ok: bool) -> Option<BurstEvent> {
         if ok {

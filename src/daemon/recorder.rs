@@ -12,6 +12,7 @@ use std::thread::JoinHandle;
 use chrono::{DateTime, Utc};
 
 use super::audit;
+use super::edges::{Burst, BurstEvent};
 use super::status::Status;
 use crate::historian::{Historian, TickRecord};
 
@@ -148,14 +149,14 @@ fn open(dir: &Path) -> Option<Historian> {
 /// The recorder's own account of what it could not write, for the audit log and the status.
 #[derive(Debug, Default)]
 struct Failures {
-    /// Tick rows not recorded since the historian last failed (0: it records).
-    rows_lost_now: u64,
+    /// Tick rows not recorded in a row (the burst's count: 0 while it records).
+    historian: Burst,
     /// Tick rows not recorded since the start.
     rows_lost: u64,
     /// The historian's last error, while it fails.
     historian_error: Option<String>,
-    /// Status writes failed in a row (0: it writes).
-    status_failed_now: u64,
+    /// Status writes failed in a row.
+    status: Burst,
 }
 
 impl Failures {
@@ -164,7 +165,7 @@ impl Failures {
         self.historian_error.as_ref().map(|e| {
             format!(
                 "historian: {} tick rows not recorded ({e})",
-                self.rows_lost_now
+                self.historian.failing()
             )
         })
     }
@@ -178,42 +179,30 @@ fn serve(dir: &Path, receiver: Receiver<Message>) {
             Message::Tick(tick, mut status) => {
                 if let Some(h) = historian.as_mut() {
                     let plant_time = tick.time.utc.to_rfc3339();
-                    match h.record(&tick) {
-                        Ok(()) => {
-                            if failures.historian_error.take().is_some() {
-                                audit::historian_write_recovered(
-                                    &plant_time,
-                                    std::mem::take(&mut failures.rows_lost_now),
-                                );
-                            }
+                    // One event per burst of failures, not one per tick.
+                    let result = h.record(&tick);
+                    match (failures.historian.observe(result.is_ok()), result) {
+                        (Some(BurstEvent::Ended(lost_rows)), Ok(())) => {
+                            failures.historian_error = None;
+                            audit::historian_write_recovered(&plant_time, lost_rows);
                         }
-                        Err(e) => {
-                            // One event per burst of failures, not one per tick.
-                            if failures.historian_error.is_none() {
+                        (began, Err(e)) => {
+                            if began == Some(BurstEvent::Began) {
                                 audit::historian_write_failed(&plant_time, &e.to_string());
                             }
                             failures.historian_error = Some(e.to_string());
-                            failures.rows_lost_now += 1;
                             failures.rows_lost += 1;
                         }
+                        _ => {}
                     }
                 }
                 status.historian_rows_lost = failures.rows_lost;
                 status.storage_problem = failures.problem();
-                match status.write(dir) {
-                    Ok(()) => {
-                        if failures.status_failed_now > 0 {
-                            audit::status_write_recovered(std::mem::take(
-                                &mut failures.status_failed_now,
-                            ));
-                        }
-                    }
-                    Err(e) => {
-                        if failures.status_failed_now == 0 {
-                            audit::status_write_failed(&e.to_string());
-                        }
-                        failures.status_failed_now += 1;
-                    }
+                let result = status.write(dir);
+                match (failures.status.observe(result.is_ok()), result) {
+                    (Some(BurstEvent::Ended(failed)), _) => audit::status_write_recovered(failed),
+                    (Some(BurstEvent::Began), Err(e)) => audit::status_write_failed(&e.to_string()),
+                    _ => {}
                 }
             }
             Message::Export(request) => {
