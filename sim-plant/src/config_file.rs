@@ -44,6 +44,14 @@ pub struct Settings {
 }
 
 impl Settings {
+    /// `config` with these settings' parameters, PLC, instruments and actuators.
+    pub fn apply_to(&self, config: &mut crate::sim::SimConfig) {
+        config.params = self.params.clone();
+        config.plc = self.plc;
+        config.sensors = self.sensors;
+        config.actuators = self.actuators;
+    }
+
     /// Parses settings from TOML text (`origin` names it in errors).
     pub fn from_toml_str(text: &str, origin: &str) -> Result<Settings, ConfigFileError> {
         let invalid = |message: String| ConfigFileError::Invalid {

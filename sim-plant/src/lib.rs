@@ -31,4 +31,5 @@ pub mod summary;
 pub mod targets;
 pub mod thermal;
 pub mod validation;
+pub mod variants;
 pub mod weather;

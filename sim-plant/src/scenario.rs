@@ -111,7 +111,7 @@ const NOVEMBER_DAY: (SkyClass, &[(f64, SkyClass)]) = (Overcast, &[(11.0, Broken)
 const CLEAR_DAY: (SkyClass, &[(f64, SkyClass)]) = (Clear, &[]);
 const BROKEN_DAY: (SkyClass, &[(f64, SkyClass)]) = (Broken, &[]);
 
-const PRESETS: [Preset; 7] = [
+const PRESETS: [Preset; 8] = [
     Preset {
         name: "april-15",
         description: "15 April: clear morning, broken clouds from 12:00 CEST (T_L 3.25)",
@@ -152,6 +152,17 @@ const PRESETS: [Preset; 7] = [
         description: "14-16 November: overcast/broken/clear, then a clear day, then overcast morning and broken afternoon",
         start: (2023, 11, 14),
         days: &[NOVEMBER_DAY, CLEAR_DAY, (Overcast, &[(12.5, Broken)])],
+        harvest: HarvestPreset::DataLike,
+    },
+    Preset {
+        name: "october-development",
+        description: "9-11 October, the study's development days: broken until 12:00 then clear, then overcast until 13:00 and broken, then clear",
+        start: (2023, 10, 9),
+        days: &[
+            (Broken, &[(12.0, Clear)]),
+            (Overcast, &[(13.0, Broken)]),
+            CLEAR_DAY,
+        ],
         harvest: HarvestPreset::DataLike,
     },
     Preset {

@@ -111,6 +111,8 @@ pub struct Totals {
     pub dilution_m3: f64,
     /// Culture harvested, m³.
     pub harvest_m3: f64,
+    /// Biomass taken out with the harvested culture, g (dry weight).
+    pub harvest_biomass_g: f64,
     /// Simulated seconds counted.
     pub elapsed_s: f64,
 }
@@ -280,6 +282,9 @@ impl Simulation {
         t.air_m3 += self.inputs.air_flow_l_min * minutes / 1000.0;
         t.dilution_m3 += self.inputs.dilution_flow_l_min * minutes / 1000.0;
         t.harvest_m3 += self.inputs.harvest_flow_l_min * minutes / 1000.0;
+        t.harvest_biomass_g += self
+            .raceway
+            .harvested_biomass_g(self.inputs.harvest_flow_l_min, STEP_S);
         t.evaporation_m3 += self.raceway.evaporation_m3_s() * STEP_S;
         t.elapsed_s += STEP_S;
     }

@@ -486,6 +486,22 @@ impl Raceway {
         self.y[self.setup.volume_index()]
     }
 
+    /// Biomass in the culture X·V, g (dry weight).
+    pub fn biomass_g(&self) -> f64 {
+        self.y[self.setup.biomass_index()]
+    }
+
+    /// Biomass a harvest pump running at `harvest_flow_l_min` takes out over `seconds`, g: the
+    /// culture's concentration times the volume, none below `geometry.min_depth_m` (where the
+    /// model stops the harvest).
+    pub fn harvested_biomass_g(&self, harvest_flow_l_min: f64, seconds: f64) -> f64 {
+        if self.depth_m() > self.setup.params.geometry.min_depth_m {
+            harvest_flow_l_min.max(0.0) / 60_000.0 * seconds * self.biomass_g_m3()
+        } else {
+            0.0
+        }
+    }
+
     /// Biomass concentration X, g m⁻³.
     pub fn biomass_g_m3(&self) -> f64 {
         self.y[self.setup.biomass_index()] / self.volume_m3()
