@@ -118,14 +118,15 @@ pub enum Command {
         #[arg(long, default_value_t = 0.01)]
         wall_period_s: f64,
     },
-    /// Tune pi-filt and pi-ff on the April training days, then compare the baselines on the
-    /// November test days; prints a Markdown table.
+    /// The evaluation study: per plant, tune pi-filt and pi-ff and train the learned rows on
+    /// the April development days, then run every row on the split's days (the November test
+    /// days by default); prints per-plant and pooled tables with paired 95 % intervals.
     Study {
-        /// Comma-separated controllers: pid, pi-filt, pi-ff, rl, rl-ft.
+        /// Comma-separated controllers: pid, pi-filt, pi-ff, rl, rl-ft, rl-paper, rl-td3bc.
         #[arg(
             long,
             value_delimiter = ',',
-            default_value = "pid,pi-filt,pi-ff,rl,rl-ft"
+            default_value = "pid,pi-filt,pi-ff,rl,rl-ft,rl-paper,rl-td3bc"
         )]
         controllers: Vec<String>,
         #[command(flatten)]
@@ -510,10 +511,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             );
         }
         Command::Study { controllers, args } => {
-            let run = args.run(&controllers, print_point, |line| eprintln!("{line}"))?;
-            if run.at_grid_edge {
-                eprintln!("warning: a tuned constant is at the edge of its grid");
-            }
+            let run = args.run(&controllers, |line| eprintln!("{line}"))?;
             print!("{}", run.tables);
             for path in run.plots {
                 eprintln!("plot written: {}", path.display());
@@ -542,8 +540,8 @@ pub fn run(cli: Cli) -> Result<(), Error> {
         } => {
             let mut file = OutputFile::create(&out, &[])?;
             let (rows, indices) = study::generate_dataset(
+                &study::plants::Plant::nominal(),
                 &scenario,
-                "default",
                 seed,
                 ControlConfig::default(),
                 &mut file,

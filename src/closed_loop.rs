@@ -24,6 +24,12 @@
 //! - `max_abs_error_ph` (true pH), `within_0_1_fraction` (share of active ticks with
 //!   |e| ≤ 0.1 pH, true pH), `co2_used_m3` (CO2 delivered over the whole evaluated days,
 //!   normal m³, from the simulation's totals), the number of activations and of active ticks.
+//! - `iae_common_ph_s`: the IAE over one mask for every controller, the daylight ticks with
+//!   irradiance above [`COMMON_MASK_IRRADIANCE_W_M2`] whether the controller is active or not
+//!   (the per-controller IAE above rewards a controller that is active less);
+//! - `co2_m3_per_day` and `productivity_g_m2_day`: CO2 delivered and net biomass produced
+//!   (harvested plus the change of the standing biomass, dry weight) per m² of raceway and per
+//!   evaluated day, the UAL benchmark's main KPI: pH away from the culture's optimum costs growth.
 
 use chrono::{DateTime, Utc};
 use serde::Serialize;
@@ -69,7 +75,7 @@ pub struct SimTick {
 }
 
 /// Performance indices of one run (definitions in the module docs).
-#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, serde::Deserialize)]
 pub struct Indices {
     /// Σ|e|·Ts over active ticks, true pH, pH·s.
     pub iae_ph_s: f64,
@@ -91,6 +97,28 @@ pub struct Indices {
     pub active_time_s: f64,
     /// Ticks in `Fallback` (a healthy simulated plant should have none).
     pub fallback_ticks: u32,
+    /// Σ|e|·Ts over every tick with irradiance above 100 W/m², active or not, true pH, pH·s.
+    pub iae_common_ph_s: f64,
+    /// Evaluated days (ticks × tick period).
+    pub evaluated_days: f64,
+    /// CO2 delivered per evaluated day, normal m³/day.
+    pub co2_m3_per_day: f64,
+    /// Net biomass produced per m² and evaluated day, g/m²/day (0 when the plant is unknown).
+    pub productivity_g_m2_day: f64,
+}
+
+/// Irradiance above which a tick is in the common IAE mask, W/m² (the paper's activation level).
+pub const COMMON_MASK_IRRADIANCE_W_M2: f64 = 100.0;
+
+/// What the plant says about a run beyond its ticks.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct RunTotals {
+    /// CO2 delivered, normal m³.
+    pub co2_used_m3: f64,
+    /// Biomass harvested plus the change of the standing biomass, g dry weight.
+    pub biomass_produced_g: f64,
+    /// The raceway's surface, m² (0: unknown, productivity reported as 0).
+    pub surface_area_m2: f64,
 }
 
 /// Length of the activation transient counted in `iae_transient_ph_s`, s.
@@ -111,13 +139,29 @@ pub struct IndexTick {
     pub co2_setpoint_l_min: f64,
     /// The tick was in `Fallback`.
     pub fallback: bool,
+    /// Global irradiance at the tick, W/m² (NaN when unknown: never in the common mask).
+    pub irradiance_w_m2: f64,
 }
 
-/// Indices over `ticks` (in time order, `tick_period_s` apart); `co2_used_m3` is passed
-/// through (it comes from the plant's totals).
-pub fn compute_indices(ticks: &[IndexTick], tick_period_s: f64, co2_used_m3: f64) -> Indices {
+/// Indices over `ticks` (in time order, `tick_period_s` apart) and the plant's `totals`.
+pub fn compute_indices(ticks: &[IndexTick], tick_period_s: f64, totals: &RunTotals) -> Indices {
+    let evaluated_days = ticks.len() as f64 * tick_period_s / 86_400.0;
+    let per_day = |x: f64| {
+        if evaluated_days > 0.0 {
+            x / evaluated_days
+        } else {
+            0.0
+        }
+    };
     let mut out = Indices {
-        co2_used_m3,
+        co2_used_m3: totals.co2_used_m3,
+        evaluated_days,
+        co2_m3_per_day: per_day(totals.co2_used_m3),
+        productivity_g_m2_day: if totals.surface_area_m2 > 0.0 {
+            per_day(totals.biomass_produced_g / totals.surface_area_m2)
+        } else {
+            0.0
+        },
         ..Indices::default()
     };
     let mut active_ticks = 0u32;
@@ -130,6 +174,9 @@ pub fn compute_indices(ticks: &[IndexTick], tick_period_s: f64, co2_used_m3: f64
         }
         if t.fallback {
             out.fallback_ticks += 1;
+        }
+        if t.irradiance_w_m2 > COMMON_MASK_IRRADIANCE_W_M2 {
+            out.iae_common_ph_s += t.true_error_ph.abs() * tick_period_s;
         }
         if t.active {
             active_ticks += 1;
@@ -227,6 +274,8 @@ pub fn run_with_nightly(
     let mut ticks = Vec::new();
     let mut day_start = 0;
     let mut before_hook = true;
+    let biomass_at_start_g = sim.truth().biomass_g();
+    let mut irradiance = Vec::new();
     while !sim.is_finished() {
         let plant_time = sim.time();
         let now = TickTime::new(plant_time.utc, plant_time.utc_offset_hours() * 3600);
@@ -247,6 +296,7 @@ pub fn run_with_nightly(
             ),
         };
         let snapshot = snapshot_from_readings(sim.readings(), ph, plant_time.utc);
+        irradiance.push(sim.weather().global_irradiance_w_m2);
         let decision = controller.step(&snapshot, now);
         heartbeat = heartbeat.wrapping_add(1);
         sim.set_co2_setpoint_l_min(decision.co2_setpoint_l_min);
@@ -262,16 +312,24 @@ pub fn run_with_nightly(
     }
     let index_ticks: Vec<IndexTick> = ticks
         .iter()
-        .map(|t| IndexTick {
+        .zip(irradiance)
+        .map(|(t, irradiance_w_m2)| IndexTick {
             active: t.decision.active,
             activated: t.decision.switch == Switch::Activated,
             true_error_ph: setpoint_ph - t.true_ph_s2,
             measured_error_ph: setpoint_ph - t.measured_ph,
             co2_setpoint_l_min: t.decision.co2_setpoint_l_min,
             fallback: t.decision.mode == Mode::Fallback,
+            irradiance_w_m2,
         })
         .collect();
-    let indices = compute_indices(&index_ticks, tick_period_s, sim.totals().co2_m3);
+    let totals = RunTotals {
+        co2_used_m3: sim.totals().co2_m3,
+        biomass_produced_g: sim.totals().harvest_biomass_g + sim.truth().biomass_g()
+            - biomass_at_start_g,
+        surface_area_m2: sim.truth().params().geometry.surface_area_m2,
+    };
+    let indices = compute_indices(&index_ticks, tick_period_s, &totals);
     Ok(RunOutput { ticks, indices })
 }
 
@@ -287,6 +345,14 @@ mod tests {
             measured_error_ph: e + 0.01,
             co2_setpoint_l_min: u,
             fallback: active && u > 9.0,
+            irradiance_w_m2: if active { 500.0 } else { 50.0 },
+        }
+    }
+
+    fn co2(co2_used_m3: f64) -> RunTotals {
+        RunTotals {
+            co2_used_m3,
+            ..RunTotals::default()
         }
     }
 
@@ -301,7 +367,7 @@ mod tests {
             tick(true, true, -0.15, 3.0),  // new period: not counted
             tick(true, false, -0.1, 3.5),  // |Δu| 0.5
         ];
-        let i = compute_indices(&ticks, 10.0, 1.25);
+        let i = compute_indices(&ticks, 10.0, &co2(1.25));
         assert!(
             (i.iae_ph_s - 10.0 * (0.3 + 0.05 + 0.02 + 0.15 + 0.1)).abs() < 1e-9,
             "{}",
@@ -321,6 +387,12 @@ mod tests {
             ),
             (2, 50.0, 1.25, 1)
         );
+        // The common mask is the ticks above 100 W/m² (here the active ones), whoever acts.
+        assert!((i.iae_common_ph_s - i.iae_ph_s).abs() < 1e-12);
+        let days = 7.0 * 10.0 / 86_400.0;
+        assert!((i.evaluated_days - days).abs() < 1e-15);
+        assert!((i.co2_m3_per_day - 1.25 / days).abs() < 1e-9);
+        assert_eq!(i.productivity_g_m2_day, 0.0, "no surface: unknown");
         let measured = 10.0 * (0.29 + 0.04 + 0.03 + 0.14 + 0.09);
         assert!(
             (i.iae_measured_ph_s - measured).abs() < 1e-9,
@@ -369,6 +441,19 @@ mod tests {
         assert!(a.indices.within_0_1_fraction > 0.6, "{:?}", a.indices);
         // A healthy simulated plant never trips the watchdog.
         assert_eq!(a.indices.fallback_ticks, 0, "{:?}", a.indices);
+        // A November day of the 80 m² raceway: grows a few g/m² (the UAL raceways give
+        // 10-30 g/m²/day in summer), uses CO2, and the common mask covers the daylight.
+        let i = a.indices;
+        assert!(
+            (1.0..30.0).contains(&i.productivity_g_m2_day),
+            "productivity {}",
+            i.productivity_g_m2_day
+        );
+        assert!(
+            i.co2_m3_per_day > 0.1 && (i.evaluated_days - 1.0).abs() < 1e-9,
+            "{i:?}"
+        );
+        assert!(i.iae_common_ph_s > 0.0, "{i:?}");
         // Another controller on the same seed meets the same irradiance readings (weather and
         // pyranometer noise do not depend on the control action) but acts differently.
         let mut filtered = nominal;
@@ -452,7 +537,7 @@ mod tests {
         ticks.extend((1..200).map(|_| tick(true, false, -0.1, 1.0)));
         ticks.push(tick(false, false, -0.1, 0.0));
         ticks.extend((0..10).map(|k| tick(true, k == 0, 0.1, 1.0)));
-        let i = compute_indices(&ticks, 10.0, 0.0);
+        let i = compute_indices(&ticks, 10.0, &co2(0.0));
         assert!((i.iae_ph_s - 210.0).abs() < 1e-9, "{}", i.iae_ph_s);
         assert!(
             (i.iae_transient_ph_s - 190.0).abs() < 1e-9,
@@ -463,7 +548,13 @@ mod tests {
 
     #[test]
     fn no_active_tick_gives_zero_indices() {
-        let i = compute_indices(&[tick(false, false, 1.0, 5.0)], 10.0, 0.0);
-        assert_eq!(i, Indices::default());
+        let i = compute_indices(&[tick(false, false, 1.0, 5.0)], 10.0, &co2(0.0));
+        assert_eq!(
+            i,
+            Indices {
+                evaluated_days: 10.0 / 86_400.0,
+                ..Indices::default()
+            }
+        );
     }
 }

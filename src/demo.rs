@@ -113,9 +113,14 @@ fn per_day(ticks: &[IndexInput], tick_period_s: f64) -> Vec<DayIndices> {
                 measured_error_ph: t.error_ph,
                 co2_setpoint_l_min: t.setpoint_l_min,
                 fallback: t.mode == Mode::Fallback,
+                irradiance_w_m2: f64::NAN,
             })
             .collect();
-        let indices = closed_loop::compute_indices(&measured, tick_period_s, 0.0);
+        let indices = closed_loop::compute_indices(
+            &measured,
+            tick_period_s,
+            &closed_loop::RunTotals::default(),
+        );
         days.push(DayIndices {
             date: day[0].date.to_string(),
             iae_ph_s: indices.iae_ph_s,
@@ -247,8 +252,8 @@ fn prepare_agent(out: &Path, learned: &LearnedOptions) -> Result<(), DemoError> 
     let historical = out.join("historical.csv");
     let file = std::fs::File::create(&historical).map_err(err("historical dataset"))?;
     let (rows, _) = crate::study::generate_dataset(
+        &crate::study::plants::Plant::nominal(),
         "april-training",
-        "default",
         learned.data_seeds.first().copied().unwrap_or(11),
         ControlConfig::default(),
         std::io::BufWriter::new(file),

@@ -109,6 +109,8 @@ impl Error {
             ),
             // A training config file or preset that cannot be used.
             Error::TrainConfig(_) => true,
+            // A study the protocol refuses, an unknown plant, scenario or row.
+            Error::Study(e) => e.is_bad_input(),
             // A plant file that cannot be imported (not a failure writing the transitions).
             Error::PlantImport { source, .. } => !matches!(source, PlantImportError::Dataset(_)),
             _ => false,

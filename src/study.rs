@@ -16,33 +16,71 @@
 //! Evaluation ([`evaluate`]) runs each controller on the test scenario (`november-test`) for
 //! every weather seed and averages the indices (`closed_loop`). Same seeds → same numbers.
 
+//! The simulation study: the classic baselines and the learned rows, on a plant ensemble,
+//! under the evaluation protocol of [`protocol`] (`docs/evaluation.md`).
+//!
+//! Controllers (all through the one [`Controller::step`], same activation rule and limits):
+//! - `pid`: the paper's nominal PI on the raw measured pH;
+//! - `pi-filt`: the same PI on the pH through a first-order filter of time constant τ;
+//! - `pi-ff`: `pi-filt` plus a static irradiance feedforward `u_ff = k_ff · I`;
+//! - the learned rows `rl`, `rl-ft`, `rl-paper`, `rl-td3bc` of [`learned`].
+//!
+//! Tuning ([`tune_baselines`]) uses the development split's training scenario
+//! (`april-training`) of the plant being studied: first a grid over τ with `k_ff = 0`,
+//! minimising `J = IAE + w·CCE`; then, at the best τ, a grid over `k_ff`. The `--quick` grids
+//! are coarser. With common random numbers (one seed for all candidates) the comparison between
+//! candidates is paired.
+//!
+//! Evaluation ([`evaluate`]) runs each controller on the split's evaluation scenario for every
+//! weather seed. A study is a [`cells::StudyDesign`]: one cell per plant, each independent
+//! ([`cells`]), merged into the report of [`report`] (per plant and pooled, paired differences
+//! with 95 % intervals from [`stats`]). Same design → same numbers.
+
+pub mod cells;
 pub mod learned;
 pub mod plan;
+pub mod plants;
 pub mod plots;
+pub mod protocol;
+pub mod report;
+pub mod stats;
 
-use serde::Serialize;
-use sim_plant::params::PlantParams;
-use sim_plant::scenario::Scenario;
-use sim_plant::sim::SimConfig;
+use serde::{Deserialize, Serialize};
 
 use crate::closed_loop::{self, ClosedLoopError, Indices, PhInput};
 use crate::control::{ActivationConfig, ControlConfig, ControlError, Controller};
 use crate::dataset::{DatasetError, DatasetTick, TransitionWriter};
+use crate::study::plants::Plant;
+use crate::study::protocol::{ProtocolError, Split};
 
 /// Errors of the study.
 #[derive(Debug, thiserror::Error)]
 pub enum StudyError {
-    /// A scenario or parameter preset is unknown or invalid.
+    /// A scenario is unknown or invalid.
     #[error("scenario {name}: {message}")]
     Scenario {
-        /// The scenario or preset.
+        /// The scenario.
         name: String,
         /// What is wrong.
         message: String,
     },
+    /// A plant (variant or settings file) is unknown or invalid.
+    #[error("plant {name}: {message}")]
+    Plant {
+        /// The plant's name or file.
+        name: String,
+        /// What is wrong.
+        message: String,
+    },
+    /// A run the evaluation protocol refuses.
+    #[error(transparent)]
+    Protocol(#[from] ProtocolError),
     /// An unknown controller name.
-    #[error("controller {0}: unknown (known: pid, pi-filt, pi-ff, rl, rl-ft)")]
+    #[error("controller {0}: unknown (known: pid, pi-filt, pi-ff, rl, rl-ft, rl-paper, rl-td3bc)")]
     UnknownController(String),
+    /// Cell results that do not make one study.
+    #[error("study cells: {0}")]
+    Cells(String),
     /// A controller config is invalid.
     #[error(transparent)]
     Control(#[from] ControlError),
@@ -61,6 +99,21 @@ pub enum StudyError {
     /// A trained artifact cannot drive the control step.
     #[error(transparent)]
     Policy(#[from] crate::agent::LearnedPolicyError),
+}
+
+impl StudyError {
+    /// Whether the error is the user's input (a name, a file, a split) rather than a failure.
+    pub fn is_bad_input(&self) -> bool {
+        matches!(
+            self,
+            StudyError::Scenario { .. }
+                | StudyError::Plant { .. }
+                | StudyError::Protocol(_)
+                | StudyError::UnknownController(_)
+                | StudyError::Cells(_)
+                | StudyError::Control(_)
+        )
+    }
 }
 
 /// A classic baseline.
@@ -111,7 +164,7 @@ impl Baseline {
 }
 
 /// The tuned constants of `pi-filt` and `pi-ff`.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Tuning {
     /// Filter time constant, s.
     pub ph_filter_time_constant_s: f64,
@@ -120,40 +173,48 @@ pub struct Tuning {
 }
 
 /// How a study is run.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct StudyOptions {
-    /// Coarse grids and one weather seed.
+    /// Coarse grids, one weather seed, two training seeds.
     pub quick: bool,
-    /// Weather/noise seeds of the test runs.
+    /// The split reported.
+    pub split: Split,
+    /// Weather/noise seeds of the evaluation runs.
     pub weather_seeds: Vec<u64>,
-    /// Seed of the tuning runs.
+    /// Seed of the tuning runs (a development seed).
     pub tuning_seed: u64,
     /// Weight of CCE in the tuning objective `IAE + w·CCE`.
     pub cce_weight: f64,
     /// Use the paper's activation rule (100/100 W/m², no delays) instead of the default one.
     pub paper_activation: bool,
-    /// Training scenario (tuning).
+    /// Training scenario (tuning, the learned rows' data): development.
     pub training_scenario: String,
-    /// Test scenario (evaluation).
-    pub test_scenario: String,
-    /// Plant parameter preset.
-    pub params_preset: String,
+    /// Evaluation scenario: the split's.
+    pub evaluation_scenario: String,
 }
 
 impl StudyOptions {
-    /// The defaults: `april-training` / `november-test`, `default` plant, seeds 1 (quick) or
-    /// 1, 2, 3 (full), tuning seed 101, `w = 1`, the paper's activation rule.
-    pub fn new(quick: bool) -> StudyOptions {
+    /// The defaults of `split`: tuning on `april-training` with development seed 7, the
+    /// split's evaluation scenario and seeds (one when `quick`), `w = 1`, the paper's
+    /// activation rule.
+    pub fn new(quick: bool, split: Split) -> StudyOptions {
         StudyOptions {
             quick,
-            weather_seeds: if quick { vec![1] } else { vec![1, 2, 3] },
-            tuning_seed: 101,
+            split,
+            weather_seeds: split.default_seeds(quick),
+            tuning_seed: 7,
             cce_weight: 1.0,
             paper_activation: true,
             training_scenario: "april-training".into(),
-            test_scenario: "november-test".into(),
-            params_preset: "default".into(),
+            evaluation_scenario: split.evaluation_scenario().into(),
         }
+    }
+
+    /// Refuses options that break the protocol: the tuning off the development split, an
+    /// evaluation that mixes the splits.
+    pub fn validate(&self) -> Result<(), ProtocolError> {
+        protocol::require_development("tuning", &self.training_scenario, self.tuning_seed)?;
+        protocol::require_evaluation(self.split, &self.evaluation_scenario, &self.weather_seeds)
     }
 
     /// The controller config all baselines start from.
@@ -170,31 +231,16 @@ impl StudyOptions {
     }
 }
 
-/// The simulation config of `scenario` with plant preset `params_preset` and `seed`.
-pub fn sim_config(scenario: &str, params_preset: &str, seed: u64) -> Result<SimConfig, StudyError> {
-    let scenario_value = Scenario::by_name(scenario).map_err(|e| StudyError::Scenario {
-        name: scenario.to_owned(),
-        message: e.to_string(),
-    })?;
-    let params = PlantParams::preset(params_preset).map_err(|e| StudyError::Scenario {
-        name: params_preset.to_owned(),
-        message: e.to_string(),
-    })?;
-    let mut config = SimConfig::new(scenario_value, params);
-    config.seed = seed;
-    Ok(config)
-}
-
-/// One controller on one scenario and seed.
+/// One controller on one scenario and seed of `plant`.
 pub fn run_one(
+    plant: &Plant,
     scenario: &str,
-    params_preset: &str,
     seed: u64,
     config: ControlConfig,
 ) -> Result<Indices, StudyError> {
     let mut controller = Controller::new(config)?;
     Ok(closed_loop::run(
-        sim_config(scenario, params_preset, seed)?,
+        plant.sim_config(scenario, seed)?,
         &mut controller,
         PhInput::LastSample,
     )?
@@ -205,15 +251,15 @@ pub fn run_one(
 /// simulated days of `scenario` and writes every transition to `out` (format of
 /// `crate::dataset`); returns the number of rows and the indices of the run.
 pub fn generate_dataset<W: std::io::Write>(
+    plant: &Plant,
     scenario: &str,
-    params_preset: &str,
     seed: u64,
     config: ControlConfig,
     out: W,
 ) -> Result<(usize, Indices), StudyError> {
     let mut controller = Controller::new(config)?;
     let run = closed_loop::run(
-        sim_config(scenario, params_preset, seed)?,
+        plant.sim_config(scenario, seed)?,
         &mut controller,
         PhInput::LastSample,
     )?;
@@ -225,7 +271,7 @@ pub fn generate_dataset<W: std::io::Write>(
 }
 
 /// One evaluated point of a tuning grid.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct GridPoint {
     /// Filter time constant, s.
     pub ph_filter_time_constant_s: f64,
@@ -238,7 +284,7 @@ pub struct GridPoint {
 }
 
 /// The result of tuning.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TuningReport {
     /// The chosen constants.
     pub tuning: Tuning,
@@ -273,12 +319,14 @@ fn best(points: &[GridPoint]) -> Option<GridPoint> {
         .min_by(|a, b| a.objective.total_cmp(&b.objective))
 }
 
-/// Tunes `pi-filt` and `pi-ff` on the training scenario (procedure in the module docs);
-/// `progress` is told of each evaluated point.
+/// Tunes `pi-filt` and `pi-ff` on the training scenario of `plant` (procedure in the module
+/// docs); `progress` is told of each evaluated point.
 pub fn tune_baselines(
     options: &StudyOptions,
+    plant: &Plant,
     mut progress: impl FnMut(&GridPoint),
 ) -> Result<TuningReport, StudyError> {
+    protocol::require_development("tuning", &options.training_scenario, options.tuning_seed)?;
     let base = options.base_config();
     let mut evaluate = |tau: f64, k: f64| -> Result<GridPoint, StudyError> {
         let tuning = Tuning {
@@ -287,8 +335,8 @@ pub fn tune_baselines(
         };
         let config = Baseline::PiFf.config(&base, &tuning);
         let indices = run_one(
+            plant,
             &options.training_scenario,
-            &options.params_preset,
             options.tuning_seed,
             config,
         )?;
@@ -336,11 +384,11 @@ pub fn tune_baselines(
     })
 }
 
-/// One controller's results on the test scenario.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+/// One controller's results on the evaluation scenario of one plant.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct ControllerResult {
     /// Its name.
-    pub controller: &'static str,
+    pub controller: String,
     /// Its filter time constant, s.
     pub ph_filter_time_constant_s: f64,
     /// Its feedforward gain, L/min per W/m².
@@ -361,6 +409,10 @@ pub fn mean_indices(all: &[Indices]) -> Indices {
         iae_transient_ph_s: sum(|i| i.iae_transient_ph_s),
         cce_l_min: sum(|i| i.cce_l_min),
         max_abs_error_ph: sum(|i| i.max_abs_error_ph),
+        iae_common_ph_s: sum(|i| i.iae_common_ph_s),
+        evaluated_days: sum(|i| i.evaluated_days),
+        co2_m3_per_day: sum(|i| i.co2_m3_per_day),
+        productivity_g_m2_day: sum(|i| i.productivity_g_m2_day),
         within_0_1_fraction: sum(|i| i.within_0_1_fraction),
         co2_used_m3: sum(|i| i.co2_used_m3),
         activations: (all.iter().map(|i| f64::from(i.activations)).sum::<f64>() / n) as u32,
@@ -369,9 +421,10 @@ pub fn mean_indices(all: &[Indices]) -> Indices {
     }
 }
 
-/// Runs every baseline on the test scenario for every weather seed.
+/// Runs every baseline on the evaluation scenario of `plant` for every weather seed.
 pub fn evaluate(
     options: &StudyOptions,
+    plant: &Plant,
     baselines: &[Baseline],
     tuning: &Tuning,
 ) -> Result<Vec<ControllerResult>, StudyError> {
@@ -383,17 +436,10 @@ pub fn evaluate(
             let per_seed = options
                 .weather_seeds
                 .iter()
-                .map(|seed| {
-                    run_one(
-                        &options.test_scenario,
-                        &options.params_preset,
-                        *seed,
-                        config,
-                    )
-                })
+                .map(|seed| run_one(plant, &options.evaluation_scenario, *seed, config))
                 .collect::<Result<Vec<_>, _>>()?;
             Ok(ControllerResult {
-                controller: b.name(),
+                controller: b.name().to_owned(),
                 ph_filter_time_constant_s: config.pi.ph_filter_time_constant_s,
                 feedforward_l_min_per_w_m2: config.pi.feedforward_l_min_per_w_m2,
                 mean: mean_indices(&per_seed),
@@ -403,83 +449,11 @@ pub fn evaluate(
         .collect()
 }
 
-/// The paper's PID indices on its November test days (for the table).
-pub const PAPER_PID_IAE: f64 = 2339.1;
-/// The paper's PID control effort.
-pub const PAPER_PID_CCE: f64 = 302.43;
-
-/// The results as a Markdown table, the paper's PID as the last row.
-pub fn markdown_table(results: &[ControllerResult]) -> String {
-    let mut s = String::from(
-        "| controller | τ filter (s) | k_ff (L/min per W/m²) | IAE (pH·s) | IAE measured (pH·s) | IAE first 30 min (pH·s) | CCE (L/min) | max abs e (pH) | within ±0.1 | CO2 (m³) | activations | active (h) |\n|---|---|---|---|---|---|---|---|---|---|---|---|\n",
-    );
-    for r in results {
-        let m = &r.mean;
-        s.push_str(&format!(
-            "| {} | {:.0} | {:.4} | {:.1} | {:.1} | {:.1} | {:.2} | {:.3} | {:.1} % | {:.2} | {} | {:.1} |\n",
-            r.controller,
-            r.ph_filter_time_constant_s,
-            r.feedforward_l_min_per_w_m2,
-            m.iae_ph_s,
-            m.iae_measured_ph_s,
-            m.iae_transient_ph_s,
-            m.cce_l_min,
-            m.max_abs_error_ph,
-            100.0 * m.within_0_1_fraction,
-            m.co2_used_m3,
-            m.activations,
-            m.active_time_s / 3600.0
-        ));
-    }
-    s.push_str(&format!(
-        "| paper PID | – | – | {PAPER_PID_IAE:.1} | – | – | {PAPER_PID_CCE:.2} | – | – | – | – | – |\n"
-    ));
-    s
-}
-
-/// The JSON document of a study.
-#[derive(Clone, Debug, PartialEq, Serialize)]
-pub struct StudyReport {
-    /// Options used.
-    pub options: StudyOptions,
-    /// Tuning (absent when no tuned baseline was requested).
-    pub tuning: Option<TuningReport>,
-    /// Results per controller.
-    pub results: Vec<ControllerResult>,
-}
-
-/// Runs the study: tunes if `pi-filt` or `pi-ff` is requested or `tune` says so, then
-/// evaluates the baselines.
-pub fn run_study(
-    options: &StudyOptions,
-    baselines: &[Baseline],
-    tune: bool,
-    progress: impl FnMut(&GridPoint),
-) -> Result<StudyReport, StudyError> {
-    let needs_tuning = tune || baselines.iter().any(|b| *b != Baseline::Pid);
-    let tuning = if needs_tuning {
-        Some(tune_baselines(options, progress)?)
-    } else {
-        None
-    };
-    let constants = tuning.as_ref().map_or(
-        Tuning {
-            ph_filter_time_constant_s: 0.0,
-            feedforward_l_min_per_w_m2: 0.0,
-        },
-        |t| t.tuning,
-    );
-    let results = evaluate(options, baselines, &constants)?;
-    Ok(StudyReport {
-        options: options.clone(),
-        tuning,
-        results,
-    })
-}
-
-/// The first test day of each baseline in `results` on the first weather seed, for plots.
+/// The first evaluated day of each baseline in `results` on `plant` and the first weather
+/// seed, for plots.
 pub fn baseline_first_day_traces(
     options: &StudyOptions,
+    plant: &Plant,
     results: &[ControllerResult],
 ) -> Result<Vec<plots::ControllerTrace>, StudyError> {
     let Some(seed) = options.weather_seeds.first() else {
@@ -492,15 +466,15 @@ pub fn baseline_first_day_traces(
             ph_filter_time_constant_s: r.ph_filter_time_constant_s,
             feedforward_l_min_per_w_m2: r.feedforward_l_min_per_w_m2,
         };
-        let config = Baseline::parse(r.controller)?.config(&base, &tuning);
+        let config = Baseline::parse(&r.controller)?.config(&base, &tuning);
         let mut controller = Controller::new(config)?;
         let run = closed_loop::run(
-            sim_config(&options.test_scenario, &options.params_preset, *seed)?,
+            plant.sim_config(&options.evaluation_scenario, *seed)?,
             &mut controller,
             PhInput::LastSample,
         )?;
         traces.push(plots::trace_of_first_day(
-            r.controller,
+            &r.controller,
             &run.ticks,
             config.setpoint_ph,
         ));
@@ -518,7 +492,7 @@ mod tests {
             ph_filter_time_constant_s: 45.0,
             feedforward_l_min_per_w_m2: 0.003,
         };
-        let base = StudyOptions::new(true).base_config();
+        let base = StudyOptions::new(true, Split::Test).base_config();
         let configs: Vec<(f64, f64)> = ["pid", "pi-filt", "pi-ff"]
             .iter()
             .map(|n| Baseline::parse(n).map(|b| b.config(&base, &tuning)))
@@ -542,8 +516,8 @@ mod tests {
     fn generated_dataset_reads_back_with_active_and_idle_rows() {
         let mut out = Vec::new();
         let (rows, indices) = generate_dataset(
-            "november-15",
-            "default",
+            &Plant::nominal(),
+            "april-15",
             3,
             ControlConfig::default(),
             &mut out,
@@ -567,33 +541,51 @@ mod tests {
     }
 
     #[test]
-    fn mean_and_table() {
+    fn mean_of_indices() {
         let a = Indices {
             iae_ph_s: 100.0,
             cce_l_min: 10.0,
+            productivity_g_m2_day: 8.0,
             activations: 3,
             ..Indices::default()
         };
         let b = Indices {
             iae_ph_s: 300.0,
             cce_l_min: 30.0,
+            productivity_g_m2_day: 10.0,
             activations: 4,
             ..Indices::default()
         };
         let m = mean_indices(&[a, b]);
-        assert_eq!((m.iae_ph_s, m.cce_l_min, m.activations), (200.0, 20.0, 3));
-        let r = ControllerResult {
-            controller: "pid",
-            ph_filter_time_constant_s: 0.0,
-            feedforward_l_min_per_w_m2: 0.0,
-            per_seed: vec![a, b],
-            mean: m,
-        };
-        let t = markdown_table(&[r]);
-        assert!(t.contains("| pid | 0 | 0.0000 | 200.0 |"), "{t}");
-        assert!(
-            t.contains("| paper PID | – | – | 2339.1 | – | – | 302.43 |"),
-            "{t}"
+        assert_eq!(
+            (
+                m.iae_ph_s,
+                m.cce_l_min,
+                m.productivity_g_m2_day,
+                m.activations
+            ),
+            (200.0, 20.0, 9.0, 3)
         );
+    }
+
+    #[test]
+    fn the_tuning_is_refused_off_the_development_split() {
+        let mut options = StudyOptions::new(true, Split::Test);
+        assert_eq!(options.validate(), Ok(()));
+        options.training_scenario = "november-15".into();
+        let e = tune_baselines(&options, &Plant::nominal(), |_| {}).unwrap_err();
+        assert!(
+            e.is_bad_input()
+                && e.to_string()
+                    .contains("tuning: scenario november-15 has the day"),
+            "{e}"
+        );
+        let mut options = StudyOptions::new(true, Split::Test);
+        options.tuning_seed = 101;
+        assert!(options.validate().is_err());
+        let mut options = StudyOptions::new(true, Split::Test);
+        options.weather_seeds = vec![2];
+        let e = options.validate().unwrap_err().to_string();
+        assert!(e.contains("seed 2 is a development seed"), "{e}");
     }
 }

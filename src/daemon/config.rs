@@ -165,7 +165,7 @@ impl Default for NightlyConfig {
             min_free_mib: 256,
             gate: GateConfig::default(),
             check_scenario: "april-15".to_string(),
-            check_seed: 101,
+            check_seed: 19,
             check_cce_weight: 1.0,
         }
     }
@@ -624,6 +624,13 @@ fn nightly_problems(n: &NightlyConfig) -> Vec<String> {
     }
     if let Err(e) = sim_plant::scenario::Scenario::by_name(&n.check_scenario) {
         p.push(format!("nightly.check_scenario: {e}"));
+    } else if let Err(e) =
+        crate::study::protocol::require_development("gate", &n.check_scenario, n.check_seed)
+    {
+        p.push(format!(
+            "nightly.check_scenario / nightly.check_seed: {}",
+            e.message
+        ));
     }
     if !(n.check_cce_weight.is_finite() && n.check_cce_weight >= 0.0) {
         p.push(format!(

@@ -133,6 +133,24 @@ fn bad_configs_name_the_key_and_the_value_all_at_once() {
             vec!["nightly.check_scenario", "mars"],
         ),
         (
+            format!(
+                "{}\n[nightly]\ncheck_scenario = \"november-15\"\n",
+                minimal()
+            ),
+            vec![
+                "nightly.check_scenario / nightly.check_seed",
+                "november-15",
+                "test day",
+            ],
+        ),
+        (
+            format!("{}\n[nightly]\ncheck_seed = 101\n", minimal()),
+            vec![
+                "nightly.check_scenario / nightly.check_seed",
+                "seed 101 is not a development seed",
+            ],
+        ),
+        (
             format!("{}\n[control]\nsetpoint_ph = 20.0\n", minimal()),
             vec!["control", "setpoint"],
         ),

@@ -566,7 +566,8 @@ pub fn check_cost_of(
     let mut controller =
         Controller::new(ControlConfig { primary, ..control }).map_err(|e| e.to_string())?;
     controller.set_policy(policy.map(|p| p as Arc<dyn crate::control::policy::Policy>));
-    let sim = crate::study::sim_config(&config.check_scenario, "default", config.check_seed)
+    let sim = crate::study::plants::Plant::nominal()
+        .sim_config(&config.check_scenario, config.check_seed)
         .map_err(|e| e.to_string())?;
     let out =
         closed_loop::run(sim, &mut controller, PhInput::LastSample).map_err(|e| e.to_string())?;

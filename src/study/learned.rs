@@ -1,25 +1,28 @@
-//! The learned rows of the study: `rl` (trained offline, frozen) and `rl-ft` (the same policy,
-//! fine-tuned every simulated night through the validation gate).
+//! The learned rows of the study: `rl` (trained offline, frozen), `rl-ft` (the same policy,
+//! fine-tuned every simulated night through the validation gate), `rl-paper` (the paper's DDPG:
+//! absolute actor, its observation, rates and width) and `rl-td3bc` (TD3+BC with an absolute
+//! actor), each trained on the PI's data *of the plant it is evaluated on*.
 //!
-//! Pipeline, per training seed: the nominal PI runs the training scenario (`april-training`)
-//! for each data seed → transition rows (`crate::dataset`, the one file format) → the one
-//! conversion [`training_dataset`] (usable rows only) → [`train`] → artifact. Evaluation runs
-//! the test scenario (`november-test`) for every weather seed with the policy as the primary
-//! of the same [`Controller`], same activation rule and limits as the baselines.
+//! Pipeline, per plant and training seed: the nominal PI runs the training scenario
+//! (`april-training`, development) for each data seed → transition rows (`crate::dataset`, the
+//! one file format) → the one conversion [`training_dataset`] (usable rows only) → [`train`] →
+//! artifact, one per policy family (`rl` and `rl-ft` share theirs). Evaluation runs the split's
+//! evaluation scenario for every weather seed with the policy as the primary of the same
+//! [`Controller`], same activation rule and limits as the baselines.
 //!
-//! `rl-ft`: at local 23:59 of each test day the closed-loop runner calls a hook with the day's
-//! ticks; they become transition rows and a recent dataset the same way, [`fine_tune`] makes a
-//! candidate from the current policy (historical data: the training rows), and the gate
+//! `rl-ft`: at local 23:59 of each evaluated day the closed-loop runner calls a hook with the
+//! day's ticks; they become transition rows and a recent dataset the same way, [`fine_tune`]
+//! makes a candidate from the current policy (historical data: the training rows), and the gate
 //! ([`crate::agent::gate`]) accepts it only if its weights are finite, its actions on the day's
 //! observations are in bounds and close to what was applied, and a short simulated check — one
-//! day of the validation scenario (`april-15`, a training-season day, never a test day), cost
-//! `IAE + w·CCE` — is not worse than the current policy's. An accepted candidate is swapped in
-//! with `Controller::set_policy`; a rejected one is logged in the night record. Errors use the
-//! study's [`StudyError`].
+//! day of the validation scenario on the same plant (`april-15` with a development seed, never
+//! a test day), cost `IAE + w·CCE` — is not worse than the current policy's. An accepted
+//! candidate is swapped in with `Controller::set_policy`; a rejected one is logged in the night
+//! record. Errors use the study's [`StudyError`].
 
 use std::sync::Arc;
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 use crate::agent::gate::{check_actions, check_cost, CostEstimate, GateConfig};
 use crate::agent::{
@@ -30,29 +33,48 @@ use crate::closed_loop::{self, Indices, PhInput, SimTick};
 use crate::control::observation::{ERROR_FILTERED_INDEX, OBSERVATION_FIELDS};
 use crate::control::{ControlConfig, Controller, Primary};
 use crate::dataset::{read_transitions, training_dataset, DatasetTick, TransitionWriter};
+use crate::study::plants::Plant;
 use crate::study::plots::{trace_of_first_day, ControllerTrace};
-use crate::study::{
-    generate_dataset, mean_indices, sim_config, Baseline, StudyError, StudyOptions, Tuning,
-};
+use crate::study::protocol::{self, ProtocolError};
+use crate::study::{generate_dataset, mean_indices, Baseline, StudyError, StudyOptions, Tuning};
 
 /// A learned controller of the study.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Learned {
-    /// Trained offline, frozen.
+    /// The residual preset, trained offline, frozen.
     Rl,
-    /// Fine-tuned every night through the gate.
+    /// The same policy, fine-tuned every night through the gate.
     RlFt,
+    /// The paper's method: plain DDPG, absolute actor, the paper's inputs, rates and width.
+    RlPaper,
+    /// TD3+BC with an absolute actor (the residual preset's width, rates and budget).
+    RlTd3bc,
+}
+
+/// The training a learned row's policies come from (`rl` and `rl-ft` share one).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Family {
+    /// The study's `residual` preset.
+    Residual,
+    /// The `paper` preset.
+    Paper,
+    /// The `td3-bc` preset.
+    Td3Bc,
 }
 
 impl Learned {
-    /// Parses `rl` or `rl-ft`.
+    /// Every learned row, in table order.
+    pub const ALL: [Learned; 4] = [
+        Learned::Rl,
+        Learned::RlFt,
+        Learned::RlPaper,
+        Learned::RlTd3bc,
+    ];
+
+    /// Parses `rl`, `rl-ft`, `rl-paper` or `rl-td3bc`.
     pub fn parse(name: &str) -> Option<Learned> {
-        match name {
-            "rl" => Some(Learned::Rl),
-            "rl-ft" => Some(Learned::RlFt),
-            _ => None,
-        }
+        Learned::ALL.into_iter().find(|l| l.name() == name)
     }
 
     /// The name used on the command line and in tables.
@@ -60,12 +82,23 @@ impl Learned {
         match self {
             Learned::Rl => "rl",
             Learned::RlFt => "rl-ft",
+            Learned::RlPaper => "rl-paper",
+            Learned::RlTd3bc => "rl-td3bc",
+        }
+    }
+
+    /// The training its policies come from.
+    pub fn family(self) -> Family {
+        match self {
+            Learned::Rl | Learned::RlFt => Family::Residual,
+            Learned::RlPaper => Family::Paper,
+            Learned::RlTd3bc => Family::Td3Bc,
         }
     }
 }
 
 /// How the learned rows are trained and fine-tuned.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LearnedOptions {
     /// Training seeds (one policy each).
     pub train_seeds: Vec<u64>,
@@ -92,6 +125,9 @@ pub struct LearnedOptions {
     /// The tuned constants of `pi-ff`, when the study tuned them: the learned rows' PI (which
     /// owns the activation transient and is the fallback) runs with them.
     pub pi_tuning: Option<Tuning>,
+    /// `rl-paper` trains with the paper's own budget (4 000 epochs × 500 steps) instead of the
+    /// study's.
+    pub paper_budget: bool,
 }
 
 impl LearnedOptions {
@@ -99,7 +135,8 @@ impl LearnedOptions {
     /// activation transient); quick: 2 training seeds, 1 000 steps, 1 data seed; full: 5
     /// training seeds, 6 000 steps, 2 data seeds. Fine-tuning: 50 epochs × 20 steps a night.
     /// Gate: mean deviation ≤ 1.5 L/min, cost not worse than the current policy's on one
-    /// `april-15` day. How these were reached is in `docs/experiments.md`.
+    /// `april-15` day (development seed 19). How these were reached is in
+    /// `docs/experiments.md`.
     pub fn new(quick: bool) -> LearnedOptions {
         let (train_seeds, epochs, data_seeds) = if quick {
             (vec![0, 1], 2, vec![11])
@@ -119,9 +156,41 @@ impl LearnedOptions {
             fine_tune_steps_per_epoch: 20,
             gate: GateConfig::default(),
             validation_scenario: "april-15".into(),
-            validation_seed: 201,
+            validation_seed: 19,
             handover_band_ph: 0.05,
             pi_tuning: None,
+            paper_budget: false,
+        }
+    }
+
+    /// Refuses data or a gate check off the development split (`training_scenario`: where the
+    /// PI's data come from).
+    pub fn validate(&self, training_scenario: &str) -> Result<(), ProtocolError> {
+        for seed in &self.data_seeds {
+            protocol::require_development("learned rows' data", training_scenario, *seed)?;
+        }
+        protocol::require_development(
+            "gate check day (--ft-check-scenario)",
+            &self.validation_scenario,
+            self.validation_seed,
+        )
+    }
+
+    /// The options of `family`: these for the residual preset, `with_preset` of the paper's or
+    /// TD3+BC's (and the paper's own budget for `rl-paper` with `paper_budget`).
+    pub fn for_family(&self, family: Family) -> LearnedOptions {
+        match family {
+            Family::Residual => self.clone(),
+            Family::Td3Bc => self.clone().with_preset(Preset::Td3Bc),
+            Family::Paper => {
+                let mut o = self.clone().with_preset(Preset::Paper);
+                if self.paper_budget {
+                    let paper = TrainConfig::preset(Preset::Paper);
+                    o.train.epochs = paper.epochs;
+                    o.train.gradient_steps_per_epoch = paper.gradient_steps_per_epoch;
+                }
+                o
+            }
         }
     }
 
@@ -183,7 +252,7 @@ impl LearnedOptions {
 }
 
 /// What happened on one night of `rl-ft`.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct NightRecord {
     /// Training seed of the policy.
     pub train_seed: u64,
@@ -202,7 +271,7 @@ pub struct NightRecord {
 }
 
 /// One run of a learned controller.
-#[derive(Clone, Copy, Debug, PartialEq, Serialize)]
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LearnedRun {
     /// Training seed.
     pub train_seed: u64,
@@ -212,11 +281,13 @@ pub struct LearnedRun {
     pub indices: Indices,
 }
 
-/// A learned controller's results.
-#[derive(Clone, Debug, PartialEq, Serialize)]
+/// A learned controller's results on one plant.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LearnedResult {
     /// Its name.
-    pub controller: &'static str,
+    pub controller: String,
+    /// Gradient steps of each policy's offline training.
+    pub gradient_steps_per_policy: usize,
     /// Every (training seed, weather seed) run.
     pub runs: Vec<LearnedRun>,
     /// Mean over the runs.
@@ -227,7 +298,7 @@ pub struct LearnedResult {
     pub cce_sd_l_min: f64,
     /// Nights of `rl-ft` (empty for `rl`).
     pub nights: Vec<NightRecord>,
-    /// The first test day of the first run, for plots (not serialised).
+    /// The first evaluated day of the first run, for plots (not serialised).
     #[serde(skip)]
     pub first_day: Option<ControllerTrace>,
 }
@@ -253,9 +324,11 @@ fn rows_of_ticks(ticks: &[SimTick]) -> Result<Vec<crate::dataset::TransitionRow>
     Ok(read_transitions(buffer.as_slice())?)
 }
 
-/// The training dataset: the nominal PI on the training scenario for every data seed.
+/// The training dataset: the nominal PI on the training scenario of `plant` for every data
+/// seed.
 pub fn training_data(
     options: &StudyOptions,
+    plant: &Plant,
     learned: &LearnedOptions,
 ) -> Result<Dataset, StudyError> {
     let mut rows = Vec::new();
@@ -265,8 +338,8 @@ pub fn training_data(
             config.pi.gains.kp_l_min_per_ph *= factor;
             let mut buffer = Vec::new();
             generate_dataset(
+                plant,
                 &options.training_scenario,
-                &options.params_preset,
                 *seed,
                 config,
                 &mut buffer,
@@ -287,19 +360,16 @@ fn agent_controller(
     Ok(controller)
 }
 
-/// The cost `IAE + w·CCE` of `artifact` on the gate's validation day.
+/// The cost `IAE + w·CCE` of `artifact` on the gate's validation day of `plant`.
 fn validation_cost(
     options: &StudyOptions,
+    plant: &Plant,
     learned: &LearnedOptions,
     artifact: &PolicyArtifact,
 ) -> Result<f64, StudyError> {
     let mut controller = agent_controller(options, learned, artifact)?;
     let indices = closed_loop::run(
-        sim_config(
-            &learned.validation_scenario,
-            &options.params_preset,
-            learned.validation_seed,
-        )?,
+        plant.sim_config(&learned.validation_scenario, learned.validation_seed)?,
         &mut controller,
         PhInput::LastSample,
     )?
@@ -310,6 +380,7 @@ fn validation_cost(
 /// The state the nightly hook of `rl-ft` keeps.
 struct Nightly<'a> {
     options: &'a StudyOptions,
+    plant: &'a Plant,
     learned: &'a LearnedOptions,
     historical: &'a [Transition],
     current: PolicyArtifact,
@@ -343,17 +414,28 @@ impl Nightly<'_> {
         config.seed = self.train_seed.wrapping_mul(1000) + record.night as u64;
         config.progress_bar = false;
         let candidate = fine_tune(&self.current, &recent, self.historical, &config)?.artifact;
+        // The candidate's version id carries the wall-clock time of its making: the record
+        // names it by night instead, so that the same study gives the same report.
+        let label = format!(
+            "train seed {} weather seed {} night {}",
+            self.train_seed, self.weather_seed, record.night
+        );
+        let reason = |rejection: crate::agent::gate::GateRejection| {
+            rejection
+                .to_string()
+                .replace(&candidate.manifest.version_id, &label)
+        };
         if let Err(rejection) = check_actions(&candidate, &recent, &self.learned.gate) {
-            record.reason = Some(rejection.to_string());
+            record.reason = Some(reason(rejection));
             return Ok(());
         }
         let current_cost = match self.current_cost {
             Some(c) => c,
-            None => validation_cost(self.options, self.learned, &self.current)?,
+            None => validation_cost(self.options, self.plant, self.learned, &self.current)?,
         };
         self.current_cost = Some(current_cost);
         let cost = CostEstimate {
-            candidate: validation_cost(self.options, self.learned, &candidate)?,
+            candidate: validation_cost(self.options, self.plant, self.learned, &candidate)?,
             current: current_cost,
         };
         record.cost = Some(cost);
@@ -364,7 +446,7 @@ impl Nightly<'_> {
                 self.current_cost = Some(cost.candidate);
                 record.accepted = true;
             }
-            Err(rejection) => record.reason = Some(rejection.to_string()),
+            Err(rejection) => record.reason = Some(reason(rejection)),
         }
         Ok(())
     }
@@ -389,10 +471,12 @@ impl Nightly<'_> {
     }
 }
 
-/// Trains one policy per training seed and evaluates `which` on the test scenario for every
-/// weather seed; `progress` gets a line per finished step.
+/// Trains one policy per training seed and family on `plant`'s data and evaluates `which` on
+/// the evaluation scenario of `plant` for every weather seed; `progress` gets a line per
+/// finished step.
 pub fn evaluate_learned(
     options: &StudyOptions,
+    plant: &Plant,
     learned: &LearnedOptions,
     which: &[Learned],
     mut progress: impl FnMut(&str),
@@ -400,151 +484,132 @@ pub fn evaluate_learned(
     if which.is_empty() {
         return Ok(Vec::new());
     }
-    let dataset = training_data(options, learned)?;
+    learned.validate(&options.training_scenario)?;
+    let dataset = training_data(options, plant, learned)?;
     progress(&format!(
-        "training data: {} usable transitions",
+        "plant {}: training data: {} usable transitions",
+        plant.name,
         dataset.transitions.len()
     ));
-    let mut policies = Vec::new();
-    for seed in &learned.train_seeds {
-        let config = TrainConfig {
-            seed: *seed,
-            ..learned.train.clone()
-        };
-        let outcome = train(&dataset, &config)?;
-        progress(&format!(
-            "trained seed {seed}: {} steps in {:.1} s",
-            outcome.artifact.manifest.training.gradient_steps,
-            outcome.artifact.manifest.training.wall_time_s
-        ));
-        policies.push((*seed, outcome.artifact));
-    }
     let mut results = Vec::new();
+    let mut trained: Vec<(Family, Vec<(u64, PolicyArtifact)>)> = Vec::new();
     for kind in which {
-        let mut runs = Vec::new();
-        let mut nights = Vec::new();
-        let mut first_day = None;
-        let setpoint_ph = options.base_config().setpoint_ph;
-        for (train_seed, artifact) in &policies {
-            for weather_seed in &options.weather_seeds {
-                let sim = sim_config(
-                    &options.test_scenario,
-                    &options.params_preset,
-                    *weather_seed,
-                )?;
-                let mut controller = agent_controller(options, learned, artifact)?;
-                let output = match kind {
-                    Learned::Rl => closed_loop::run(sim, &mut controller, PhInput::LastSample)?,
-                    Learned::RlFt => {
-                        let mut nightly = Nightly {
-                            options,
-                            learned,
-                            historical: &dataset.transitions,
-                            current: artifact.clone(),
-                            current_cost: None,
-                            train_seed: *train_seed,
-                            weather_seed: *weather_seed,
-                            nights: Vec::new(),
-                            error: None,
-                        };
-                        let output = closed_loop::run_with_nightly(
-                            sim,
-                            &mut controller,
-                            PhInput::LastSample,
-                            |c, t| nightly.hook(c, t),
-                        )?;
-                        if let Some(e) = nightly.error {
-                            return Err(e);
-                        }
-                        nights.extend(nightly.nights);
-                        output
-                    }
+        let family = kind.family();
+        let family_options = learned.for_family(family);
+        if !trained.iter().any(|(f, _)| *f == family) {
+            let mut policies = Vec::new();
+            for seed in &learned.train_seeds {
+                let config = TrainConfig {
+                    seed: *seed,
+                    ..family_options.train.clone()
                 };
-                if first_day.is_none() {
-                    first_day = Some(trace_of_first_day(kind.name(), &output.ticks, setpoint_ph));
-                }
-                let indices = output.indices;
+                let outcome = train(&dataset, &config)?;
                 progress(&format!(
-                    "{} train seed {train_seed} weather seed {weather_seed}: IAE {:.1}, CCE {:.1}",
-                    kind.name(),
-                    indices.iae_ph_s,
-                    indices.cce_l_min
+                    "plant {}: trained {family:?} seed {seed}: {} steps in {:.1} s",
+                    plant.name,
+                    outcome.artifact.manifest.training.gradient_steps,
+                    outcome.artifact.manifest.training.wall_time_s
                 ));
-                runs.push(LearnedRun {
-                    train_seed: *train_seed,
-                    weather_seed: *weather_seed,
-                    indices,
-                });
+                policies.push((*seed, outcome.artifact));
             }
+            trained.push((family, policies));
         }
-        let all: Vec<Indices> = runs.iter().map(|r| r.indices).collect();
-        let iae: Vec<f64> = all.iter().map(|i| i.iae_ph_s).collect();
-        let cce: Vec<f64> = all.iter().map(|i| i.cce_l_min).collect();
-        results.push(LearnedResult {
-            controller: kind.name(),
-            mean: mean_indices(&all),
-            iae_sd_ph_s: sample_sd(&iae),
-            cce_sd_l_min: sample_sd(&cce),
-            runs,
-            nights,
-            first_day,
-        });
+        let policies = trained
+            .iter()
+            .find(|(f, _)| *f == family)
+            .map(|(_, p)| p.as_slice())
+            .unwrap_or_default();
+        results.push(evaluate_kind(
+            options,
+            plant,
+            &family_options,
+            &dataset,
+            *kind,
+            policies,
+            &mut progress,
+        )?);
     }
     Ok(results)
 }
 
-/// The comparison table: every controller's mean ± sd over its runs (baselines: over weather
-/// seeds; learned: over training × weather seeds) and its ratios to `pid` when `pid` ran.
-pub fn comparison_table(
-    baselines: &[crate::study::ControllerResult],
-    learned: &[LearnedResult],
-) -> String {
-    let pid = baselines
-        .iter()
-        .find(|r| r.controller == "pid")
-        .map(|r| r.mean);
-    let mut s = String::from(
-        "| controller | runs | IAE (pH·s) | CCE (L/min) | IAE / pid | CCE / pid | IAE first 30 min (pH·s) | within ±0.1 | fallback ticks |\n|---|---|---|---|---|---|---|---|---|\n",
-    );
-    let ratio = |x: f64, of: Option<f64>| {
-        of.filter(|p| *p > 0.0)
-            .map_or("–".to_owned(), |p| format!("{:.3}", x / p))
-    };
-    let mut row = |name: &str, runs: usize, m: &Indices, iae_sd: f64, cce_sd: f64| {
-        s.push_str(&format!(
-            "| {name} | {runs} | {:.1} ± {:.1} | {:.1} ± {:.1} | {} | {} | {:.1} | {:.1} % | {} |\n",
-            m.iae_ph_s,
-            iae_sd,
-            m.cce_l_min,
-            cce_sd,
-            ratio(m.iae_ph_s, pid.map(|p| p.iae_ph_s)),
-            ratio(m.cce_l_min, pid.map(|p| p.cce_l_min)),
-            m.iae_transient_ph_s,
-            100.0 * m.within_0_1_fraction,
-            m.fallback_ticks
-        ));
-    };
-    for b in baselines {
-        let iae: Vec<f64> = b.per_seed.iter().map(|i| i.iae_ph_s).collect();
-        let cce: Vec<f64> = b.per_seed.iter().map(|i| i.cce_l_min).collect();
-        row(
-            b.controller,
-            b.per_seed.len(),
-            &b.mean,
-            sample_sd(&iae),
-            sample_sd(&cce),
-        );
+/// Runs `kind` with each of `policies` on every weather seed of `plant`.
+fn evaluate_kind(
+    options: &StudyOptions,
+    plant: &Plant,
+    learned: &LearnedOptions,
+    dataset: &Dataset,
+    kind: Learned,
+    policies: &[(u64, PolicyArtifact)],
+    progress: &mut impl FnMut(&str),
+) -> Result<LearnedResult, StudyError> {
+    let mut runs = Vec::new();
+    let mut nights = Vec::new();
+    let mut first_day = None;
+    let setpoint_ph = options.base_config().setpoint_ph;
+    for (train_seed, artifact) in policies {
+        for weather_seed in &options.weather_seeds {
+            let sim = plant.sim_config(&options.evaluation_scenario, *weather_seed)?;
+            let mut controller = agent_controller(options, learned, artifact)?;
+            let output = if kind == Learned::RlFt {
+                let mut nightly = Nightly {
+                    options,
+                    plant,
+                    learned,
+                    historical: &dataset.transitions,
+                    current: artifact.clone(),
+                    current_cost: None,
+                    train_seed: *train_seed,
+                    weather_seed: *weather_seed,
+                    nights: Vec::new(),
+                    error: None,
+                };
+                let output = closed_loop::run_with_nightly(
+                    sim,
+                    &mut controller,
+                    PhInput::LastSample,
+                    |c, t| nightly.hook(c, t),
+                )?;
+                if let Some(e) = nightly.error {
+                    return Err(e);
+                }
+                nights.extend(nightly.nights);
+                output
+            } else {
+                closed_loop::run(sim, &mut controller, PhInput::LastSample)?
+            };
+            if first_day.is_none() {
+                first_day = Some(trace_of_first_day(kind.name(), &output.ticks, setpoint_ph));
+            }
+            let indices = output.indices;
+            progress(&format!(
+                "plant {}: {} train seed {train_seed} weather seed {weather_seed}: IAE {:.1}, CCE {:.1}",
+                plant.name,
+                kind.name(),
+                indices.iae_ph_s,
+                indices.cce_l_min
+            ));
+            runs.push(LearnedRun {
+                train_seed: *train_seed,
+                weather_seed: *weather_seed,
+                indices,
+            });
+        }
     }
-    for l in learned {
-        row(
-            l.controller,
-            l.runs.len(),
-            &l.mean,
-            l.iae_sd_ph_s,
-            l.cce_sd_l_min,
-        );
-    }
-    s
+    let all: Vec<Indices> = runs.iter().map(|r| r.indices).collect();
+    let iae: Vec<f64> = all.iter().map(|i| i.iae_ph_s).collect();
+    let cce: Vec<f64> = all.iter().map(|i| i.cce_l_min).collect();
+    Ok(LearnedResult {
+        controller: kind.name().to_owned(),
+        gradient_steps_per_policy: policies
+            .first()
+            .map_or(0, |(_, a)| a.manifest.training.gradient_steps),
+        mean: mean_indices(&all),
+        iae_sd_ph_s: sample_sd(&iae),
+        cce_sd_l_min: sample_sd(&cce),
+        runs,
+        nights,
+        first_day,
+    })
 }
 
 #[cfg(test)]
@@ -552,9 +617,9 @@ mod tests {
     use super::*;
 
     fn tiny_options() -> (StudyOptions, LearnedOptions) {
-        let mut options = StudyOptions::new(true);
+        let mut options = StudyOptions::new(true, protocol::Split::Development);
         options.training_scenario = "april-15".into();
-        options.test_scenario = "november-15".into();
+        options.evaluation_scenario = "april-15".into();
         let mut learned = LearnedOptions::new(true);
         learned.train_seeds = vec![3];
         learned.train.hidden_units = 8;
@@ -572,13 +637,25 @@ mod tests {
         // A gate that nothing passes: the night must be recorded as a rejection.
         learned.gate.max_mean_deviation_l_min = 0.0;
         let mut lines = Vec::new();
-        let results = evaluate_learned(&options, &learned, &[Learned::Rl, Learned::RlFt], |l| {
-            lines.push(l.to_owned())
-        })
+        let results = evaluate_learned(
+            &options,
+            &Plant::nominal(),
+            &learned,
+            &[Learned::Rl, Learned::RlFt],
+            |l| lines.push(l.to_owned()),
+        )
         .unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(results.len(), 2);
         let (rl, ft) = (&results[0], &results[1]);
-        assert_eq!((rl.controller, ft.controller), ("rl", "rl-ft"));
+        assert_eq!(
+            (rl.controller.as_str(), ft.controller.as_str()),
+            ("rl", "rl-ft")
+        );
+        assert_eq!(
+            rl.gradient_steps_per_policy,
+            1000 + 50,
+            "critic-only steps counted"
+        );
         assert_eq!((rl.runs.len(), ft.runs.len()), (1, 1));
         assert!(rl.nights.is_empty());
         assert_eq!(ft.nights.len(), 1, "one night in a one-day test");
@@ -592,10 +669,52 @@ mod tests {
             assert!(m.active_time_s > 3600.0, "{m:?}");
             assert_eq!(m.fallback_ticks, 0, "the policy acted on every active tick");
         }
-        assert!(
-            lines.iter().any(|l| l.starts_with("trained seed 3")),
-            "{lines:?}"
+        assert_eq!(
+            lines
+                .iter()
+                .filter(|l| l.contains("trained Residual seed 3"))
+                .count(),
+            1,
+            "rl and rl-ft share their policy: {lines:?}"
         );
+        // The gate's check day must be a development day.
+        learned.validation_scenario = "november-15".into();
+        let e = evaluate_learned(
+            &options,
+            &Plant::nominal(),
+            &learned,
+            &[Learned::RlFt],
+            |_| {},
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.starts_with("gate check day (--ft-check-scenario): scenario november-15"),
+            "{e}"
+        );
+    }
+
+    #[test]
+    fn each_row_names_its_family_and_the_paper_budget_is_the_papers() {
+        for l in Learned::ALL {
+            assert_eq!(Learned::parse(l.name()), Some(l));
+        }
+        assert_eq!(Learned::parse("rl-mpc"), None);
+        let mut base = LearnedOptions::new(false);
+        let paper = base.for_family(Family::Paper);
+        assert_eq!(paper.train.epochs, base.train.epochs);
+        assert_eq!(paper.handover_band_ph, 0.0);
+        assert_eq!(paper.train.actor_base, crate::agent::ActorBase::Absolute);
+        let td3 = base.for_family(Family::Td3Bc);
+        assert_eq!(td3.train.actor_base, crate::agent::ActorBase::Absolute);
+        assert_eq!(td3.train.hidden_units, base.train.hidden_units);
+        base.paper_budget = true;
+        let paper = base.for_family(Family::Paper);
+        assert_eq!(
+            paper.train.epochs * paper.train.gradient_steps_per_epoch,
+            4000 * 500
+        );
+        assert_eq!(base.for_family(Family::Residual), base);
     }
 
     #[test]
@@ -620,43 +739,8 @@ mod tests {
     }
 
     #[test]
-    fn sd_and_table_ratios() {
+    fn sample_sd_of_one_and_two_values() {
         assert_eq!(sample_sd(&[1.0]), 0.0);
         assert!((sample_sd(&[1.0, 3.0]) - std::f64::consts::SQRT_2).abs() < 1e-12);
-        let pid = Indices {
-            iae_ph_s: 200.0,
-            cce_l_min: 100.0,
-            ..Indices::default()
-        };
-        let baseline = crate::study::ControllerResult {
-            controller: "pid",
-            ph_filter_time_constant_s: 0.0,
-            feedforward_l_min_per_w_m2: 0.0,
-            per_seed: vec![pid],
-            mean: pid,
-        };
-        let rl = LearnedResult {
-            controller: "rl",
-            runs: Vec::new(),
-            mean: Indices {
-                iae_ph_s: 220.0,
-                cce_l_min: 50.0,
-                ..Indices::default()
-            },
-            iae_sd_ph_s: 10.0,
-            cce_sd_l_min: 5.0,
-            nights: Vec::new(),
-            first_day: None,
-        };
-        let t = comparison_table(&[baseline], std::slice::from_ref(&rl));
-        assert!(
-            t.contains("| rl | 0 | 220.0 ± 10.0 | 50.0 ± 5.0 | 1.100 | 0.500 |"),
-            "{t}"
-        );
-        let without_pid = comparison_table(&[], &[rl]);
-        assert!(
-            without_pid.contains("| 50.0 ± 5.0 | – | – |"),
-            "{without_pid}"
-        );
     }
 }

@@ -1,25 +1,66 @@
 //! `phagent study` and `phagent tune` as a plan: every option of the command line (the
-//! binary flattens this type), what each maps to, and the run itself — tuning, the baselines,
-//! the learned rows, the tables, the plots and the JSON document.
+//! binary flattens this type), what each maps to, and the run itself — the design, its cells
+//! (in this process, in child processes, or one cell of a plan file), the merged report, the
+//! tables, the plots and the JSON document.
 
 use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
 
 use crate::agent::{ActorBase, Residual};
 use crate::error::Error;
 use crate::output;
-use crate::study::learned::{self, Learned, LearnedOptions};
-use crate::study::{self, Baseline, GridPoint, StudyOptions, TuningReport};
+use crate::study::cells::{self, CellFile, CellResult, StudyDesign};
+use crate::study::learned::LearnedOptions;
+use crate::study::plants::{self, Plant};
+use crate::study::protocol::Split;
+use crate::study::report::{self, StudyReport};
+use crate::study::{self, GridPoint, StudyOptions, TuningReport};
 use crate::training;
 
 /// The options of `study` and `tune`.
 #[derive(Clone, Debug, Default, clap::Args)]
 pub struct StudyPlan {
-    /// Coarse tuning grids and one weather seed (about a minute).
+    /// Coarse tuning grids, one weather seed, two training seeds, the nominal plant only
+    /// (unless `--plant` / `--plant-variant` name plants).
     #[arg(long)]
     pub quick: bool,
-    /// Weather seeds of the test runs (comma-separated); default 1 (quick) or 1,2,3.
+    /// The split the study reports: `test` (the November days, seeds 101–105, the nominal
+    /// plant and four variants) or `development` (`october-development`, seeds 1–5, the
+    /// nominal plant), where every sweep runs (`docs/evaluation.md`).
+    #[arg(long, value_enum, default_value_t = Split::Test)]
+    pub split: Split,
+    /// Weather seeds of the evaluation runs (comma-separated); default the split's.
     #[arg(long, value_delimiter = ',')]
     pub seeds: Option<Vec<u64>>,
+    /// A plant settings file (sim-plant `--params` format; repeatable): the study runs these
+    /// plants (with `--plant-variant`'s) instead of the split's ensemble.
+    #[arg(long = "plant")]
+    pub plant_files: Vec<PathBuf>,
+    /// A documented plant variant of sim-plant by name (`sim-plant/params/variants/`;
+    /// repeatable; `nominal` for the calibrated defaults, `all` for the nominal plant and
+    /// every variant).
+    #[arg(long = "plant-variant")]
+    pub plant_variants: Vec<String>,
+    /// `rl-paper` trains with the paper's own budget (4 000 epochs × 500 steps, about 2 h per
+    /// policy on one core) instead of the study's.
+    #[arg(long)]
+    pub paper_budget: bool,
+    /// Cells (plants) run at once, each in its own process; default the machine's cores.
+    #[arg(long)]
+    pub jobs: Option<usize>,
+    /// With `--cell`: the design file to run a cell of. Alone: write the design here (one
+    /// cell per plant) and run nothing.
+    #[arg(long)]
+    pub plan: Option<PathBuf>,
+    /// Run cell K of `--plan` and write `cell-K.json` into `--out`.
+    #[arg(long, requires_all = ["plan", "out"])]
+    pub cell: Option<usize>,
+    /// The directory of `--cell`'s result.
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Build the report from the `cell-*.json` files of this directory.
+    #[arg(long, conflicts_with_all = ["plan", "cell"])]
+    pub merge: Option<PathBuf>,
     /// Use the daemon's default activation rule (hysteresis, delays) instead of the paper's.
     #[arg(long)]
     pub hysteresis: bool,
@@ -102,12 +143,12 @@ pub struct StudyPlan {
     /// Floor of the decaying BC weight.
     #[arg(long)]
     pub ft_bc_floor: Option<f64>,
-    /// Scenario of the gate's simulated check day in `rl-ft` (default april-15, a training-season
-    /// day; never use a test scenario)
+    /// Scenario of the gate's simulated check day in `rl-ft` (default april-15; a test
+    /// scenario or a test-season day is refused)
     #[arg(long)]
     pub ft_check_scenario: Option<String>,
-    /// Write PNG plots of the first test day (pH, CO2 flows, irradiance and dilution, reward)
-    /// into this directory.
+    /// Write PNG plots of the first plant's first evaluated day (pH, CO2 flows, irradiance and
+    /// dilution, reward) into this directory.
     #[arg(long)]
     pub plots: Option<PathBuf>,
 }
@@ -201,16 +242,17 @@ impl StudyPlan {
         if let Some(s) = &self.ft_check_scenario {
             options.validation_scenario.clone_from(s);
         }
+        options.paper_budget = self.paper_budget;
         options.train.validate()?;
         Ok(options)
     }
 }
 
 impl StudyPlan {
-    /// The baselines' options: the quick or full defaults, the weather seeds, the activation
-    /// rule, the objective's CCE weight.
+    /// The baselines' options: the split's defaults, the weather seeds, the activation rule,
+    /// the objective's CCE weight.
     pub fn options(&self) -> StudyOptions {
-        let mut options = StudyOptions::new(self.quick);
+        let mut options = StudyOptions::new(self.quick, self.split);
         if let Some(s) = &self.seeds {
             options.weather_seeds.clone_from(s);
         }
@@ -218,81 +260,146 @@ impl StudyPlan {
         options.cce_weight = self.cce_weight;
         options
     }
+
+    /// The plants: `--plant` files and `--plant-variant` names when given, else the split's
+    /// ensemble (the nominal plant only when `--quick`).
+    pub fn plants(&self) -> Result<Vec<Plant>, Error> {
+        let mut out = Vec::new();
+        for name in &self.plant_variants {
+            match name.as_str() {
+                "nominal" => out.push(Plant::nominal()),
+                "all" => {
+                    out.push(Plant::nominal());
+                    for v in sim_plant::variants::names() {
+                        out.push(Plant::variant(v)?);
+                    }
+                }
+                v => out.push(Plant::variant(v)?),
+            }
+        }
+        for file in &self.plant_files {
+            out.push(Plant::from_file(file)?);
+        }
+        if out.is_empty() {
+            out = if self.quick {
+                vec![Plant::nominal()]
+            } else {
+                plants::default_ensemble(self.split)?
+            };
+        }
+        plants::require_distinct(&out)?;
+        Ok(out)
+    }
+
+    /// The design of `controllers`, validated against the protocol.
+    pub fn design(&self, controllers: &[String]) -> Result<StudyDesign, Error> {
+        let design = StudyDesign {
+            format: cells::FORMAT,
+            controllers: controllers.to_vec(),
+            options: self.options(),
+            learned: self.learned_options()?,
+            plants: self.plants()?,
+            plot_traces: self.plots_dir().is_some(),
+        };
+        design.validate()?;
+        Ok(design)
+    }
 }
 
 /// What a study run produced.
 #[derive(Debug)]
 pub struct StudyRun {
-    /// The baselines' table, then the comparison with the learned rows (Markdown).
+    /// The report in Markdown (or what a `--plan` / `--cell` run wrote).
     pub tables: String,
     /// The plots written.
     pub plots: Vec<PathBuf>,
-    /// Whether a tuned constant is at the edge of its grid.
-    pub at_grid_edge: bool,
 }
 
 impl StudyPlan {
-    /// Runs the study of `controllers` (`pid`, `pi-filt`, `pi-ff`, `rl`, `rl-ft`): the tuning
-    /// whenever a tuned baseline or a learned row runs (the learned rows run with the tuned
-    /// `pi-ff` constants), the baselines, the learned rows; writes the plots (into `--plots`,
-    /// or a `plots` directory beside `--json`) and the JSON document. `tuning` sees every grid
-    /// point, `progress` every line of the learned rows.
+    /// Runs the study of `controllers` (`pid`, `pi-filt`, `pi-ff`, `rl`, `rl-ft`, `rl-paper`,
+    /// `rl-td3bc`), or the part of it the options name: `--plan` alone writes the design,
+    /// `--cell K` runs one cell of it, `--merge DIR` builds the report from cell files; else
+    /// every cell runs (`--jobs` at once, this process running the first) and the report is
+    /// printed, plotted (`--plots`, or `plots` beside `--json`) and written (`--json`).
+    /// `progress` sees every line of every cell.
     pub fn run(
         &self,
         controllers: &[String],
-        tuning: impl FnMut(&GridPoint),
-        progress: impl FnMut(&str),
+        mut progress: impl FnMut(&str),
     ) -> Result<StudyRun, Error> {
-        let mut baselines = Vec::new();
-        let mut which = Vec::new();
-        for c in controllers {
-            match Learned::parse(c) {
-                Some(l) => which.push(l),
-                None => baselines.push(Baseline::parse(c)?),
-            }
+        if let Some(dir) = &self.merge {
+            let (design, cells) = cells::read_cells(dir)?;
+            return self.finish(&design, cells);
         }
-        let options = self.options();
-        let mut learned_options = self.learned_options()?;
-        if learned_options.validation_scenario == options.test_scenario {
-            return Err(Error::Usage(format!(
-                "--ft-check-scenario: value {:?} is the test scenario: the gate must not see the test days",
-                learned_options.validation_scenario
-            )));
+        if let (Some(k), Some(plan), Some(out)) = (self.cell, &self.plan, &self.out) {
+            let design = read_design(plan)?;
+            let result = design.run_cell(k, progress)?;
+            let path = cells::cell_path(out, k);
+            let plant = result.plant.clone();
+            std::fs::create_dir_all(out).map_err(|source| Error::Io {
+                what: format!("create directory {}", out.display()),
+                source,
+            })?;
+            write_json(&path, &CellFile { design, result })?;
+            return Ok(StudyRun {
+                tables: format!("cell {k} (plant {plant}) written to {}\n", path.display()),
+                plots: Vec::new(),
+            });
         }
-        let report = study::run_study(&options, &baselines, !which.is_empty(), tuning)?;
-        learned_options.pi_tuning = report.tuning.as_ref().map(|t| t.tuning);
-        let at_grid_edge = report.tuning.as_ref().is_some_and(|t| t.at_grid_edge);
-        let learned_results =
-            learned::evaluate_learned(&options, &learned_options, &which, progress)?;
-        let tables = format!(
-            "{}\n{}",
-            study::markdown_table(&report.results),
-            learned::comparison_table(&report.results, &learned_results)
-        );
+        let design = self.design(controllers)?;
+        if let Some(plan) = &self.plan {
+            write_json(plan, &design)?;
+            return Ok(StudyRun {
+                tables: format!(
+                    "{} cells written to {} (run each: phagent study --plan {} --cell K --out DIR; then phagent study --merge DIR)\n",
+                    design.cells(),
+                    plan.display(),
+                    plan.display()
+                ),
+                plots: Vec::new(),
+            });
+        }
+        let jobs = self
+            .jobs
+            .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, usize::from))
+            .clamp(1, design.cells().max(1));
+        let cells = if jobs == 1 {
+            (0..design.cells())
+                .map(|k| design.run_cell(k, &mut progress))
+                .collect::<Result<Vec<_>, _>>()?
+        } else {
+            run_in_processes(&design, jobs, &mut progress)?
+        };
+        self.finish(&design, cells)
+    }
+
+    fn finish(&self, design: &StudyDesign, cells: Vec<CellResult>) -> Result<StudyRun, Error> {
+        let traces = cells.first().map(|c| c.traces.clone()).unwrap_or_default();
+        let report: StudyReport = report::build(design, cells);
         let mut plots = Vec::new();
         if let Some(dir) = self.plots_dir() {
-            let mut traces = study::baseline_first_day_traces(&options, &report.results)?;
-            traces.extend(learned_results.iter().filter_map(|l| l.first_day.clone()));
-            plots = study::plots::write_day_plots(&dir, &traces)?;
+            if !traces.is_empty() {
+                plots = study::plots::write_day_plots(&dir, &traces)?;
+            }
         }
         if let Some(path) = &self.json {
-            let document = serde_json::json!({
-                "baselines": report,
-                "learned_options": learned_options,
-                "learned": learned_results,
-            });
-            write_json(path, &document)?;
+            write_json(path, &report)?;
         }
         Ok(StudyRun {
-            tables,
+            tables: report::render(&report),
             plots,
-            at_grid_edge,
         })
     }
 
-    /// Only the tuning of `pi-filt` and `pi-ff` on the training days; the JSON when asked.
+    /// Only the tuning of `pi-filt` and `pi-ff` on the training days of the first plant; the
+    /// JSON when asked.
     pub fn tune(&self, tuning: impl FnMut(&GridPoint)) -> Result<TuningReport, Error> {
-        let report = study::tune_baselines(&self.options(), tuning)?;
+        let plant = self
+            .plants()?
+            .into_iter()
+            .next()
+            .unwrap_or_else(Plant::nominal);
+        let report = study::tune_baselines(&self.options(), &plant, tuning)?;
         if let Some(path) = &self.json {
             write_json(path, &report)?;
         }
@@ -307,6 +414,95 @@ impl StudyPlan {
                 .map(|j| j.parent().unwrap_or(Path::new(".")).join("plots"))
         })
     }
+}
+
+fn read_design(path: &Path) -> Result<StudyDesign, Error> {
+    let text = std::fs::read_to_string(path).map_err(|source| Error::Io {
+        what: format!("read study plan {}", path.display()),
+        source,
+    })?;
+    let design: StudyDesign = serde_json::from_str(&text)
+        .map_err(|e| Error::Usage(format!("study plan {}: {e}", path.display())))?;
+    design.validate()?;
+    Ok(design)
+}
+
+/// Runs cell 0 here and the others as child processes of this binary (`study --plan --cell
+/// --out` in a scratch directory), at most `jobs` at once, and reads their files back.
+fn run_in_processes(
+    design: &StudyDesign,
+    jobs: usize,
+    progress: &mut impl FnMut(&str),
+) -> Result<Vec<CellResult>, Error> {
+    let exe = std::env::current_exe().map_err(|source| Error::Io {
+        what: "find this program to run the study's cells".into(),
+        source,
+    })?;
+    let dir = std::env::temp_dir().join(format!("phagent-study-{}", std::process::id()));
+    let io = |what: String| move |source| Error::Io { what, source };
+    std::fs::create_dir_all(&dir).map_err(io(format!("create directory {}", dir.display())))?;
+    let plan = dir.join("plan.json");
+    write_json(&plan, design)?;
+    let spawn = |k: usize| -> Result<Child, Error> {
+        Command::new(&exe)
+            .arg("study")
+            .arg("--plan")
+            .arg(&plan)
+            .arg("--cell")
+            .arg(k.to_string())
+            .arg("--out")
+            .arg(&dir)
+            .stdout(Stdio::null())
+            .spawn()
+            .map_err(io(format!("start cell {k}: {}", exe.display())))
+    };
+    let result = std::thread::scope(|scope| -> Result<Vec<CellResult>, Error> {
+        let children = scope.spawn(|| -> Result<(), Error> {
+            let mut next = 1;
+            let mut running: Vec<(usize, Child)> = Vec::new();
+            while next < design.cells() || !running.is_empty() {
+                while next < design.cells() && running.len() < jobs - 1 {
+                    running.push((next, spawn(next)?));
+                    next += 1;
+                }
+                let mut k = 0;
+                while k < running.len() {
+                    let (cell, child) = &mut running[k];
+                    if let Some(status) = child.try_wait().map_err(io(format!("wait for cell {cell}")))? {
+                        if !status.success() {
+                            return Err(Error::CheckFailed(format!(
+                                "study cell {cell} failed ({status}); rerun it alone: phagent study --plan {} --cell {cell} --out {}",
+                                plan.display(),
+                                dir.display()
+                            )));
+                        }
+                        running.swap_remove(k);
+                    } else {
+                        k += 1;
+                    }
+                }
+                std::thread::sleep(std::time::Duration::from_millis(100));
+            }
+            Ok(())
+        });
+        let first = design.run_cell(0, &mut *progress)?;
+        children
+            .join()
+            .map_err(|_| Error::CheckFailed("the study's cell scheduler panicked".into()))??;
+        let mut cells = vec![first];
+        for k in 1..design.cells() {
+            let text = std::fs::read_to_string(cells::cell_path(&dir, k))
+                .map_err(io(format!("read {}", cells::cell_path(&dir, k).display())))?;
+            let file: CellFile = serde_json::from_str(&text)?;
+            cells.push(file.result);
+        }
+        Ok(cells)
+    });
+    // The scratch directory goes whatever happened; a failure names the plan to rerun.
+    if result.is_ok() {
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+    result
 }
 
 /// `value` as pretty JSON, written whole at `path` (never over an input).
@@ -339,20 +535,71 @@ mod tests {
     }
 
     #[test]
-    fn the_gate_may_not_check_on_the_test_scenario_and_plots_go_beside_the_json() {
-        let plan = StudyPlan {
-            quick: true,
-            ft_check_scenario: Some(StudyOptions::new(true).test_scenario),
-            ..StudyPlan::default()
-        };
-        let e = plan
-            .run(&["rl-ft".to_string()], |_| {}, |_| {})
-            .unwrap_err();
-        assert!(e.to_string().contains("is the test scenario"), "{e}");
+    fn the_gate_may_not_check_on_a_test_day_and_plots_go_beside_the_json() {
+        for day in ["november-test", "november-15"] {
+            let plan = StudyPlan {
+                quick: true,
+                ft_check_scenario: Some(day.into()),
+                ..StudyPlan::default()
+            };
+            let e = plan.run(&["rl-ft".to_string()], |_| {}).unwrap_err();
+            assert!(
+                e.to_string()
+                    .starts_with("gate check day (--ft-check-scenario): scenario"),
+                "{e}"
+            );
+            assert_eq!(e.exit_code(), crate::error::EXIT_BAD_INPUT);
+        }
         let plan = StudyPlan {
             json: Some(PathBuf::from("out/study.json")),
             ..StudyPlan::default()
         };
         assert_eq!(plan.plots_dir(), Some(PathBuf::from("out/plots")));
+    }
+
+    #[test]
+    fn plants_default_to_the_splits_ensemble_and_development_seeds_stay_out_of_the_test() {
+        let names = |p: &StudyPlan| -> Vec<String> {
+            p.plants()
+                .unwrap_or_default()
+                .into_iter()
+                .map(|p| p.name)
+                .collect()
+        };
+        let full = StudyPlan::default();
+        assert_eq!(names(&full).len(), 5);
+        let quick = StudyPlan {
+            quick: true,
+            ..StudyPlan::default()
+        };
+        assert_eq!(names(&quick), vec!["nominal"]);
+        let chosen = StudyPlan {
+            plant_variants: vec!["nominal".into(), "probe-noise".into()],
+            ..StudyPlan::default()
+        };
+        assert_eq!(names(&chosen), vec!["nominal", "probe-noise"]);
+        let all = StudyPlan {
+            plant_variants: vec!["all".into()],
+            ..StudyPlan::default()
+        };
+        assert_eq!(names(&all).len(), 10);
+        let e = StudyPlan {
+            seeds: Some(vec![3]),
+            ..StudyPlan::default()
+        }
+        .design(&["pid".to_string()])
+        .unwrap_err();
+        assert!(
+            e.to_string().contains("seed 3 is a development seed"),
+            "{e}"
+        );
+        let dev = StudyPlan {
+            split: Split::Development,
+            ..StudyPlan::default()
+        }
+        .design(&["pid".to_string()])
+        .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(dev.options.evaluation_scenario, "october-development");
+        assert_eq!(dev.options.weather_seeds, vec![1, 2, 3, 4, 5]);
     }
 }

@@ -8,7 +8,7 @@
 //! where `closed_loop::run` does, so the same seed gives the same sequence bit for bit. Any
 //! difference is a defect of the field path (a dropped tick, a wrong quality, a lost digit).
 
-use phagent::closed_loop::{self, compute_indices, IndexTick, PhInput};
+use phagent::closed_loop::{self, compute_indices, IndexTick, PhInput, RunTotals};
 use phagent::control::{ControlConfig, Controller, Mode, Quality, Switch, TickTime};
 use phagent::field::{ControllerStatus, FieldCommand, FieldIo, Security};
 use sim_plant::clock::PlantTime;
@@ -36,10 +36,15 @@ async fn a_day_over_opc_ua_in_lockstep_gives_the_closed_loop_indices() {
     let mut local_control_ticks = 0usize;
     let mut last_fallback_reason = String::new();
     let mut fallback_reasons_written = 0usize;
+    let biomass_at_start_g = server.with_plant(|p| p.simulation().truth().biomass_g());
     loop {
-        let (finished, true_ph) = server.with_plant(|p| {
+        let (finished, true_ph, irradiance_w_m2) = server.with_plant(|p| {
             let sim = p.simulation();
-            (sim.is_finished(), sim.truth().ph(Site::S2))
+            (
+                sim.is_finished(),
+                sim.truth().ph(Site::S2),
+                sim.weather().global_irradiance_w_m2,
+            )
         });
         if finished {
             break;
@@ -88,10 +93,19 @@ async fn a_day_over_opc_ua_in_lockstep_gives_the_closed_loop_indices() {
             measured_error_ph: setpoint_ph - measured_ph,
             co2_setpoint_l_min: decision.co2_setpoint_l_min,
             fallback: decision.mode == Mode::Fallback,
+            irradiance_w_m2,
         });
     }
-    let co2_m3 = server.with_plant(|p| p.simulation().totals().co2_m3);
-    let indices = compute_indices(&ticks, controller.config().tick_period_s, co2_m3);
+    let totals = server.with_plant(|p| {
+        let sim = p.simulation();
+        RunTotals {
+            co2_used_m3: sim.totals().co2_m3,
+            biomass_produced_g: sim.totals().harvest_biomass_g + sim.truth().biomass_g()
+                - biomass_at_start_g,
+            surface_area_m2: sim.truth().params().geometry.surface_area_m2,
+        }
+    });
+    let indices = compute_indices(&ticks, controller.config().tick_period_s, &totals);
     assert_eq!(ticks.len(), reference.ticks.len(), "one tick per 10 s");
     let reference_setpoints: Vec<f64> = reference
         .ticks
