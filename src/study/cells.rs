@@ -30,8 +30,6 @@ pub struct StudyDesign {
     pub learned: LearnedOptions,
     /// The plants, one cell each.
     pub plants: Vec<Plant>,
-    /// Whether the first cell keeps its first evaluated day's traces for the plots.
-    pub plot_traces: bool,
 }
 
 /// What one cell produced.
@@ -47,8 +45,8 @@ pub struct CellResult {
     pub baselines: Vec<ControllerResult>,
     /// The learned rows.
     pub learned: Vec<LearnedResult>,
-    /// The first evaluated day of each row (first cell, when the design asks for plots; kept
-    /// in the process that ran the cell, not in its file).
+    /// The first evaluated day of each row, when the run asked for them (for plots; kept in
+    /// the process that ran the cell, not in its file).
     #[serde(skip)]
     pub traces: Vec<ControllerTrace>,
 }
@@ -72,7 +70,6 @@ impl StudyDesign {
             options: StudyOptions::new(true, study::protocol::Split::Development),
             learned: LearnedOptions::new(true),
             plants: vec![Plant::nominal()],
-            plot_traces: false,
         }
     }
 
@@ -116,10 +113,12 @@ impl StudyDesign {
         self.plants.len()
     }
 
-    /// Runs cell `k`; `progress` gets a line per finished step.
+    /// Runs cell `k`, keeping the first evaluated day of each row when `traces`; `progress`
+    /// gets a line per finished step.
     pub fn run_cell(
         &self,
         k: usize,
+        traces: bool,
         mut progress: impl FnMut(&str),
     ) -> Result<CellResult, StudyError> {
         self.validate()?;
@@ -170,10 +169,10 @@ impl StudyDesign {
             &learned_rows,
             &mut progress,
         )?;
-        let mut traces = Vec::new();
-        if self.plot_traces && k == 0 {
-            traces = study::baseline_first_day_traces(&self.options, plant, &baseline_results)?;
-            traces.extend(learned_results.iter().filter_map(|l| l.first_day.clone()));
+        let mut first_days = Vec::new();
+        if traces {
+            first_days = study::baseline_first_day_traces(&self.options, plant, &baseline_results)?;
+            first_days.extend(learned_results.iter().filter_map(|l| l.first_day.clone()));
         }
         Ok(CellResult {
             cell: k,
@@ -181,7 +180,7 @@ impl StudyDesign {
             tuning,
             baselines: baseline_results,
             learned: learned_results,
-            traces,
+            traces: first_days,
         })
     }
 }
@@ -279,14 +278,16 @@ mod tests {
         tch::set_num_threads(1);
         let design = tiny_design();
         let serial: Vec<CellResult> = (0..design.cells())
-            .map(|k| design.run_cell(k, |_| {}))
+            .map(|k| design.run_cell(k, k == 0, |_| {}))
             .collect::<Result<_, _>>()
             .unwrap_or_else(|e| panic!("{e}"));
         let single = report::build(&design, serial);
 
         let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
         for k in (0..design.cells()).rev() {
-            let result = design.run_cell(k, |_| {}).unwrap_or_else(|e| panic!("{e}"));
+            let result = design
+                .run_cell(k, false, |_| {})
+                .unwrap_or_else(|e| panic!("{e}"));
             let file = CellFile {
                 design: design.clone(),
                 result,

@@ -299,7 +299,6 @@ impl StudyPlan {
             options: self.options(),
             learned: self.learned_options()?,
             plants: self.plants()?,
-            plot_traces: self.plots_dir().is_some(),
         };
         design.validate()?;
         Ok(design)
@@ -333,7 +332,7 @@ impl StudyPlan {
         }
         if let (Some(k), Some(plan), Some(out)) = (self.cell, &self.plan, &self.out) {
             let design = read_design(plan)?;
-            let result = design.run_cell(k, progress)?;
+            let result = design.run_cell(k, false, progress)?;
             let path = cells::cell_path(out, k);
             let plant = result.plant.clone();
             std::fs::create_dir_all(out).map_err(|source| Error::Io {
@@ -363,12 +362,13 @@ impl StudyPlan {
             .jobs
             .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, usize::from))
             .clamp(1, design.cells().max(1));
+        let traces = self.plots_dir().is_some();
         let cells = if jobs == 1 {
             (0..design.cells())
-                .map(|k| design.run_cell(k, &mut progress))
+                .map(|k| design.run_cell(k, traces && k == 0, &mut progress))
                 .collect::<Result<Vec<_>, _>>()?
         } else {
-            run_in_processes(&design, jobs, &mut progress)?
+            run_in_processes(&design, jobs, traces, &mut progress)?
         };
         self.finish(&design, cells)
     }
@@ -432,6 +432,7 @@ fn read_design(path: &Path) -> Result<StudyDesign, Error> {
 fn run_in_processes(
     design: &StudyDesign,
     jobs: usize,
+    traces: bool,
     progress: &mut impl FnMut(&str),
 ) -> Result<Vec<CellResult>, Error> {
     let exe = std::env::current_exe().map_err(|source| Error::Io {
@@ -485,7 +486,7 @@ fn run_in_processes(
             }
             Ok(())
         });
-        let first = design.run_cell(0, &mut *progress)?;
+        let first = design.run_cell(0, traces, &mut *progress)?;
         children
             .join()
             .map_err(|_| Error::CheckFailed("the study's cell scheduler panicked".into()))??;

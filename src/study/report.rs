@@ -239,8 +239,8 @@ pub fn markdown(table: &Table) -> String {
     s
 }
 
-/// The whole report in Markdown: the pooled table first, then each plant's, then the budgets
-/// and how to read the intervals.
+/// The whole report in Markdown: the pooled table first, then each plant's (when there are
+/// several), then the budgets and how to read the intervals.
 pub fn render(report: &StudyReport) -> String {
     let d = &report.design;
     let mut s = format!(
@@ -256,9 +256,12 @@ pub fn render(report: &StudyReport) -> String {
         d.learned.train_seeds,
     );
     s.push_str(&markdown(&report.pooled));
-    for t in &report.per_plant {
-        s.push('\n');
-        s.push_str(&markdown(t));
+    // With one plant its table is the pooled one.
+    if report.per_plant.len() > 1 {
+        for t in &report.per_plant {
+            s.push('\n');
+            s.push_str(&markdown(t));
+        }
     }
     let budgets: Vec<String> = report
         .pooled

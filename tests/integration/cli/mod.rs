@@ -1,5 +1,6 @@
-//! The `phagent` binary on bad input: configs refused by `check-config` and `run` with exit
-//! code 2 and the key, and a daemon started on a corrupted state directory.
+//! The `phagent` binary as a user runs it: configs refused by `check-config` and `run` with exit
+//! code 2 and the key, a daemon started on a corrupted state directory, outputs that would
+//! destroy inputs, and the study's protocol and cells.
 
 // A panicking unwrap is how a test reports failure.
 #![allow(clippy::unwrap_used)]
@@ -7,3 +8,4 @@
 mod config;
 mod outputs;
 mod start;
+mod study;
