@@ -8,7 +8,8 @@
 //! `FakeField` for tests); [`daemon`] is `phagent run`, generic over its field;
 //! [`dataset`] is the one transition file format training reads; [`closed_loop`] drives the
 //! `sim-plant` simulation with any controller and computes the performance indices;
-//! [`study`] runs the comparisons and the baseline tuning; [`training`] holds the `train` and
+//! [`study`] is the evaluation: its protocol (splits), plant ensemble, cells and paired
+//! report; [`training`] holds the `train` and
 //! `finetune` commands (transition files → policy artifacts); [`historian`] records every tick
 //! in SQLite and exports transitions and CSV; [`policy_store`] keeps every policy version with
 //! the current pointer, promotion, rollback and the fallback past a corrupt version;

@@ -148,7 +148,8 @@ pub struct StudyPlan {
     #[arg(long)]
     pub ft_check_scenario: Option<String>,
     /// Write PNG plots of the first plant's first evaluated day (pH, CO2 flows, irradiance and
-    /// dilution, reward) into this directory.
+    /// dilution, reward) into this directory (with `--cell K`: cell K's plant; a `--merge` has
+    /// no plots).
     #[arg(long)]
     pub plots: Option<PathBuf>,
 }
@@ -332,7 +333,12 @@ impl StudyPlan {
         }
         if let (Some(k), Some(plan), Some(out)) = (self.cell, &self.plan, &self.out) {
             let design = read_design(plan)?;
-            let result = design.run_cell(k, false, progress)?;
+            // `--plots` (not `--json`: the cell's file is its output) plots this cell's plant.
+            let result = design.run_cell(k, self.plots.is_some(), progress)?;
+            let mut plots = Vec::new();
+            if let Some(dir) = &self.plots {
+                plots = study::plots::write_day_plots(dir, &result.traces)?;
+            }
             let path = cells::cell_path(out, k);
             let plant = result.plant.clone();
             std::fs::create_dir_all(out).map_err(|source| Error::Io {
@@ -342,7 +348,7 @@ impl StudyPlan {
             write_json(&path, &CellFile { design, result })?;
             return Ok(StudyRun {
                 tables: format!("cell {k} (plant {plant}) written to {}\n", path.display()),
-                plots: Vec::new(),
+                plots,
             });
         }
         let design = self.design(controllers)?;
@@ -378,6 +384,8 @@ impl StudyPlan {
         let report: StudyReport = report::build(design, cells);
         let mut plots = Vec::new();
         if let Some(dir) = self.plots_dir() {
+            // A merge has no traces (cell files do not carry them): `--cell 0 --plots DIR`
+            // plots the first plant where that cell runs.
             if !traces.is_empty() {
                 plots = study::plots::write_day_plots(&dir, &traces)?;
             }

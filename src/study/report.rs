@@ -212,7 +212,7 @@ fn ci_cell(c: Option<&PairedDifference>) -> String {
 /// One table in Markdown.
 pub fn markdown(table: &Table) -> String {
     let mut s = format!(
-        "**{}**\n\n| controller | runs | active (h/day) | IAE (pH·s) | IAE common mask (pH·s) | CCE (L/min) | CO2 (m³/day) | productivity (g/m²/day) | IAE vs pid | IAE vs pi-ff | IAE common vs pi-ff | CCE vs pi-ff | productivity vs pi-ff |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "**{}**\n\n| controller | runs | active (h/day) | IAE (pH·s) | IAE common mask (pH·s) | CCE (L/min) | CO2 (m³/day) | productivity (g/m²/day) | IAE vs pid | CCE vs pid | IAE vs pi-ff | IAE common vs pi-ff | CCE vs pi-ff | productivity vs pi-ff |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
         table.plant
     );
     for r in &table.rows {
@@ -220,7 +220,7 @@ pub fn markdown(table: &Table) -> String {
         let pid = r.vs_pid.as_ref();
         let ff = r.vs_pi_ff.as_ref();
         s.push_str(&format!(
-            "| {} | {} | {:.2} | {:.1} | {:.1} | {:.1} | {:.3} | {:.2} | {} | {} | {} | {} | {} |\n",
+            "| {} | {} | {:.2} | {:.1} | {:.1} | {:.1} | {:.3} | {:.2} | {} | {} | {} | {} | {} | {} |\n",
             r.controller,
             r.runs,
             r.active_hours_per_day,
@@ -230,6 +230,7 @@ pub fn markdown(table: &Table) -> String {
             m.co2_m3_per_day,
             m.productivity_g_m2_day,
             ci_cell(pid.map(|c| &c.iae_ph_s)),
+            ci_cell(pid.map(|c| &c.cce_l_min)),
             ci_cell(ff.map(|c| &c.iae_ph_s)),
             ci_cell(ff.map(|c| &c.iae_common_ph_s)),
             ci_cell(ff.map(|c| &c.cce_l_min)),

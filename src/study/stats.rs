@@ -8,7 +8,8 @@
 //! ("pigeonhole") bootstrap* (Owen 2007): each replicate draws the units and the training seeds
 //! with replacement, independently, and takes the mean of the drawn cells; the interval is the
 //! 2.5 % and 97.5 % percentiles of [`BOOTSTRAP_REPLICATES`] replicates of a fixed seed (the same
-//! data give the same interval). With few units (a single plant's five weather seeds) a
+//! data give the same interval). The relative difference is `(row − baseline) / |baseline|` of
+//! the means, its interval from the same replicates (each replicate's own baseline mean). With few units (a single plant's five weather seeds) a
 //! percentile interval is somewhat narrow; the pooled one rests on every plant's units.
 
 use rand::{RngExt, SeedableRng};
@@ -20,8 +21,9 @@ pub const BOOTSTRAP_REPLICATES: usize = 4000;
 /// Seed of the bootstrap's random stream.
 const BOOTSTRAP_SEED: u64 = 0x5eed_0095;
 
-/// A paired difference `row − baseline` and its 95 % interval, also relative to the baseline's
-/// mean.
+/// A paired difference `row − baseline` and its 95 % interval, and the same relative to the
+/// baseline's mean (`(row − baseline) / |baseline|`, its interval from the same replicates:
+/// each replicate's difference over that replicate's baseline mean).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PairedDifference {
     /// Units (plant × weather seed).
@@ -36,13 +38,18 @@ pub struct PairedDifference {
     pub ci_high: f64,
     /// The baseline's mean over the units.
     pub baseline_mean: f64,
+    /// `mean / |baseline_mean|`, % (NaN when the baseline's mean is 0).
+    pub percent: f64,
+    /// Lower end of the relative interval, %.
+    pub percent_ci_low: f64,
+    /// Upper end of the relative interval, %.
+    pub percent_ci_high: f64,
 }
 
 impl PairedDifference {
-    /// `mean` as a percentage of the baseline's mean (NaN when that is 0).
+    /// The relative difference and its interval, %.
     pub fn percent(&self) -> (f64, f64, f64) {
-        let p = |x: f64| 100.0 * x / self.baseline_mean;
-        (p(self.mean), p(self.ci_low), p(self.ci_high))
+        (self.percent, self.percent_ci_low, self.percent_ci_high)
     }
 
     /// Whether the interval excludes 0.
@@ -70,35 +77,43 @@ pub fn paired(row: &[Vec<f64>], baseline: &[f64]) -> Option<PairedDifference> {
         .zip(baseline)
         .map(|(r, b)| r.iter().map(|x| x - b).collect())
         .collect();
-    let mean_of = |us: &[usize], ts: &[usize]| -> f64 {
+    // The mean difference and the baseline's mean over the drawn units and seeds.
+    let means_of = |us: &[usize], ts: &[usize]| -> (f64, f64) {
         let mut sum = 0.0;
         for &u in us {
             for &t in ts {
                 sum += d[u][t];
             }
         }
-        sum / (us.len() * ts.len()) as f64
+        let base = us.iter().map(|&u| baseline[u]).sum::<f64>() / us.len() as f64;
+        (sum / (us.len() * ts.len()) as f64, base)
     };
+    let relative = |(diff, base): (f64, f64)| 100.0 * diff / base.abs();
     let all_units: Vec<usize> = (0..units).collect();
     let all_seeds: Vec<usize> = (0..seeds).collect();
-    let mean = mean_of(&all_units, &all_seeds);
+    let whole = means_of(&all_units, &all_seeds);
     let mut rng = ChaCha8Rng::seed_from_u64(BOOTSTRAP_SEED);
-    let mut replicates: Vec<f64> = (0..BOOTSTRAP_REPLICATES)
+    let (mut differences, mut percents): (Vec<f64>, Vec<f64>) = (0..BOOTSTRAP_REPLICATES)
         .map(|_| {
             let us: Vec<usize> = (0..units).map(|_| rng.random_range(0..units)).collect();
             let ts: Vec<usize> = (0..seeds).map(|_| rng.random_range(0..seeds)).collect();
-            mean_of(&us, &ts)
+            let m = means_of(&us, &ts);
+            (m.0, relative(m))
         })
-        .collect();
-    replicates.sort_by(f64::total_cmp);
-    let at = |q: f64| replicates[((q * (BOOTSTRAP_REPLICATES - 1) as f64).round()) as usize];
+        .unzip();
+    differences.sort_by(f64::total_cmp);
+    percents.sort_by(f64::total_cmp);
+    let at = |v: &[f64], q: f64| v[((q * (BOOTSTRAP_REPLICATES - 1) as f64).round()) as usize];
     Some(PairedDifference {
         units,
         train_seeds: seeds,
-        mean,
-        ci_low: at(0.025),
-        ci_high: at(0.975),
-        baseline_mean: baseline[..units].iter().sum::<f64>() / units as f64,
+        mean: whole.0,
+        ci_low: at(&differences, 0.025),
+        ci_high: at(&differences, 0.975),
+        baseline_mean: whole.1,
+        percent: relative(whole),
+        percent_ci_low: at(&percents, 0.025),
+        percent_ci_high: at(&percents, 0.975),
     })
 }
 
@@ -115,7 +130,12 @@ mod tests {
         assert!((p.mean + 10.0).abs() < 1e-12 && (p.ci_low + 10.0).abs() < 1e-12);
         assert!((p.ci_high + 10.0).abs() < 1e-12 && p.excludes_zero());
         assert!((p.baseline_mean - 105.0).abs() < 1e-12);
-        assert_eq!(p.text(), "-9.5 % [-9.5, -9.5]");
+        // Relative to each replicate's own baseline mean: the constant −10 is −8.3 % to −11.1 %
+        // of the unit baselines' means; the whole sample's −9.5 % is inside.
+        let (m, lo, hi) = p.percent();
+        assert!((m + 100.0 * 10.0 / 105.0).abs() < 1e-9, "{p:?}");
+        assert!(-11.2 < lo && lo < m && m < hi && hi < -8.3, "{p:?}");
+        assert!(p.text().starts_with("-9.5 % [-1"), "{}", p.text());
 
         // One training seed far better than the others: the interval spans the seeds' spread,
         // and the row is no longer clearly better.
@@ -132,6 +152,16 @@ mod tests {
         assert_eq!(paired(&row, &baseline), Some(p), "same data, same interval");
         assert_eq!(paired(&[], &[]), None);
         assert_eq!(paired(&[vec![1.0], vec![]], &[1.0, 2.0]), None);
+    }
+
+    #[test]
+    fn a_negative_baseline_keeps_the_sign_of_the_difference() {
+        // A productivity that is negative (a culture losing biomass): a row losing more is worse.
+        let baseline = [-1.0, -1.2, -0.8];
+        let row: Vec<Vec<f64>> = baseline.iter().map(|b| vec![b - 0.1]).collect();
+        let p = paired(&row, &baseline).unwrap_or_else(|| panic!("no difference"));
+        let (m, lo, hi) = p.percent();
+        assert!(m < 0.0 && lo <= m && m <= hi && hi < 0.0, "{p:?}");
     }
 
     #[test]
