@@ -45,6 +45,10 @@ pub struct RowSummary {
     pub vs_pid: Option<Comparison>,
     /// Paired against `pi-ff` (absent when `pi-ff` did not run).
     pub vs_pi_ff: Option<Comparison>,
+    /// Paired against `rl` (the other learned rows, e.g. what fine-tuning adds to `rl-ft`).
+    pub vs_rl: Option<Comparison>,
+    /// Nights whose candidate the gate accepted, and nights (`rl-ft`).
+    pub nights_accepted: Option<(usize, usize)>,
 }
 
 /// A table: one plant's, or the pooled one.
@@ -131,7 +135,7 @@ fn compare(cells: &[&CellResult], controller: &str, baseline: &str) -> Option<Co
         let mut base = Vec::new();
         for cell in cells {
             row.extend(matrix(cell, controller, f)?);
-            base.extend(matrix(cell, baseline, f)?.into_iter().map(|v| v[0]));
+            base.extend(matrix(cell, baseline, f)?);
         }
         out.push(stats::paired(&row, &base)?);
     }
@@ -158,6 +162,11 @@ fn table(name: &str, design: &StudyDesign, cells: &[&CellResult]) -> Table {
                     compare(cells, c, b)
                 }
             };
+            let learned_rows = || cells.iter().flat_map(|cell| cell.learned.iter());
+            let nights: Vec<bool> = learned_rows()
+                .filter(|l| l.controller == *c)
+                .flat_map(|l| l.nights.iter().map(|n| n.accepted))
+                .collect();
             RowSummary {
                 controller: c.clone(),
                 runs: runs.len(),
@@ -174,6 +183,13 @@ fn table(name: &str, design: &StudyDesign, cells: &[&CellResult]) -> Table {
                 mean,
                 vs_pid: against("pid"),
                 vs_pi_ff: against("pi-ff"),
+                vs_rl: if learned_rows().any(|l| l.controller == *c) {
+                    against("rl")
+                } else {
+                    None
+                },
+                nights_accepted: (!nights.is_empty())
+                    .then(|| (nights.iter().filter(|a| **a).count(), nights.len())),
             }
         })
         .collect();
@@ -279,6 +295,22 @@ pub fn render(report: &StudyReport) -> String {
             budgets.join(", ")
         ));
     }
+    for r in &report.pooled.rows {
+        if let Some(v) = &r.vs_rl {
+            s.push_str(&format!(
+                "{} vs rl (pooled): IAE {}, CCE {}",
+                r.controller,
+                v.iae_ph_s.text(),
+                v.cce_l_min.text()
+            ));
+            if let Some((accepted, nights)) = r.nights_accepted {
+                s.push_str(&format!(
+                    "; the gate accepted {accepted} of {nights} nights"
+                ));
+            }
+            s.push_str(".\n");
+        }
+    }
     s.push_str(
         "Differences: row − baseline, % of the baseline's mean, paired on (plant, weather seed, training seed), [95 % interval: two-way bootstrap over units and training seeds]. IAE: the controller's own active ticks; IAE common mask: every tick above 100 W/m².\n",
     );
@@ -325,21 +357,45 @@ mod tests {
                 })
             })
             .collect();
+        let rl = LearnedResult {
+            controller: "rl".into(),
+            gradient_steps_per_policy: 7000,
+            mean: mean_indices(&runs.iter().map(|r| r.indices).collect::<Vec<_>>()),
+            iae_sd_ph_s: 0.0,
+            cce_sd_l_min: 0.0,
+            runs,
+            nights: Vec::new(),
+            first_day: None,
+        };
+        // rl-ft: 2 pH·s below rl on every run, one of its two nights accepted.
+        let night = |accepted| crate::study::learned::NightRecord {
+            train_seed: 0,
+            weather_seed: 101,
+            night: 0,
+            recent_transitions: 10,
+            accepted,
+            reason: None,
+            cost: None,
+        };
+        let ft = LearnedResult {
+            controller: "rl-ft".into(),
+            runs: rl
+                .runs
+                .iter()
+                .map(|r| LearnedRun {
+                    indices: indices(r.indices.iae_ph_s - 2.0, 50.0),
+                    ..*r
+                })
+                .collect(),
+            nights: vec![night(true), night(false)],
+            ..rl.clone()
+        };
         CellResult {
             cell: 0,
             plant: plant.into(),
             tuning: None,
             baselines: vec![baseline("pid", pid), baseline("pi-ff", ff)],
-            learned: vec![LearnedResult {
-                controller: "rl".into(),
-                gradient_steps_per_policy: 7000,
-                mean: mean_indices(&runs.iter().map(|r| r.indices).collect::<Vec<_>>()),
-                iae_sd_ph_s: 0.0,
-                cce_sd_l_min: 0.0,
-                runs,
-                nights: Vec::new(),
-                first_day: None,
-            }],
+            learned: vec![rl, ft],
             traces: Vec::new(),
         }
     }
@@ -347,7 +403,7 @@ mod tests {
     #[test]
     fn rows_are_paired_per_plant_and_pooled() {
         let mut design = StudyDesign::example();
-        design.controllers = vec!["pid".into(), "pi-ff".into(), "rl".into()];
+        design.controllers = vec!["pid".into(), "pi-ff".into(), "rl".into(), "rl-ft".into()];
         let a = cell(
             "a",
             &[200.0, 210.0],
@@ -376,10 +432,24 @@ mod tests {
         let a_ff = a_rl.vs_pi_ff.unwrap_or_else(|| panic!("no comparison"));
         assert!((a_ff.iae_ph_s.mean + 9.5).abs() < 1e-9);
         assert!(report.pooled.rows[0].vs_pid.is_none(), "pid against itself");
+        assert!(rl.vs_rl.is_none() && report.pooled.rows[1].vs_rl.is_none());
+        let ft = &report.pooled.rows[3];
+        let vs_rl = ft.vs_rl.unwrap_or_else(|| panic!("no rl comparison"));
+        assert!((vs_rl.iae_ph_s.mean + 2.0).abs() < 1e-9, "{vs_rl:?}");
+        assert_eq!(
+            ft.nights_accepted,
+            Some((2, 4)),
+            "two plants, one of two nights each"
+        );
         let text = render(&report);
+        assert!(
+            text.contains("rl-ft vs rl (pooled): IAE -1.0 % ["),
+            "{text}"
+        );
+        assert!(text.contains("the gate accepted 2 of 4 nights."), "{text}");
         assert!(text.contains("| rl | 8 | 8.00 |"), "{text}");
         assert!(
-            text.contains("Gradient steps per policy (offline): rl 7000."),
+            text.contains("Gradient steps per policy (offline): rl 7000, rl-ft 7000."),
             "{text}"
         );
         assert!(

@@ -64,29 +64,39 @@ impl PairedDifference {
     }
 }
 
-/// The paired difference of `row[u][t]` against `baseline[u]`: every unit's row of the same
-/// length (its training seeds). `None` without a unit or a training seed.
-pub fn paired(row: &[Vec<f64>], baseline: &[f64]) -> Option<PairedDifference> {
+/// The paired difference of `row[u][t]` against `baseline[u][t]`: every unit's row of the same
+/// length (its training seeds); a baseline unit of one value (a classic controller) pairs with
+/// every training seed of the row, one of the row's length (another learned row) seed by seed.
+/// `None` without a unit or a training seed, or for ragged rows.
+pub fn paired(row: &[Vec<f64>], baseline: &[Vec<f64>]) -> Option<PairedDifference> {
     let units = row.len().min(baseline.len());
     let seeds = row.first().map_or(0, Vec::len);
-    if units == 0 || seeds == 0 || row.iter().any(|r| r.len() != seeds) {
+    if units == 0
+        || seeds == 0
+        || row.iter().any(|r| r.len() != seeds)
+        || baseline.iter().any(|b| b.len() != 1 && b.len() != seeds)
+    {
         return None;
     }
-    let d: Vec<Vec<f64>> = row
-        .iter()
-        .zip(baseline)
-        .map(|(r, b)| r.iter().map(|x| x - b).collect())
-        .collect();
+    let base = |u: usize, t: usize| -> f64 {
+        let b = &baseline[u];
+        if b.len() == 1 {
+            b[0]
+        } else {
+            b[t]
+        }
+    };
     // The mean difference and the baseline's mean over the drawn units and seeds.
     let means_of = |us: &[usize], ts: &[usize]| -> (f64, f64) {
-        let mut sum = 0.0;
+        let (mut diff, mut sum) = (0.0, 0.0);
         for &u in us {
             for &t in ts {
-                sum += d[u][t];
+                diff += row[u][t] - base(u, t);
+                sum += base(u, t);
             }
         }
-        let base = us.iter().map(|&u| baseline[u]).sum::<f64>() / us.len() as f64;
-        (sum / (us.len() * ts.len()) as f64, base)
+        let n = (us.len() * ts.len()) as f64;
+        (diff / n, sum / n)
     };
     let relative = |(diff, base): (f64, f64)| 100.0 * diff / base.abs();
     let all_units: Vec<usize> = (0..units).collect();
@@ -121,11 +131,15 @@ pub fn paired(row: &[Vec<f64>], baseline: &[f64]) -> Option<PairedDifference> {
 mod tests {
     use super::*;
 
+    fn units(baseline: &[f64]) -> Vec<Vec<f64>> {
+        baseline.iter().map(|b| vec![*b]).collect()
+    }
+
     #[test]
     fn a_constant_difference_has_a_point_interval_and_noise_widens_it() {
         let baseline = [100.0, 120.0, 90.0, 110.0, 105.0];
         let row: Vec<Vec<f64>> = baseline.iter().map(|b| vec![b - 10.0; 3]).collect();
-        let p = paired(&row, &baseline).unwrap_or_else(|| panic!("no difference"));
+        let p = paired(&row, &units(&baseline)).unwrap_or_else(|| panic!("no difference"));
         assert_eq!((p.units, p.train_seeds), (5, 3));
         assert!((p.mean + 10.0).abs() < 1e-12 && (p.ci_low + 10.0).abs() < 1e-12);
         assert!((p.ci_high + 10.0).abs() < 1e-12 && p.excludes_zero());
@@ -143,15 +157,36 @@ mod tests {
             .iter()
             .map(|b| vec![b - 30.0, b + 5.0, b + 10.0])
             .collect();
-        let p = paired(&row, &baseline).unwrap_or_else(|| panic!("no difference"));
+        let p = paired(&row, &units(&baseline)).unwrap_or_else(|| panic!("no difference"));
         assert!((p.mean + 5.0).abs() < 1e-12, "{p:?}");
         assert!(
             p.ci_low <= -25.0 && p.ci_high >= 5.0 && !p.excludes_zero(),
             "{p:?}"
         );
-        assert_eq!(paired(&row, &baseline), Some(p), "same data, same interval");
+        assert_eq!(
+            paired(&row, &units(&baseline)),
+            Some(p),
+            "same data, same interval"
+        );
         assert_eq!(paired(&[], &[]), None);
-        assert_eq!(paired(&[vec![1.0], vec![]], &[1.0, 2.0]), None);
+        assert_eq!(paired(&[vec![1.0], vec![]], &units(&[1.0, 2.0])), None);
+        assert_eq!(paired(&[vec![1.0, 2.0]], &[vec![1.0, 2.0, 3.0]]), None);
+    }
+
+    #[test]
+    fn a_learned_baseline_pairs_seed_by_seed() {
+        // rl-ft against rl: each training seed's policy against its own parent.
+        let rl = vec![vec![100.0, 200.0], vec![110.0, 210.0]];
+        let ft: Vec<Vec<f64>> = rl
+            .iter()
+            .map(|u| u.iter().map(|x| x - 1.0).collect())
+            .collect();
+        let p = paired(&ft, &rl).unwrap_or_else(|| panic!("no difference"));
+        assert!(
+            (p.mean + 1.0).abs() < 1e-12 && (p.ci_low + 1.0).abs() < 1e-12,
+            "{p:?}"
+        );
+        assert!((p.baseline_mean - 155.0).abs() < 1e-12, "{p:?}");
     }
 
     #[test]
@@ -159,7 +194,7 @@ mod tests {
         // A productivity that is negative (a culture losing biomass): a row losing more is worse.
         let baseline = [-1.0, -1.2, -0.8];
         let row: Vec<Vec<f64>> = baseline.iter().map(|b| vec![b - 0.1]).collect();
-        let p = paired(&row, &baseline).unwrap_or_else(|| panic!("no difference"));
+        let p = paired(&row, &units(&baseline)).unwrap_or_else(|| panic!("no difference"));
         let (m, lo, hi) = p.percent();
         assert!(m < 0.0 && lo <= m && m <= hi && hi < 0.0, "{p:?}");
     }
@@ -178,7 +213,7 @@ mod tests {
                     vec![48.0 + z]
                 })
                 .collect();
-            let p = paired(&row, &baseline).unwrap_or_else(|| panic!("no difference"));
+            let p = paired(&row, &units(&baseline)).unwrap_or_else(|| panic!("no difference"));
             if p.ci_low <= -2.0 && -2.0 <= p.ci_high {
                 covered += 1;
             }
