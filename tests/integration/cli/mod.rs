@@ -9,3 +9,18 @@ mod config;
 mod outputs;
 mod start;
 mod study;
+
+use std::process::Output;
+
+/// `phagent ARGS…`, run to its end.
+fn phagent(args: &[&str]) -> Output {
+    std::process::Command::new(crate::hil::support::phagent())
+        .args(args)
+        .output()
+        .unwrap()
+}
+
+/// What a run printed on stderr.
+fn stderr(out: &Output) -> String {
+    String::from_utf8_lossy(&out.stderr).into_owned()
+}

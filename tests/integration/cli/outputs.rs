@@ -9,18 +9,7 @@ use std::process::Output;
 use chrono::{Duration, TimeZone, Utc};
 use phagent::historian::Historian;
 
-use crate::hil::support::phagent;
-
-fn run(args: &[&str]) -> Output {
-    std::process::Command::new(phagent())
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn stderr(out: &Output) -> String {
-    String::from_utf8_lossy(&out.stderr).into_owned()
-}
+use super::{phagent as run, stderr};
 
 const PLANT_HEADER: &str = "day,minute,G_global_Wm2,PAR_sensor,Q_air_Lmin,Q_CO2_Lmin,dilution_on,harvest_on,RH_pct,T_air_C,u8_const,wind_ms,X_gL,pH,DO_pct,depth_m,T_culture_C";
 

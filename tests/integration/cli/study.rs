@@ -5,18 +5,11 @@
 use std::path::Path;
 use std::process::Output;
 
-use crate::hil::support::phagent;
+use super::{phagent, stderr};
 
+/// `phagent study ARGS…`.
 fn study(args: &[&str]) -> Output {
-    std::process::Command::new(phagent())
-        .arg("study")
-        .args(args)
-        .output()
-        .unwrap()
-}
-
-fn stderr(out: &Output) -> String {
-    String::from_utf8_lossy(&out.stderr).into_owned()
+    phagent(&[&["study"][..], args].concat())
 }
 
 /// Two plants, the raw PI only (no tuning, no training): the cheapest study with two cells.
