@@ -494,20 +494,28 @@ fn run_in_processes(
             }
             Ok(())
         });
-        let first = design.run_cell(0, traces, &mut *progress)?;
+        let mut first = design.run_cell(0, traces, &mut *progress)?;
         children
             .join()
             .map_err(|_| Error::CheckFailed("the study's cell scheduler panicked".into()))??;
-        let mut cells = vec![first];
-        for k in 1..design.cells() {
-            let text = std::fs::read_to_string(cells::cell_path(&dir, k))
-                .map_err(io(format!("read {}", cells::cell_path(&dir, k).display())))?;
-            let file: CellFile = serde_json::from_str(&text)?;
-            cells.push(file.result);
+        // Cell 0's file beside the children's, then the one reading every merge uses (one
+        // design, every cell once); the traces stay in memory.
+        let first_traces = std::mem::take(&mut first.traces);
+        write_json(
+            &cells::cell_path(&dir, 0),
+            &CellFile {
+                design: design.clone(),
+                result: first,
+            },
+        )?;
+        let (_, mut cells) = cells::read_cells(&dir)?;
+        if let Some(c) = cells.first_mut() {
+            c.traces = first_traces;
         }
         Ok(cells)
     });
-    // The scratch directory goes whatever happened; a failure names the plan to rerun.
+    // The scratch directory goes when the study succeeded; after a failure it keeps the plan
+    // and the finished cells, and the error names the cell to rerun.
     if result.is_ok() {
         let _ = std::fs::remove_dir_all(&dir);
     }
