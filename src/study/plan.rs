@@ -70,7 +70,7 @@ pub struct StudyPlan {
     /// Write the full results as JSON here.
     #[arg(long)]
     pub json: Option<PathBuf>,
-    /// Training seeds of `rl` / `rl-ft` (comma-separated); default 0,1 (quick) or 0,1,2,3,4.
+    /// Training seeds of every learned row (comma-separated); default 0,1 (quick) or 0,1,2,3,4.
     #[arg(long, value_delimiter = ',')]
     pub train_seeds: Option<Vec<u64>>,
     /// Hyperparameter preset of `rl` / `rl-ft` (paper, td3-bc, behaviour-cloning, residual;
@@ -87,7 +87,8 @@ pub struct StudyPlan {
     /// Discount factor γ of `rl` / `rl-ft`.
     #[arg(long)]
     pub rl_gamma: Option<f64>,
-    /// Offline training epochs of `rl` / `rl-ft`.
+    /// Offline training epochs of every learned row (`rl-paper` and `rl-td3bc` keep the study's
+    /// budget, and their presets' other settings).
     #[arg(long)]
     pub rl_epochs: Option<usize>,
     /// Gradient steps per epoch of the offline training.
