@@ -437,7 +437,8 @@ fn read_design(path: &Path) -> Result<StudyDesign, Error> {
 }
 
 /// Runs cell 0 here and the others as child processes of this binary (`study --plan --cell
-/// --out` in a scratch directory), at most `jobs` at once, and reads their files back.
+/// --out` in a scratch directory), at most `jobs` at once (this process counting as one while
+/// it runs its cell), and reads their files back.
 fn run_in_processes(
     design: &StudyDesign,
     jobs: usize,
@@ -466,12 +467,20 @@ fn run_in_processes(
             .spawn()
             .map_err(io(format!("start cell {k}: {}", exe.display())))
     };
+    // While this process runs cell 0 it holds one of the `jobs` slots; once it is done, the
+    // children may take them all.
+    let parent_done = std::sync::atomic::AtomicBool::new(false);
     let result = std::thread::scope(|scope| -> Result<Vec<CellResult>, Error> {
         let children = scope.spawn(|| -> Result<(), Error> {
             let mut next = 1;
             let mut running: Vec<(usize, Child)> = Vec::new();
             while next < design.cells() || !running.is_empty() {
-                while next < design.cells() && running.len() < jobs - 1 {
+                let slots = if parent_done.load(std::sync::atomic::Ordering::Acquire) {
+                    jobs
+                } else {
+                    jobs - 1
+                };
+                while next < design.cells() && running.len() < slots {
                     running.push((next, spawn(next)?));
                     next += 1;
                 }
@@ -495,7 +504,9 @@ fn run_in_processes(
             }
             Ok(())
         });
-        let mut first = design.run_cell(0, traces, &mut *progress)?;
+        let first = design.run_cell(0, traces, &mut *progress);
+        parent_done.store(true, std::sync::atomic::Ordering::Release);
+        let mut first = first?;
         children
             .join()
             .map_err(|_| Error::CheckFailed("the study's cell scheduler panicked".into()))??;
