@@ -143,6 +143,19 @@ pub struct IndexTick {
     pub irradiance_w_m2: f64,
 }
 
+impl RunTotals {
+    /// The totals of `sim` since the end of its warm-up, its standing biomass having been
+    /// `biomass_at_start_g` then (`sim.truth().biomass_g()` at the first tick).
+    pub fn of(sim: &Simulation, biomass_at_start_g: f64) -> RunTotals {
+        RunTotals {
+            co2_used_m3: sim.totals().co2_m3,
+            biomass_produced_g: sim.totals().harvest_biomass_g + sim.truth().biomass_g()
+                - biomass_at_start_g,
+            surface_area_m2: sim.truth().params().geometry.surface_area_m2,
+        }
+    }
+}
+
 /// Indices over `ticks` (in time order, `tick_period_s` apart) and the plant's `totals`.
 pub fn compute_indices(ticks: &[IndexTick], tick_period_s: f64, totals: &RunTotals) -> Indices {
     let evaluated_days = ticks.len() as f64 * tick_period_s / 86_400.0;
@@ -323,13 +336,11 @@ pub fn run_with_nightly(
             irradiance_w_m2,
         })
         .collect();
-    let totals = RunTotals {
-        co2_used_m3: sim.totals().co2_m3,
-        biomass_produced_g: sim.totals().harvest_biomass_g + sim.truth().biomass_g()
-            - biomass_at_start_g,
-        surface_area_m2: sim.truth().params().geometry.surface_area_m2,
-    };
-    let indices = compute_indices(&index_ticks, tick_period_s, &totals);
+    let indices = compute_indices(
+        &index_ticks,
+        tick_period_s,
+        &RunTotals::of(&sim, biomass_at_start_g),
+    );
     Ok(RunOutput { ticks, indices })
 }
 

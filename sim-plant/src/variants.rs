@@ -51,16 +51,17 @@ pub fn names() -> Vec<&'static str> {
     VARIANTS.iter().map(|(name, _)| *name).collect()
 }
 
+/// The settings file's text of the variant called `name`.
+pub fn text(name: &str) -> Option<&'static str> {
+    VARIANTS.iter().find(|(n, _)| *n == name).map(|(_, t)| *t)
+}
+
 /// The settings of the variant called `name`.
 pub fn settings(name: &str) -> Result<Settings, ConfigFileError> {
-    let (_, text) =
-        VARIANTS
-            .iter()
-            .find(|(n, _)| *n == name)
-            .ok_or_else(|| ConfigFileError::Invalid {
-                path: format!("variant {name}"),
-                message: format!("unknown (known: {})", names().join(", ")),
-            })?;
+    let text = text(name).ok_or_else(|| ConfigFileError::Invalid {
+        path: format!("variant {name}"),
+        message: format!("unknown (known: {})", names().join(", ")),
+    })?;
     Settings::from_toml_str(text, &format!("params/variants/{name}.toml"))
 }
 

@@ -46,17 +46,13 @@ impl Plant {
 
     /// The documented variant `name` of sim-plant.
     pub fn variant(name: &str) -> Result<Plant, StudyError> {
-        let text = sim_plant::variants::VARIANTS
-            .iter()
-            .find(|(n, _)| *n == name)
-            .map(|(_, t)| *t)
-            .ok_or_else(|| StudyError::Plant {
-                name: name.to_owned(),
-                message: format!(
-                    "no such plant variant (known: {})",
-                    sim_plant::variants::names().join(", ")
-                ),
-            })?;
+        let text = sim_plant::variants::text(name).ok_or_else(|| StudyError::Plant {
+            name: name.to_owned(),
+            message: format!(
+                "no such plant variant (known: {})",
+                sim_plant::variants::names().join(", ")
+            ),
+        })?;
         let plant = Plant {
             name: name.to_owned(),
             origin: "variant".into(),

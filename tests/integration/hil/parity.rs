@@ -96,15 +96,7 @@ async fn a_day_over_opc_ua_in_lockstep_gives_the_closed_loop_indices() {
             irradiance_w_m2,
         });
     }
-    let totals = server.with_plant(|p| {
-        let sim = p.simulation();
-        RunTotals {
-            co2_used_m3: sim.totals().co2_m3,
-            biomass_produced_g: sim.totals().harvest_biomass_g + sim.truth().biomass_g()
-                - biomass_at_start_g,
-            surface_area_m2: sim.truth().params().geometry.surface_area_m2,
-        }
-    });
+    let totals = server.with_plant(|p| RunTotals::of(p.simulation(), biomass_at_start_g));
     let indices = compute_indices(&ticks, controller.config().tick_period_s, &totals);
     assert_eq!(ticks.len(), reference.ticks.len(), "one tick per 10 s");
     let reference_setpoints: Vec<f64> = reference
