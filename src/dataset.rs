@@ -322,9 +322,21 @@ impl RowReader<'_> {
 /// inactive at tick k+1 (never the case for a usable row, kept for the format's sake); the
 /// window spans the first kept tick to the last kept next tick.
 pub fn training_dataset(rows: &[TransitionRow]) -> Result<AgentDataset, DatasetError> {
-    let kept: Vec<&TransitionRow> = rows.iter().filter(|r| r.usable).collect();
+    training_dataset_of(rows)
+}
+
+/// [`training_dataset`] of rows that are not one slice (the days of a nightly buffer).
+pub fn training_dataset_of<'a>(
+    rows: impl IntoIterator<Item = &'a TransitionRow>,
+) -> Result<AgentDataset, DatasetError> {
+    let mut count = 0;
+    let kept: Vec<&TransitionRow> = rows
+        .into_iter()
+        .inspect(|_| count += 1)
+        .filter(|r| r.usable)
+        .collect();
     let (Some(first), Some(last)) = (kept.first(), kept.last()) else {
-        return Err(DatasetError::NoUsableRows { rows: rows.len() });
+        return Err(DatasetError::NoUsableRows { rows: count });
     };
     let window = DatasetWindow {
         start: first.time_utc,

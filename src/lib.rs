@@ -26,6 +26,7 @@ pub mod demo;
 pub mod error;
 pub mod field;
 pub mod historian;
+pub mod nightly;
 pub mod output;
 pub mod policy_store;
 pub mod study;

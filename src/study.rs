@@ -99,6 +99,9 @@ pub enum StudyError {
     /// A trained artifact cannot drive the control step.
     #[error(transparent)]
     Policy(#[from] crate::agent::LearnedPolicyError),
+    /// A night of `rl-ft` that cannot run (a broken invariant of the study's host).
+    #[error("rl-ft night: {0}")]
+    Night(String),
 }
 
 impl StudyError {
@@ -324,38 +327,56 @@ fn best(points: &[GridPoint]) -> Option<GridPoint> {
 pub fn tune_baselines(
     options: &StudyOptions,
     plant: &Plant,
-    mut progress: impl FnMut(&GridPoint),
+    progress: impl FnMut(&GridPoint),
 ) -> Result<TuningReport, StudyError> {
     protocol::require_development("tuning", &options.training_scenario, options.tuning_seed)?;
-    let base = options.base_config();
+    tune_on(
+        options.quick,
+        options.cce_weight,
+        &options.base_config(),
+        |config| {
+            run_one(
+                plant,
+                &options.training_scenario,
+                options.tuning_seed,
+                config,
+            )
+        },
+        progress,
+    )
+}
+
+/// The tuning procedure of [`tune_baselines`] on any run: `run` gives the indices of a
+/// `pi-ff` config on the tuning days (the study's April days, a season's first week).
+pub fn tune_on(
+    quick: bool,
+    cce_weight: f64,
+    base: &ControlConfig,
+    mut run: impl FnMut(ControlConfig) -> Result<Indices, StudyError>,
+    mut progress: impl FnMut(&GridPoint),
+) -> Result<TuningReport, StudyError> {
     let mut evaluate = |tau: f64, k: f64| -> Result<GridPoint, StudyError> {
         let tuning = Tuning {
             ph_filter_time_constant_s: tau,
             feedforward_l_min_per_w_m2: k,
         };
-        let config = Baseline::PiFf.config(&base, &tuning);
-        let indices = run_one(
-            plant,
-            &options.training_scenario,
-            options.tuning_seed,
-            config,
-        )?;
+        let indices = run(Baseline::PiFf.config(base, &tuning))?;
         let point = GridPoint {
             ph_filter_time_constant_s: tau,
             feedforward_l_min_per_w_m2: k,
             indices,
-            objective: indices.iae_ph_s + options.cce_weight * indices.cce_l_min,
+            objective: indices.iae_ph_s + cce_weight * indices.cce_l_min,
         };
         progress(&point);
         Ok(point)
     };
     let mut grid = Vec::new();
-    for tau in filter_grid_s(options.quick) {
+    for tau in filter_grid_s(quick) {
         grid.push(evaluate(tau, 0.0)?);
     }
     let tau = best(&grid).map_or(0.0, |p| p.ph_filter_time_constant_s);
     let mut ff_points = Vec::new();
-    for k in feedforward_grid(options.quick) {
+    for k in feedforward_grid(quick) {
         // k = 0 at the best τ is already in the τ grid.
         match grid
             .iter()
@@ -372,8 +393,7 @@ pub fn tune_baselines(
             .filter(|p| p.feedforward_l_min_per_w_m2 != 0.0),
     );
     let last = |g: Vec<f64>| g.last().copied().unwrap_or(0.0);
-    let at_grid_edge =
-        tau == last(filter_grid_s(options.quick)) || k == last(feedforward_grid(options.quick));
+    let at_grid_edge = tau == last(filter_grid_s(quick)) || k == last(feedforward_grid(quick));
     Ok(TuningReport {
         tuning: Tuning {
             ph_filter_time_constant_s: tau,

@@ -10,8 +10,8 @@ use std::fs::File;
 use std::path::{Path, PathBuf};
 
 use crate::agent::{
-    fine_tune, train, ArtifactError, ConfigError, Dataset, PolicyArtifact, Preset, TrainConfig,
-    TrainError, TrainOutcome,
+    train, ArtifactError, ConfigError, Dataset, PolicyArtifact, Preset, TrainConfig, TrainError,
+    TrainOutcome,
 };
 use crate::dataset::{read_transitions, training_dataset, DatasetError};
 
@@ -195,16 +195,25 @@ pub fn parse_preset(name: &str) -> Result<Preset, ConfigError> {
 
 /// Reads a transition file into a training dataset (usable rows only).
 pub fn read_training_file(path: &Path) -> Result<Dataset, TrainingError> {
+    let rows = read_transition_rows(path)?;
+    training_dataset(&rows).map_err(|error| TrainingError::Dataset {
+        path: path.to_owned(),
+        error,
+    })
+}
+
+/// Every row of a transition file, usable or not (the nightly buffer's days).
+pub fn read_transition_rows(
+    path: &Path,
+) -> Result<Vec<crate::dataset::TransitionRow>, TrainingError> {
     let file = File::open(path).map_err(|error| TrainingError::Open {
         path: path.to_owned(),
         error,
     })?;
-    let dataset_error = |error| TrainingError::Dataset {
+    read_transitions(std::io::BufReader::new(file)).map_err(|error| TrainingError::Dataset {
         path: path.to_owned(),
         error,
-    };
-    let rows = read_transitions(std::io::BufReader::new(file)).map_err(dataset_error)?;
-    training_dataset(&rows).map_err(dataset_error)
+    })
 }
 
 /// Refuses an artifact output `out` that is an existing file: one of `inputs` (the same file,
@@ -285,11 +294,8 @@ pub fn finetune_command(
         Some(file) => TrainConfig::from_file(file, &parent.manifest.hyperparameters, true)?,
         None => parent.manifest.hyperparameters.clone(),
     };
-    let config = TrainConfig {
-        progress_bar: false,
-        ..overrides.apply_fine_tune(base)
-    };
-    let outcome = fine_tune(&parent, &recent, &historical, &config)?;
+    let outcome =
+        crate::nightly::fine_tune_candidate(&parent, base, &recent, &historical, overrides)?;
     outcome.artifact.save(out)?;
     Ok(outcome)
 }

@@ -7,7 +7,12 @@
 //! 2. its action on every recent observation is finite and inside its action bounds;
 //! 3. the mean |candidate action − applied action| over the recent observations is at most
 //!    [`GateConfig::max_mean_deviation_l_min`] (it stays close to what the plant saw);
-//! 4. a performance estimate that the caller computes (lower is better, e.g. IAE + w·CCE of a
+//! 4. its actions stay in the data's support: on at most
+//!    [`GateConfig::max_outside_support_fraction`] of the recent observations is its action
+//!    outside the range of the applied actions widened by [`GateConfig::support_margin_l_min`]
+//!    (the critic knows nothing of flows the plant never saw; a range, not a neighbourhood in
+//!    the observation space: cheap, and it catches the extrapolation to a bound);
+//! 5. a performance estimate that the caller computes (lower is better, e.g. IAE + w·CCE of a
 //!    short simulated check, or an offline score on the recent day) says it is not worse than
 //!    the current policy by more than [`GateConfig::max_cost_increase_fraction`].
 //!
@@ -27,6 +32,22 @@ pub struct GateConfig {
     /// Largest accepted relative increase of the estimated cost over the current policy's
     /// (0 = must not be worse at all).
     pub max_cost_increase_fraction: f64,
+    /// How far outside the range of the applied actions a candidate's action may go and still
+    /// count as inside the data's support, L/min.
+    #[serde(default = "default_support_margin")]
+    pub support_margin_l_min: f64,
+    /// Largest accepted fraction of recent observations on which the candidate's action is
+    /// outside the data's support.
+    #[serde(default = "default_outside_support")]
+    pub max_outside_support_fraction: f64,
+}
+
+fn default_support_margin() -> f64 {
+    GateConfig::default().support_margin_l_min
+}
+
+fn default_outside_support() -> f64 {
+    GateConfig::default().max_outside_support_fraction
 }
 
 impl Default for GateConfig {
@@ -34,6 +55,8 @@ impl Default for GateConfig {
         Self {
             max_mean_deviation_l_min: 1.5,
             max_cost_increase_fraction: 0.0,
+            support_margin_l_min: 1.0,
+            max_outside_support_fraction: 0.02,
         }
     }
 }
@@ -54,6 +77,8 @@ pub struct GateEvidence {
     pub observations: usize,
     /// Mean |candidate − applied| action, L/min.
     pub mean_deviation_l_min: f64,
+    /// Fraction of the recent observations with the candidate's action outside the support.
+    pub outside_support_fraction: f64,
     /// The performance estimate.
     pub cost: CostEstimate,
 }
@@ -111,6 +136,20 @@ pub enum GateRejection {
         /// The bound, L/min.
         max_l_min: f64,
     },
+    /// The actions leave the data's support.
+    #[error("gate: candidate {version}: its action is outside the applied range [{low_l_min:.2}, {high_l_min:.2}] L/min (widened by the margin) on {fraction:.3} of the recent observations, more than {max_fraction}")]
+    OutsideSupport {
+        /// Candidate version id.
+        version: String,
+        /// Lower end of the support, L/min.
+        low_l_min: f64,
+        /// Upper end of the support, L/min.
+        high_l_min: f64,
+        /// Fraction of observations outside.
+        fraction: f64,
+        /// The bound.
+        max_fraction: f64,
+    },
     /// The estimate is missing or not a number.
     #[error("gate: candidate {version}: cost estimate {candidate} (candidate) / {current} (current) is not finite")]
     NonFiniteCost {
@@ -135,13 +174,23 @@ pub enum GateRejection {
     },
 }
 
-/// Checks 1–3 of the module: the candidate's weights and its actions on `recent`. Returns the
-/// number of observations checked and the mean deviation from the applied actions, L/min.
+/// What checks 1–4 measured on the recent observations.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct ActionEvidence {
+    /// Observations checked.
+    pub observations: usize,
+    /// Mean |candidate − applied| action, L/min.
+    pub mean_deviation_l_min: f64,
+    /// Fraction of observations with the candidate's action outside the data's support.
+    pub outside_support_fraction: f64,
+}
+
+/// Checks 1–4 of the module: the candidate's weights and its actions on `recent`.
 pub fn check_actions(
     candidate: &PolicyArtifact,
     recent: &Dataset,
     config: &GateConfig,
-) -> Result<(usize, f64), GateRejection> {
+) -> Result<ActionEvidence, GateRejection> {
     let version = candidate.manifest.version_id.clone();
     if let Some((tensor, index, value)) = candidate.weights.first_non_finite() {
         return Err(GateRejection::NonFiniteWeight {
@@ -160,7 +209,19 @@ pub fn check_actions(
     };
     let policy = InferencePolicy::from_artifact(candidate).map_err(inference)?;
     let bounds = policy.action_bounds();
+    let (low, high) = recent
+        .transitions
+        .iter()
+        .map(|t| f64::from(t.action_l_min))
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), a| {
+            (lo.min(a), hi.max(a))
+        });
+    let (low_l_min, high_l_min) = (
+        low - config.support_margin_l_min,
+        high + config.support_margin_l_min,
+    );
     let mut total_deviation_l_min = 0.0_f64;
+    let mut outside = 0_usize;
     for (index, transition) in recent.transitions.iter().enumerate() {
         let action_l_min = policy.decide(&transition.observation).map_err(inference)?;
         if !(bounds.min_l_min..=bounds.max_l_min).contains(&action_l_min) {
@@ -171,6 +232,9 @@ pub fn check_actions(
                 min_l_min: bounds.min_l_min,
                 max_l_min: bounds.max_l_min,
             });
+        }
+        if !(low_l_min..=high_l_min).contains(&f64::from(action_l_min)) {
+            outside += 1;
         }
         total_deviation_l_min += f64::from((action_l_min - transition.action_l_min).abs());
     }
@@ -183,10 +247,24 @@ pub fn check_actions(
             max_l_min: config.max_mean_deviation_l_min,
         });
     }
-    Ok((observations, mean_deviation_l_min))
+    let outside_support_fraction = outside as f64 / observations as f64;
+    if outside_support_fraction > config.max_outside_support_fraction {
+        return Err(GateRejection::OutsideSupport {
+            version,
+            low_l_min,
+            high_l_min,
+            fraction: outside_support_fraction,
+            max_fraction: config.max_outside_support_fraction,
+        });
+    }
+    Ok(ActionEvidence {
+        observations,
+        mean_deviation_l_min,
+        outside_support_fraction,
+    })
 }
 
-/// Check 4 of the module: the caller's performance estimate.
+/// Check 5 of the module: the caller's performance estimate.
 pub fn check_cost(
     version: &str,
     cost: CostEstimate,
@@ -211,20 +289,53 @@ pub fn check_cost(
     Ok(())
 }
 
-/// The whole gate: checks 1–3 on `recent`, then check 4 on `cost`.
-pub fn validate_candidate(
-    candidate: &PolicyArtifact,
-    recent: &Dataset,
+/// The gate's verdict on a candidate.
+#[derive(Debug)]
+pub enum Verdict<E> {
+    /// The candidate passed every check.
+    Accepted(GateEvidence),
+    /// The first check it failed.
+    Rejected(GateRejection),
+    /// The caller's cost estimate could not be made (no verdict).
+    NoEstimate(E),
+}
+
+/// Check 5 on what checks 1–4 measured: the evidence of an accepted candidate.
+pub fn judge_cost(
+    version: &str,
+    actions: ActionEvidence,
     cost: CostEstimate,
     config: &GateConfig,
 ) -> Result<GateEvidence, GateRejection> {
-    let (observations, mean_deviation_l_min) = check_actions(candidate, recent, config)?;
-    check_cost(&candidate.manifest.version_id, cost, config)?;
+    check_cost(version, cost, config)?;
     Ok(GateEvidence {
-        observations,
-        mean_deviation_l_min,
+        observations: actions.observations,
+        mean_deviation_l_min: actions.mean_deviation_l_min,
+        outside_support_fraction: actions.outside_support_fraction,
         cost,
     })
+}
+
+/// The whole gate: checks 1–4 on `recent`, then, only if they pass, `cost` (the caller's
+/// estimate, which may be expensive: a simulated check day) and check 5 on it.
+pub fn validate_candidate<E>(
+    candidate: &PolicyArtifact,
+    recent: &Dataset,
+    config: &GateConfig,
+    cost: impl FnOnce() -> Result<CostEstimate, E>,
+) -> Verdict<E> {
+    let actions = match check_actions(candidate, recent, config) {
+        Ok(a) => a,
+        Err(rejection) => return Verdict::Rejected(rejection),
+    };
+    let cost = match cost() {
+        Ok(c) => c,
+        Err(e) => return Verdict::NoEstimate(e),
+    };
+    match judge_cost(&candidate.manifest.version_id, actions, cost, config) {
+        Ok(evidence) => Verdict::Accepted(evidence),
+        Err(rejection) => Verdict::Rejected(rejection),
+    }
 }
 
 #[cfg(test)]
@@ -236,6 +347,7 @@ mod tests {
         let config = GateConfig {
             max_mean_deviation_l_min: 1.0,
             max_cost_increase_fraction: 0.05,
+            ..GateConfig::default()
         };
         let check = |candidate: f64, current: f64| {
             check_cost("v2", CostEstimate { candidate, current }, &config)

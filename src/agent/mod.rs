@@ -52,7 +52,9 @@ pub use config::{
     ActorBase, Algorithm, ConfigError, FineTuneConfig, Preset, Residual, TrainConfig,
 };
 pub use dataset::{Dataset, DatasetError, DatasetWindow};
-pub use gate::{validate_candidate, CostEstimate, GateConfig, GateEvidence, GateRejection};
+pub use gate::{
+    validate_candidate, CostEstimate, GateConfig, GateEvidence, GateRejection, Verdict,
+};
 pub use inference::{InferenceError, InferencePolicy};
 pub use learned_policy::{LearnedPolicy, LearnedPolicyError};
 pub use networks::{reference_actions_l_min, ActionBounds, Architecture, NetworkError};

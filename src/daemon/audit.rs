@@ -335,6 +335,18 @@ pub fn nightly_trained(version: &str, wall_s: f64, metrics: &str) {
     tracing::info!(target: TARGET, event = "nightly_trained", version, wall_s, metrics, "candidate trained");
 }
 
+/// What the night's candidate was trained on: the buffer's days (one line and as JSON), the
+/// night's seed and its gradient steps.
+pub fn nightly_buffer(
+    version: &str,
+    seed: u64,
+    gradient_steps: usize,
+    buffer: &str,
+    days_json: &str,
+) {
+    tracing::info!(target: TARGET, event = "nightly_buffer", version, seed, gradient_steps, buffer, days = days_json, "nightly replay buffer");
+}
+
 /// The nightly job failed before a candidate existed (the child crashed, hung, ran out of
 /// memory, or the data were missing).
 pub fn nightly_failed(plant_time: &str, reason: &str) {

@@ -111,8 +111,9 @@ pub struct NightlyConfig {
     pub at_local: String,
     /// Fine-tuning epochs.
     pub epochs: usize,
-    /// Gradient steps per epoch; absent: the policy's own setting.
-    pub steps_per_epoch: Option<usize>,
+    /// Gradient steps of one fine-tuning epoch (a night's budget is `epochs` × this; a first
+    /// training keeps its preset's own).
+    pub steps_per_epoch: usize,
     /// Adam learning rate of actor and critics for fine-tuning; absent: the policy's own.
     pub learning_rate: Option<f64>,
     /// Epochs of the first offline training, when there is no policy yet; absent: the preset's.
@@ -125,8 +126,10 @@ pub struct NightlyConfig {
     pub train_config: Option<PathBuf>,
     /// With no policy yet, train the first one from the logged operation.
     pub train_when_no_policy: bool,
-    /// Days of recent experience read from the historian.
-    pub recent_days: u32,
+    /// Days of the plant's own transitions in the night's buffer, rebuilt from the historian
+    /// every night (`recent_days`, its earlier name, is read too).
+    #[serde(alias = "recent_days")]
+    pub buffer_days: u32,
     /// Seed of the job's random draws (the night's date is added to it).
     pub seed: u64,
     /// Wall-time limit of the training child, s; past it the child is killed.
@@ -151,14 +154,14 @@ impl Default for NightlyConfig {
         NightlyConfig {
             enabled: true,
             at_local: "23:59".to_string(),
-            epochs: 50,
-            steps_per_epoch: None,
+            epochs: crate::nightly::DEFAULT_EPOCHS,
+            steps_per_epoch: crate::nightly::DEFAULT_STEPS_PER_EPOCH,
             learning_rate: None,
             train_epochs: None,
             train_preset: "residual".to_string(),
             train_config: None,
             train_when_no_policy: true,
-            recent_days: 1,
+            buffer_days: crate::nightly::DEFAULT_BUFFER_DAYS,
             seed: 1,
             time_limit_s: 1800.0,
             memory_limit_mib: 4096,
@@ -175,6 +178,18 @@ impl NightlyConfig {
     /// The job's local time as seconds of the day.
     pub fn at_local_seconds(&self) -> Result<u32, String> {
         parse_hh_mm(&self.at_local)
+    }
+
+    /// What the nightly cycle runs with.
+    pub fn settings(&self) -> crate::nightly::NightlySettings {
+        crate::nightly::NightlySettings {
+            epochs: self.epochs,
+            steps_per_epoch: self.steps_per_epoch,
+            learning_rate: self.learning_rate,
+            buffer_days: self.buffer_days,
+            seed: self.seed,
+            gate: self.gate,
+        }
     }
 }
 
@@ -570,7 +585,7 @@ fn nightly_problems(n: &NightlyConfig) -> Vec<String> {
     }
     for (key, value) in [
         ("epochs", Some(n.epochs)),
-        ("steps_per_epoch", n.steps_per_epoch),
+        ("steps_per_epoch", Some(n.steps_per_epoch)),
         ("train_epochs", n.train_epochs),
     ] {
         if value == Some(0) {
@@ -591,10 +606,10 @@ fn nightly_problems(n: &NightlyConfig) -> Vec<String> {
             n.train_preset
         ));
     }
-    if n.recent_days == 0 || n.recent_days > 60 {
+    if n.buffer_days == 0 || n.buffer_days > 60 {
         p.push(format!(
-            "nightly.recent_days: value {:?} must be in [1, 60]",
-            n.recent_days
+            "nightly.buffer_days: value {:?} must be in [1, 60]",
+            n.buffer_days
         ));
     }
     if !(n.time_limit_s.is_finite() && n.time_limit_s >= 1.0) {

@@ -123,10 +123,10 @@ fn bad_configs_name_the_key_and_the_value_all_at_once() {
         ),
         (
             format!(
-                "{}\n[nightly]\nrecent_days = 0\nmemory_limit_mib = 1\n",
+                "{}\n[nightly]\nbuffer_days = 0\nmemory_limit_mib = 1\n",
                 minimal()
             ),
-            vec!["nightly.recent_days", "nightly.memory_limit_mib"],
+            vec!["nightly.buffer_days", "nightly.memory_limit_mib"],
         ),
         (
             format!("{}\n[nightly]\ncheck_scenario = \"mars\"\n", minimal()),

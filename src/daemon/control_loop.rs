@@ -621,6 +621,7 @@ impl<F: FieldIo> Daemon<F> {
                 .join("nightly")
                 .join(time.utc.format("%Y%m%dT%H%M%SZ").to_string()),
             started_at: time.utc,
+            utc_offset_s: time.utc_offset_s,
             trainer_exe: self.trainer_exe.clone(),
         };
         self.nightly.mark_ran(local_date);

@@ -18,11 +18,13 @@ use chrono::{DateTime, Utc};
 
 use super::config::NightlyConfig;
 use super::recorder::{ExportRequest, Exporter, RecorderError};
-use crate::agent::gate::{check_actions, check_cost, CostEstimate};
+use crate::agent::gate::{check_cost, validate_candidate, CostEstimate, GateEvidence, Verdict};
 use crate::agent::{ArtifactError, LearnedPolicy, PolicyArtifact};
 use crate::closed_loop::{self, PhInput};
 use crate::control::{ControlConfig, Controller, Primary};
+use crate::nightly::{Candidate, DayBuffer, Night, NightHost, NightOutcome, Promotion};
 use crate::policy_store::{PolicyStore, StoreError};
+use crate::training::TrainOverrides;
 use crate::training::TrainingError;
 
 /// Why a night (or the initial import) ended without a candidate to judge.
@@ -126,6 +128,12 @@ pub enum NightlyError {
         /// Its peak resident memory, MiB.
         peak_mib: u64,
     },
+    /// The night's buffer holds no usable transition.
+    #[error("nightly buffer: {0}")]
+    Buffer(#[from] crate::dataset::DatasetError),
+    /// The gate's check day could not be run.
+    #[error("gate: check day: {0}")]
+    Check(String),
     /// The gate's thread could not be started.
     #[error("gate: thread not started: {0}")]
     GateThread(std::io::Error),
@@ -164,6 +172,8 @@ pub struct NightlyJob {
     pub work_dir: PathBuf,
     /// Time of the tick that started the job.
     pub started_at: DateTime<Utc>,
+    /// Local plant time minus UTC at that tick, s (the buffer's days are local days).
+    pub utc_offset_s: i32,
     /// The `phagent` executable that trains.
     pub trainer_exe: PathBuf,
 }
@@ -211,6 +221,16 @@ pub async fn run_job(job: NightlyJob) -> NightlyOutcome {
     }
 }
 
+/// The local midnight that starts the buffer's first day: `buffer_days − 1` local days before
+/// the night's own, at the night's UTC offset (across a change of the offset the first day
+/// starts an hour early or late; [`DayBuffer::from_rows`] drops whatever falls on an older date).
+fn buffer_start(job: &NightlyJob) -> DateTime<Utc> {
+    let offset = chrono::Duration::seconds(i64::from(job.utc_offset_s));
+    let local_date = (job.started_at + offset).date_naive();
+    let first = local_date - chrono::Duration::days(i64::from(job.config.buffer_days) - 1);
+    first.and_time(chrono::NaiveTime::MIN).and_utc() - offset
+}
+
 async fn job_steps(job: &NightlyJob) -> Result<NightlyOutcome, NightlyError> {
     std::fs::create_dir_all(&job.work_dir).map_err(|error| NightlyError::WorkDir {
         path: job.work_dir.clone(),
@@ -218,10 +238,9 @@ async fn job_steps(job: &NightlyJob) -> Result<NightlyOutcome, NightlyError> {
     })?;
     let current_at_start = job.store.current_version()?;
     let recent = job.work_dir.join("recent.csv");
-    let from = job.started_at - chrono::Duration::days(i64::from(job.config.recent_days));
     let (reply, rows) = tokio::sync::oneshot::channel();
     job.exporter.export(ExportRequest {
-        from,
+        from: buffer_start(job),
         to: job.started_at + chrono::Duration::seconds(1),
         tick_period_s: job.control.tick_period_s,
         path: recent.clone(),
@@ -245,44 +264,140 @@ async fn job_steps(job: &NightlyJob) -> Result<NightlyOutcome, NightlyError> {
         job.parent.as_deref(),
         rows,
     );
-    let usable = crate::training::read_training_file(&recent).map_err(NightlyError::Recent)?;
     if parent_dir.is_none() && !job.config.train_when_no_policy {
         return Err(NightlyError::NoPolicyToFineTune);
     }
-    let staging = job
-        .store
-        .staging_dir(&job.started_at.format("%Y%m%dT%H%M%SZ").to_string())?;
-    let candidate_dir = staging.join("candidate");
-    let started = Instant::now();
-    let trained = async {
-        let args = match &parent_dir {
-            Some(parent) => finetune_args(job, parent, &recent, &candidate_dir),
-            None => {
-                let dataset = training_dataset_file(job, &recent)?;
-                train_args(job, &dataset, &candidate_dir)
-            }
-        };
-        run_child(job, &args).await?;
-        Ok::<_, NightlyError>(job.store.add(&candidate_dir)?)
-    }
-    .await;
-    // The candidate is a stored version now, or there is none: the staging copy goes.
-    let _ = std::fs::remove_dir_all(&staging);
-    let version = trained?;
-    let candidate = load(&job.store, &version, "candidate")?;
-    super::audit::nightly_trained(
-        &version,
-        started.elapsed().as_secs_f64(),
-        &serde_json::to_string(&candidate.manifest.training).unwrap_or_default(),
+    let buffer = DayBuffer::from_rows(
+        crate::training::read_transition_rows(&recent).map_err(NightlyError::Recent)?,
+        job.config.buffer_days,
     );
+    let historical_transitions = match &job.historical {
+        Some(path) => crate::training::read_training_file(path)
+            .map_err(NightlyError::Historical)?
+            .transitions
+            .len(),
+        None => 0,
+    };
+    let parent = match &job.parent {
+        Some(version) => Some(load(&job.store, version, "parent policy")?),
+        None => None,
+    };
     let current = match &job.installed {
         Some(version) => Some(load(&job.store, version, "current policy")?),
         None => None,
     };
-    let gate = {
-        let config = job.config.clone();
-        let control = job.control;
-        let version = version.clone();
+    let settings = job.config.settings();
+    let night = Night {
+        settings: &settings,
+        started_at: job.started_at,
+        historical_transitions,
+    };
+    let mut host = DaemonHost {
+        job,
+        recent: &recent,
+        parent_dir: parent_dir.as_deref(),
+        current_at_start,
+        policy: None,
+    };
+    let report = night
+        .run(&mut host, &buffer, parent.as_ref(), current.as_ref())
+        .await?;
+    super::audit::nightly_buffer(
+        &report.candidate.name,
+        report.seed,
+        report.gradient_steps,
+        &report.buffer.text(),
+        &serde_json::to_string(&report.buffer).unwrap_or_default(),
+    );
+    let version = report.candidate.name.clone();
+    Ok(match (report.outcome, host.policy) {
+        (NightOutcome::Accepted(evidence), Some(policy)) => NightlyOutcome::Accepted {
+            version,
+            policy,
+            evidence: evidence_text(&evidence, current.is_some()),
+        },
+        (other, _) => NightlyOutcome::Rejected {
+            version,
+            reason: other.reason().unwrap_or_default(),
+        },
+    })
+}
+
+/// The gate's evidence as the audit log and the store's history say it.
+fn evidence_text(evidence: &GateEvidence, against_policy: bool) -> String {
+    format!(
+        "{} recent observations, mean deviation {:.3} L/min, outside the data's support {:.3}, check cost {:.1} vs {:.1} ({})",
+        evidence.observations,
+        evidence.mean_deviation_l_min,
+        evidence.outside_support_fraction,
+        evidence.cost.candidate,
+        evidence.cost.current,
+        if against_policy { "current policy" } else { "the PI" }
+    )
+}
+
+/// The daemon's side of a night: the child process trains, the store keeps the versions, the
+/// check day runs on a thread of its own.
+struct DaemonHost<'a> {
+    job: &'a NightlyJob,
+    /// The exported buffer, the file the child reads.
+    recent: &'a Path,
+    parent_dir: Option<&'a Path>,
+    current_at_start: Option<String>,
+    /// The promoted candidate, ready to install.
+    policy: Option<Arc<LearnedPolicy>>,
+}
+
+impl NightHost for DaemonHost<'_> {
+    type Error = NightlyError;
+
+    async fn fine_tune(
+        &mut self,
+        _parent: Option<&PolicyArtifact>,
+        _recent: &crate::agent::Dataset,
+        overrides: TrainOverrides,
+    ) -> Result<Candidate, NightlyError> {
+        let job = self.job;
+        let staging = job
+            .store
+            .staging_dir(&job.started_at.format("%Y%m%dT%H%M%SZ").to_string())?;
+        let candidate_dir = staging.join("candidate");
+        let started = Instant::now();
+        let trained = async {
+            let args = match self.parent_dir {
+                Some(parent) => finetune_args(job, parent, self.recent, &candidate_dir, overrides),
+                None => {
+                    let dataset = training_dataset_file(job, self.recent)?;
+                    train_args(job, &dataset, &candidate_dir, overrides)
+                }
+            };
+            run_child(job, &args).await?;
+            Ok::<_, NightlyError>(job.store.add(&candidate_dir)?)
+        }
+        .await;
+        // The candidate is a stored version now, or there is none: the staging copy goes.
+        let _ = std::fs::remove_dir_all(&staging);
+        let version = trained?;
+        let artifact = load(&job.store, &version, "candidate")?;
+        super::audit::nightly_trained(
+            &version,
+            started.elapsed().as_secs_f64(),
+            &serde_json::to_string(&artifact.manifest.training).unwrap_or_default(),
+        );
+        Ok(Candidate {
+            artifact,
+            name: version,
+        })
+    }
+
+    async fn costs(
+        &mut self,
+        candidate: &PolicyArtifact,
+        current: Option<&PolicyArtifact>,
+    ) -> Result<CostEstimate, NightlyError> {
+        let config = self.job.config.clone();
+        let control = self.job.control;
+        let (candidate, current) = (candidate.clone(), current.cloned());
         // Two simulated days of the plant model: on a thread of its own at the training
         // children's lower priority, so the control loop keeps its CPU.
         let (reply, verdict) = tokio::sync::oneshot::channel();
@@ -290,56 +405,65 @@ async fn job_steps(job: &NightlyJob) -> Result<NightlyOutcome, NightlyError> {
             .name("phagent-gate".into())
             .spawn(move || {
                 crate::training::lower_thread_priority();
-                let _ = reply.send(gate(
-                    &config,
-                    control,
-                    &version,
-                    &candidate,
-                    current.as_ref(),
-                    Some(&usable),
-                ));
+                let _ = reply.send(check_costs(&config, control, &candidate, current.as_ref()));
             })
             .map_err(NightlyError::GateThread)?;
-        verdict.await.map_err(|_| NightlyError::GateStopped)?
-    };
-    match gate {
-        Ok((policy, evidence)) => {
-            // Under the store's lock, and only if no one (an operator) made another version
-            // current since the job started: that choice wins over the night's.
-            let store = job.store.clone();
-            let (v, reason) = (version.clone(), format!("nightly gate: {evidence}"));
-            let expected = current_at_start.clone();
-            let promoted = tokio::task::spawn_blocking(move || {
-                store.promote_if_current(expected.as_deref(), &v, &reason)
-            })
+        verdict
             .await
-            .map_err(|error| NightlyError::Task {
-                step: "promote",
-                error,
-            })??;
-            if let Err(found) = promoted {
+            .map_err(|_| NightlyError::GateStopped)?
+            .map_err(NightlyError::Check)
+    }
+
+    async fn promote(
+        &mut self,
+        candidate: &Candidate,
+        evidence: &GateEvidence,
+    ) -> Result<Promotion, NightlyError> {
+        // What the loop will install: a candidate that cannot drive the step is not promoted.
+        match LearnedPolicy::from_artifact(&candidate.artifact) {
+            Ok(policy) => self.policy = Some(Arc::new(policy)),
+            Err(e) => {
+                let reason = format!("gate: candidate {}: {e}", candidate.name);
+                self.reject(candidate, &reason).await?;
+                return Ok(Promotion::NotPromoted(reason));
+            }
+        }
+        // Under the store's lock, and only if no one (an operator) made another version
+        // current since the job started: that choice wins over the night's.
+        let store = self.job.store.clone();
+        let reason = format!(
+            "nightly gate: {}",
+            evidence_text(evidence, self.job.installed.is_some())
+        );
+        let version = candidate.name.clone();
+        let expected = self.current_at_start.clone();
+        let promoted = tokio::task::spawn_blocking(move || {
+            store.promote_if_current(expected.as_deref(), &version, &reason)
+        })
+        .await
+        .map_err(|error| NightlyError::Task {
+            step: "promote",
+            error,
+        })??;
+        Ok(match promoted {
+            Ok(()) => Promotion::Promoted,
+            Err(found) => {
                 let reason = format!(
                     "superseded: version {} was made current while the job ran (it was {})",
                     found.as_deref().unwrap_or("none"),
-                    current_at_start.as_deref().unwrap_or("none")
+                    self.current_at_start.as_deref().unwrap_or("none")
                 );
-                if let Err(e) = job.store.reject(&version, &reason) {
-                    tracing::warn!(error = %e, "rejection not recorded in the store");
-                }
-                return Ok(NightlyOutcome::Rejected { version, reason });
+                self.reject(candidate, &reason).await?;
+                Promotion::NotPromoted(reason)
             }
-            Ok(NightlyOutcome::Accepted {
-                version,
-                policy: Arc::new(policy),
-                evidence,
-            })
+        })
+    }
+
+    async fn reject(&mut self, candidate: &Candidate, reason: &str) -> Result<(), NightlyError> {
+        if let Err(e) = self.job.store.reject(&candidate.name, reason) {
+            tracing::warn!(error = %e, "rejection not recorded in the store");
         }
-        Err(reason) => {
-            if let Err(e) = job.store.reject(&version, &reason) {
-                tracing::warn!(error = %e, "rejection not recorded in the store");
-            }
-            Ok(NightlyOutcome::Rejected { version, reason })
-        }
+        Ok(())
     }
 }
 
@@ -387,13 +511,14 @@ pub fn newest_loadable(store: &PolicyStore) -> Option<String> {
         .map(|v| v.version_id)
 }
 
-fn seed(job: &NightlyJob) -> u64 {
-    job.config
-        .seed
-        .wrapping_add(job.started_at.timestamp().div_euclid(86_400) as u64)
-}
-
-fn finetune_args(job: &NightlyJob, parent: &Path, recent: &Path, out: &Path) -> Vec<String> {
+/// `phagent finetune`'s arguments for the night.
+pub fn finetune_args(
+    job: &NightlyJob,
+    parent: &Path,
+    recent: &Path,
+    out: &Path,
+    overrides: TrainOverrides,
+) -> Vec<String> {
     let mut args = vec![
         "finetune".to_string(),
         "--policy".into(),
@@ -402,19 +527,10 @@ fn finetune_args(job: &NightlyJob, parent: &Path, recent: &Path, out: &Path) -> 
         recent.display().to_string(),
         "--out".into(),
         out.display().to_string(),
-        "--epochs".into(),
-        job.config.epochs.to_string(),
-        "--seed".into(),
-        seed(job).to_string(),
     ];
+    args.extend(crate::nightly::child_options(overrides));
     if let Some(h) = &job.historical {
         args.extend(["--historical".into(), h.display().to_string()]);
-    }
-    if let Some(s) = job.config.steps_per_epoch {
-        args.extend(["--steps-per-epoch".into(), s.to_string()]);
-    }
-    if let Some(lr) = job.config.learning_rate {
-        args.extend(["--learning-rate".into(), lr.to_string()]);
     }
     if let Some(file) = &job.config.train_config {
         args.extend(["--train-config".into(), file.display().to_string()]);
@@ -422,7 +538,14 @@ fn finetune_args(job: &NightlyJob, parent: &Path, recent: &Path, out: &Path) -> 
     args
 }
 
-fn train_args(job: &NightlyJob, dataset: &Path, out: &Path) -> Vec<String> {
+/// `phagent train`'s arguments for a first policy: the preset's own budget (its epochs, or
+/// `nightly.train_epochs`) and the night's seed.
+fn train_args(
+    job: &NightlyJob,
+    dataset: &Path,
+    out: &Path,
+    overrides: TrainOverrides,
+) -> Vec<String> {
     let mut args = vec![
         "train".to_string(),
         "--dataset".into(),
@@ -431,15 +554,13 @@ fn train_args(job: &NightlyJob, dataset: &Path, out: &Path) -> Vec<String> {
         out.display().to_string(),
         "--preset".into(),
         job.config.train_preset.clone(),
-        "--seed".into(),
-        seed(job).to_string(),
     ];
-    if let Some(e) = job.config.train_epochs {
-        args.extend(["--epochs".into(), e.to_string()]);
-    }
-    if let Some(s) = job.config.steps_per_epoch {
-        args.extend(["--steps-per-epoch".into(), s.to_string()]);
-    }
+    args.extend(crate::nightly::child_options(TrainOverrides {
+        epochs: job.config.train_epochs,
+        steps_per_epoch: None,
+        seed: overrides.seed,
+        learning_rate: None,
+    }));
     if let Some(file) = &job.config.train_config {
         args.extend(["--train-config".into(), file.display().to_string()]);
     }
@@ -574,50 +695,22 @@ pub fn check_cost_of(
     Ok(out.indices.iae_ph_s + config.check_cce_weight * out.indices.cce_l_min)
 }
 
-fn gate(
+/// The gate's cost estimate: the check day with `candidate` and with `current` (absent: the PI).
+fn check_costs(
     config: &NightlyConfig,
     control: ControlConfig,
-    version: &str,
     candidate: &PolicyArtifact,
     current: Option<&PolicyArtifact>,
-    recent: Option<&crate::agent::Dataset>,
-) -> Result<(LearnedPolicy, String), String> {
-    let actions = match recent {
-        Some(recent) => {
-            let (n, deviation) =
-                check_actions(candidate, recent, &config.gate).map_err(|e| e.to_string())?;
-            format!("{n} recent observations, mean deviation {deviation:.3} L/min")
-        }
-        None => match candidate.weights.first_non_finite() {
-            Some((tensor, index, value)) => {
-                return Err(format!(
-                    "gate: candidate {version}: weight {tensor}[{index}] is {value}"
-                ))
-            }
-            None => "no recent observations to compare actions on".to_string(),
-        },
+) -> Result<CostEstimate, String> {
+    let policy = |a: &PolicyArtifact| {
+        LearnedPolicy::from_artifact(a)
+            .map(Arc::new)
+            .map_err(|e| e.to_string())
     };
-    let policy = LearnedPolicy::from_artifact(candidate).map_err(|e| e.to_string())?;
-    let current_policy = match current {
-        Some(a) => Some(Arc::new(
-            LearnedPolicy::from_artifact(a).map_err(|e| e.to_string())?,
-        )),
-        None => None,
-    };
-    let cost = CostEstimate {
-        candidate: check_cost_of(config, control, Some(Arc::new(policy.clone())))?,
-        current: check_cost_of(config, control, current_policy)?,
-    };
-    check_cost(version, cost, &config.gate).map_err(|e| e.to_string())?;
-    Ok((
-        policy,
-        format!(
-            "{actions}, check cost {:.1} vs {:.1} ({})",
-            cost.candidate,
-            cost.current,
-            current.map(|_| "current policy").unwrap_or("the PI")
-        ),
-    ))
+    Ok(CostEstimate {
+        candidate: check_cost_of(config, control, Some(policy(candidate)?))?,
+        current: check_cost_of(config, control, current.map(policy).transpose()?)?,
+    })
 }
 
 /// The import of `agent.initial_policy` into an empty store, through the same gate (its
@@ -648,9 +741,8 @@ pub async fn import_initial(job: InitialImport) -> NightlyOutcome {
         };
         let config = job.config.clone();
         let control = job.control;
-        let v = version.clone();
         let gated = tokio::task::spawn_blocking(move || {
-            gate(&config, control, &v, &artifact, None, recent.as_ref())
+            initial_gate(&config, control, &artifact, recent.as_ref())
         })
         .await
         .map_err(|error| NightlyError::Task {
@@ -674,4 +766,38 @@ pub async fn import_initial(job: InitialImport) -> NightlyOutcome {
         })
     };
     steps.await.unwrap_or_else(NightlyOutcome::Failed)
+}
+
+/// The initial policy's gate against the PI: the night's gate on the historical dataset (with
+/// none, the weights and the check day only).
+fn initial_gate(
+    config: &NightlyConfig,
+    control: ControlConfig,
+    artifact: &PolicyArtifact,
+    historical: Option<&crate::agent::Dataset>,
+) -> Result<(LearnedPolicy, String), String> {
+    let version = &artifact.manifest.version_id;
+    let costs = || check_costs(config, control, artifact, None);
+    let evidence = match historical {
+        Some(recent) => match validate_candidate(artifact, recent, &config.gate, costs) {
+            Verdict::Accepted(evidence) => evidence_text(&evidence, false),
+            Verdict::Rejected(rejection) => return Err(rejection.to_string()),
+            Verdict::NoEstimate(e) => return Err(format!("gate: check day: {e}")),
+        },
+        None => {
+            if let Some((tensor, index, value)) = artifact.weights.first_non_finite() {
+                return Err(format!(
+                    "gate: candidate {version}: weight {tensor}[{index}] is {value}"
+                ));
+            }
+            let cost = costs().map_err(|e| format!("gate: check day: {e}"))?;
+            check_cost(version, cost, &config.gate).map_err(|e| e.to_string())?;
+            format!(
+                "no recent observations to compare actions on, check cost {:.1} vs {:.1} (the PI)",
+                cost.candidate, cost.current
+            )
+        }
+    };
+    let policy = LearnedPolicy::from_artifact(artifact).map_err(|e| e.to_string())?;
+    Ok((policy, evidence))
 }

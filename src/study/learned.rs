@@ -11,32 +11,37 @@
 //! [`Controller`], same activation rule and limits as the baselines.
 //!
 //! `rl-ft`: at local 23:59 of each evaluated day the closed-loop runner calls a hook with the
-//! day's ticks; they become transition rows and a recent dataset the same way, [`fine_tune`]
+//! day's ticks; they become transition rows in the run's buffer of the last `buffer_days` days,
+//! and the nightly cycle ([`crate::nightly::Night`], the daemon's too) runs: [`nightly::fine_tune_candidate`]
 //! makes a candidate from the current policy (historical data: the training rows), and the gate
-//! ([`crate::agent::gate`]) accepts it only if its weights are finite, its actions on the day's
-//! observations are in bounds and close to what was applied, and a short simulated check — one
+//! ([`crate::agent::gate`]) accepts it only if its weights are finite, its actions on the
+//! buffer's observations are in bounds, close to what was applied and inside the data's support,
+//! and a short simulated check — one
 //! day of the validation scenario on the same plant (`april-15` with a development seed, never
 //! a test day), cost `IAE + w·CCE` — is not worse than the current policy's. An accepted
 //! candidate is swapped in with `Controller::set_policy`; a rejected one is logged in the night
 //! record. Errors use the study's [`StudyError`].
 
+use std::future::Future;
 use std::sync::Arc;
 
+use futures_util::FutureExt;
 use serde::{Deserialize, Serialize};
 
-use crate::agent::gate::{check_actions, check_cost, CostEstimate, GateConfig};
+use crate::agent::gate::{CostEstimate, GateConfig, GateEvidence};
 use crate::agent::{
-    fine_tune, train, Dataset, FineTuneConfig, LearnedPolicy, PolicyArtifact, Preset, TrainConfig,
-    Transition,
+    train, Dataset, FineTuneConfig, LearnedPolicy, PolicyArtifact, Preset, TrainConfig, Transition,
 };
 use crate::closed_loop::{self, Indices, PhInput, SimTick};
 use crate::control::observation::{ERROR_FILTERED_INDEX, OBSERVATION_FIELDS};
 use crate::control::{ControlConfig, Controller, Primary};
 use crate::dataset::{read_transitions, training_dataset, DatasetTick, TransitionWriter};
+use crate::nightly::{self, Candidate, DayBuffer, Night, NightHost, NightlySettings, Promotion};
 use crate::study::plants::Plant;
 use crate::study::plots::{trace_of_first_day, ControllerTrace};
 use crate::study::protocol::{self, ProtocolError};
 use crate::study::{generate_dataset, mean_indices, Baseline, StudyError, StudyOptions, Tuning};
+use crate::training::TrainOverrides;
 
 /// A learned controller of the study.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -113,6 +118,9 @@ pub struct LearnedOptions {
     pub fine_tune_epochs: usize,
     /// Gradient steps per fine-tuning epoch.
     pub fine_tune_steps_per_epoch: usize,
+    /// Days of the run's own transitions in a night's buffer.
+    #[serde(default = "default_buffer_days")]
+    pub buffer_days: u32,
     /// The gate's thresholds.
     pub gate: GateConfig,
     /// Scenario of the gate's simulated check.
@@ -152,14 +160,29 @@ impl LearnedOptions {
                 progress_bar: false,
                 ..TrainConfig::preset(Preset::Residual)
             },
-            fine_tune_epochs: 50,
-            fine_tune_steps_per_epoch: 20,
+            fine_tune_epochs: nightly::DEFAULT_EPOCHS,
+            fine_tune_steps_per_epoch: nightly::DEFAULT_STEPS_PER_EPOCH,
+            buffer_days: nightly::DEFAULT_BUFFER_DAYS,
             gate: GateConfig::default(),
             validation_scenario: "april-15".into(),
             validation_seed: 19,
             handover_band_ph: 0.05,
             pi_tuning: None,
             paper_budget: false,
+        }
+    }
+
+    /// The nightly cycle's settings of `rl-ft` with the policy of `train_seed` (the base of
+    /// the nights' seeds is `train_seed × 100 000`: the UTC day numbers stay below it, so two
+    /// training seeds never draw alike).
+    pub fn nightly_settings(&self, train_seed: u64) -> NightlySettings {
+        NightlySettings {
+            epochs: self.fine_tune_epochs,
+            steps_per_epoch: self.fine_tune_steps_per_epoch,
+            learning_rate: None,
+            buffer_days: self.buffer_days,
+            seed: train_seed.wrapping_mul(100_000),
+            gate: self.gate,
         }
     }
 
@@ -260,7 +283,16 @@ pub struct NightRecord {
     pub weather_seed: u64,
     /// Night number (0 = after the first test day).
     pub night: usize,
-    /// Usable transitions of the day.
+    /// Local date of the day before the night.
+    #[serde(default)]
+    pub date: Option<chrono::NaiveDate>,
+    /// The night's seed ([`NightlySettings::seed_of`]).
+    #[serde(default)]
+    pub seed: u64,
+    /// Days in the night's buffer.
+    #[serde(default)]
+    pub buffer_days: usize,
+    /// Usable transitions of the night's buffer.
     pub recent_transitions: usize,
     /// Whether the candidate replaced the current policy.
     pub accepted: bool,
@@ -314,7 +346,9 @@ pub fn sample_sd(values: &[f64]) -> f64 {
 }
 
 /// Ticks of a run as transition rows (the format training reads).
-fn rows_of_ticks(ticks: &[SimTick]) -> Result<Vec<crate::dataset::TransitionRow>, StudyError> {
+pub(crate) fn rows_of_ticks(
+    ticks: &[SimTick],
+) -> Result<Vec<crate::dataset::TransitionRow>, StudyError> {
     let mut buffer = Vec::new();
     let mut writer = TransitionWriter::new(&mut buffer)?;
     for t in ticks {
@@ -322,6 +356,10 @@ fn rows_of_ticks(ticks: &[SimTick]) -> Result<Vec<crate::dataset::TransitionRow>
     }
     writer.finish()?;
     Ok(read_transitions(buffer.as_slice())?)
+}
+
+fn default_buffer_days() -> u32 {
+    nightly::DEFAULT_BUFFER_DAYS
 }
 
 /// The training dataset: the nominal PI on the training scenario of `plant` for every data
@@ -377,12 +415,95 @@ fn validation_cost(
     Ok(indices.iae_ph_s + options.cce_weight * indices.cce_l_min)
 }
 
-/// The state the nightly hook of `rl-ft` keeps.
-struct Nightly<'a> {
+/// The study's side of a night of the nightly cycle ([`crate::nightly`]): it fine-tunes in
+/// process, its check day is the validation day of the plant it runs on, and the versions are
+/// the run's own.
+struct StudyHost<'a> {
     options: &'a StudyOptions,
     plant: &'a Plant,
     learned: &'a LearnedOptions,
     historical: &'a [Transition],
+    /// The name of this night's candidate in records.
+    label: String,
+    /// The current policy's check cost, once computed (it changes with the policy only).
+    current_cost: &'a mut Option<f64>,
+}
+
+impl NightHost for StudyHost<'_> {
+    type Error = StudyError;
+
+    fn fine_tune(
+        &mut self,
+        parent: Option<&PolicyArtifact>,
+        recent: &Dataset,
+        overrides: TrainOverrides,
+    ) -> impl Future<Output = Result<Candidate, StudyError>> + Send {
+        let trained = match parent {
+            Some(parent) => nightly::fine_tune_candidate(
+                parent,
+                parent.manifest.hyperparameters.clone(),
+                recent,
+                self.historical,
+                overrides,
+            )
+            .map(|outcome| Candidate {
+                artifact: outcome.artifact,
+                name: self.label.clone(),
+            })
+            .map_err(StudyError::from),
+            None => Err(StudyError::Night("no policy to fine-tune".into())),
+        };
+        std::future::ready(trained)
+    }
+
+    fn costs(
+        &mut self,
+        candidate: &PolicyArtifact,
+        current: Option<&PolicyArtifact>,
+    ) -> impl Future<Output = Result<CostEstimate, StudyError>> + Send {
+        let cost = (|| {
+            let current_cost = match (*self.current_cost, current) {
+                (Some(c), _) => c,
+                (None, Some(current)) => {
+                    validation_cost(self.options, self.plant, self.learned, current)?
+                }
+                (None, None) => return Err(StudyError::Night("no current policy".into())),
+            };
+            *self.current_cost = Some(current_cost);
+            Ok(CostEstimate {
+                candidate: validation_cost(self.options, self.plant, self.learned, candidate)?,
+                current: current_cost,
+            })
+        })();
+        std::future::ready(cost)
+    }
+
+    fn promote(
+        &mut self,
+        _candidate: &Candidate,
+        evidence: &GateEvidence,
+    ) -> impl Future<Output = Result<Promotion, StudyError>> + Send {
+        *self.current_cost = Some(evidence.cost.candidate);
+        std::future::ready(Ok(Promotion::Promoted))
+    }
+
+    fn reject(
+        &mut self,
+        _candidate: &Candidate,
+        _reason: &str,
+    ) -> impl Future<Output = Result<(), StudyError>> + Send {
+        std::future::ready(Ok(()))
+    }
+}
+
+/// The state the nightly hook of `rl-ft` keeps across the nights of one run.
+struct Nightly<'a> {
+    options: &'a StudyOptions,
+    plant: &'a Plant,
+    learned: &'a LearnedOptions,
+    settings: NightlySettings,
+    historical: &'a [Transition],
+    buffer: DayBuffer,
     current: PolicyArtifact,
     current_cost: Option<f64>,
     train_seed: u64,
@@ -392,61 +513,57 @@ struct Nightly<'a> {
 }
 
 impl Nightly<'_> {
-    /// One night: candidate, gate, swap. Returns the record's outcome or the failure.
+    /// One night of the cycle: the day into the buffer, candidate, gate, swap.
     fn night(
         &mut self,
         controller: &mut Controller,
         ticks: &[SimTick],
         record: &mut NightRecord,
     ) -> Result<(), StudyError> {
-        let rows = rows_of_ticks(ticks)?;
-        let recent = match training_dataset(&rows) {
-            Ok(d) => d,
-            Err(e) => {
-                record.reason = Some(e.to_string());
-                return Ok(());
-            }
+        self.buffer.push(rows_of_ticks(ticks)?);
+        if let Err(e) = self.buffer.dataset() {
+            record.reason = Some(e.to_string());
+            return Ok(());
+        }
+        let Some(last) = ticks.last() else {
+            return Ok(());
         };
-        record.recent_transitions = recent.transitions.len();
-        let mut config = self.current.manifest.hyperparameters.clone();
-        config.fine_tune.epochs = self.learned.fine_tune_epochs;
-        config.gradient_steps_per_epoch = self.learned.fine_tune_steps_per_epoch;
-        config.seed = self.train_seed.wrapping_mul(1000) + record.night as u64;
-        config.progress_bar = false;
-        let candidate = fine_tune(&self.current, &recent, self.historical, &config)?.artifact;
+        let night = Night {
+            settings: &self.settings,
+            started_at: last.time.utc,
+            historical_transitions: self.historical.len(),
+        };
         // The candidate's version id carries the wall-clock time of its making: the record
         // names it by night instead, so that the same study gives the same report.
         let label = format!(
             "train seed {} weather seed {} night {}",
             self.train_seed, self.weather_seed, record.night
         );
-        let reason = |rejection: crate::agent::gate::GateRejection| {
-            rejection
-                .to_string()
-                .replace(&candidate.manifest.version_id, &label)
+        let mut host = StudyHost {
+            options: self.options,
+            plant: self.plant,
+            learned: self.learned,
+            historical: self.historical,
+            label: label.clone(),
+            current_cost: &mut self.current_cost,
         };
-        if let Err(rejection) = check_actions(&candidate, &recent, &self.learned.gate) {
-            record.reason = Some(reason(rejection));
-            return Ok(());
-        }
-        let current_cost = match self.current_cost {
-            Some(c) => c,
-            None => validation_cost(self.options, self.plant, self.learned, &self.current)?,
-        };
-        self.current_cost = Some(current_cost);
-        let cost = CostEstimate {
-            candidate: validation_cost(self.options, self.plant, self.learned, &candidate)?,
-            current: current_cost,
-        };
-        record.cost = Some(cost);
-        match check_cost(&candidate.manifest.version_id, cost, &self.learned.gate) {
-            Ok(()) => {
-                controller.set_policy(Some(Arc::new(LearnedPolicy::from_artifact(&candidate)?)));
-                self.current = candidate;
-                self.current_cost = Some(cost.candidate);
-                record.accepted = true;
-            }
-            Err(rejection) => record.reason = Some(reason(rejection)),
+        let current = self.current.clone();
+        let report = night
+            .run(&mut host, &self.buffer, Some(&current), Some(&current))
+            .now_or_never()
+            .ok_or_else(|| StudyError::Night("it did not finish at once".into()))??;
+        let version = &report.candidate.artifact.manifest.version_id;
+        record.recent_transitions = report.buffer.usable_transitions;
+        record.buffer_days = report.buffer.days.len();
+        record.seed = report.seed;
+        record.cost = report.outcome.cost();
+        record.accepted = report.outcome.accepted();
+        record.reason = report.outcome.reason().map(|r| r.replace(version, &label));
+        if record.accepted {
+            controller.set_policy(Some(Arc::new(LearnedPolicy::from_artifact(
+                &report.candidate.artifact,
+            )?)));
+            self.current = report.candidate.artifact;
         }
         Ok(())
     }
@@ -459,6 +576,9 @@ impl Nightly<'_> {
             train_seed: self.train_seed,
             weather_seed: self.weather_seed,
             night: self.nights.len(),
+            date: ticks.last().map(|t| t.time.local_date()),
+            seed: 0,
+            buffer_days: 0,
             recent_transitions: 0,
             accepted: false,
             reason: None,
@@ -468,6 +588,63 @@ impl Nightly<'_> {
             self.error = Some(e);
         }
         self.nights.push(record);
+    }
+}
+
+/// One run of a learned policy: frozen (`rl`) or through the nightly cycle every night
+/// (`rl-ft`).
+pub struct LearnedRunInput<'a> {
+    /// The study's options (the controller's base).
+    pub options: &'a StudyOptions,
+    /// The plant (its check day is the gate's).
+    pub plant: &'a Plant,
+    /// The learned options (the nightly settings, the controller).
+    pub learned: &'a LearnedOptions,
+    /// The protected historical share of the nights' buffers (the training data).
+    pub historical: &'a [Transition],
+    /// The offline policy.
+    pub artifact: &'a PolicyArtifact,
+    /// Its training seed.
+    pub train_seed: u64,
+    /// The run's weather seed.
+    pub weather_seed: u64,
+}
+
+impl LearnedRunInput<'_> {
+    /// Runs the simulation of `sim` with the policy, through the nightly cycle every night when
+    /// `fine_tune`; returns the run and its night records.
+    pub fn run(
+        &self,
+        sim: sim_plant::sim::SimConfig,
+        fine_tune: bool,
+    ) -> Result<(closed_loop::RunOutput, Vec<NightRecord>), StudyError> {
+        let mut controller = agent_controller(self.options, self.learned, self.artifact)?;
+        if !fine_tune {
+            let output = closed_loop::run(sim, &mut controller, PhInput::LastSample)?;
+            return Ok((output, Vec::new()));
+        }
+        let mut nightly = Nightly {
+            options: self.options,
+            plant: self.plant,
+            learned: self.learned,
+            settings: self.learned.nightly_settings(self.train_seed),
+            historical: self.historical,
+            buffer: DayBuffer::new(self.learned.buffer_days),
+            current: self.artifact.clone(),
+            current_cost: None,
+            train_seed: self.train_seed,
+            weather_seed: self.weather_seed,
+            nights: Vec::new(),
+            error: None,
+        };
+        let output =
+            closed_loop::run_with_nightly(sim, &mut controller, PhInput::LastSample, |c, t| {
+                nightly.hook(c, t)
+            })?;
+        match nightly.error {
+            Some(e) => Err(e),
+            None => Ok((output, nightly.nights)),
+        }
     }
 }
 
@@ -549,34 +726,17 @@ fn evaluate_kind(
     for (train_seed, artifact) in policies {
         for weather_seed in &options.weather_seeds {
             let sim = plant.sim_config(&options.evaluation_scenario, *weather_seed)?;
-            let mut controller = agent_controller(options, learned, artifact)?;
-            let output = if kind == Learned::RlFt {
-                let mut nightly = Nightly {
-                    options,
-                    plant,
-                    learned,
-                    historical: &dataset.transitions,
-                    current: artifact.clone(),
-                    current_cost: None,
-                    train_seed: *train_seed,
-                    weather_seed: *weather_seed,
-                    nights: Vec::new(),
-                    error: None,
-                };
-                let output = closed_loop::run_with_nightly(
-                    sim,
-                    &mut controller,
-                    PhInput::LastSample,
-                    |c, t| nightly.hook(c, t),
-                )?;
-                if let Some(e) = nightly.error {
-                    return Err(e);
-                }
-                nights.extend(nightly.nights);
-                output
-            } else {
-                closed_loop::run(sim, &mut controller, PhInput::LastSample)?
+            let run = LearnedRunInput {
+                options,
+                plant,
+                learned,
+                historical: &dataset.transitions,
+                artifact,
+                train_seed: *train_seed,
+                weather_seed: *weather_seed,
             };
+            let (output, run_nights) = run.run(sim, kind == Learned::RlFt)?;
+            nights.extend(run_nights);
             if first_day.is_none() {
                 first_day = Some(trace_of_first_day(kind.name(), &output.ticks, setpoint_ph));
             }

@@ -1,19 +1,22 @@
 //! The study's pipeline on a small generated transition file: file → training dataset → `train`
 //! command → artifact → [`LearnedPolicy`] in `Controller::step`; the validation gate; the
-//! `finetune` command never writes into its parent.
+//! `finetune` command never writes into its parent; the nightly cycle's one fine-tune.
 
 use std::path::Path;
 use std::sync::Arc;
 
 use chrono::{DateTime, Duration, TimeZone, Utc};
 use phagent::agent::{
-    train, validate_candidate, CostEstimate, GateConfig, GateRejection, LearnedPolicy,
-    PolicyArtifact, Preset,
+    train, validate_candidate, CostEstimate, Dataset, GateConfig, GateRejection, LearnedPolicy,
+    PolicyArtifact, Preset, Verdict,
 };
 use phagent::control::observation::{Observation, OBSERVATION_DIM};
 use phagent::control::{ControlConfig, Controller, Mode, Primary, Snapshot, TickTime};
 use phagent::dataset::{read_transitions, training_dataset, DatasetTick, TransitionWriter};
-use phagent::training::{finetune_command, train_command, TrainOverrides, TrainingError};
+use phagent::nightly::{child_options, fine_tune_candidate, DayBuffer, NightlySettings};
+use phagent::training::{
+    finetune_command, read_transition_rows, train_command, TrainOverrides, TrainingError,
+};
 
 use super::support::{hash_files, tiny_config};
 
@@ -180,20 +183,57 @@ fn the_gate_accepts_a_close_policy_and_rejects_nan_weights_far_actions_and_worse
     let gate = GateConfig {
         max_mean_deviation_l_min: 1.0,
         max_cost_increase_fraction: 0.02,
+        ..GateConfig::default()
     };
     let equal = CostEstimate {
         candidate: 100.0,
         current: 100.0,
     };
-    let evidence = validate_candidate(&candidate, &recent, equal, &gate).unwrap();
+    let verdict = |candidate: &PolicyArtifact, recent: &Dataset, cost, gate: &GateConfig| {
+        match validate_candidate(candidate, recent, gate, || Ok::<_, ()>(cost)) {
+            Verdict::Accepted(evidence) => Ok(evidence),
+            Verdict::Rejected(rejection) => Err(rejection),
+            Verdict::NoEstimate(()) => unreachable!("the estimate is given"),
+        }
+    };
+    let evidence = verdict(&candidate, &recent, equal, &gate).unwrap();
     assert_eq!(evidence.observations, recent.transitions.len());
     assert!(evidence.mean_deviation_l_min < 1.0);
+    assert!(evidence.outside_support_fraction <= gate.max_outside_support_fraction);
+
+    // The estimate is asked for only once the actions passed.
+    let mut asked = false;
+    let far_gate = GateConfig {
+        max_mean_deviation_l_min: 0.0,
+        ..gate
+    };
+    let v = validate_candidate(&candidate, &recent, &far_gate, || {
+        asked = true;
+        Ok::<_, ()>(equal)
+    });
+    assert!(matches!(v, Verdict::Rejected(GateRejection::FarFromApplied { .. })) && !asked);
+
+    // Applied actions all one value, no margin: the candidate's varying actions leave it.
+    let mut narrow = recent.clone();
+    for t in &mut narrow.transitions {
+        t.action_l_min = 0.5;
+    }
+    let strict = GateConfig {
+        max_mean_deviation_l_min: 100.0,
+        support_margin_l_min: 0.0,
+        max_outside_support_fraction: 0.0,
+        ..gate
+    };
+    assert!(matches!(
+        verdict(&candidate, &narrow, equal, &strict),
+        Err(GateRejection::OutsideSupport { .. })
+    ));
 
     let mut poisoned = candidate.clone();
     let name = poisoned.weights.tensors.keys().next().unwrap().clone();
     poisoned.weights.tensors.get_mut(&name).unwrap().values[0] = f32::NAN;
     assert!(matches!(
-        validate_candidate(&poisoned, &recent, equal, &gate),
+        verdict(&poisoned, &recent, equal, &gate),
         Err(GateRejection::NonFiniteWeight { .. })
     ));
 
@@ -202,7 +242,7 @@ fn the_gate_accepts_a_close_policy_and_rejects_nan_weights_far_actions_and_worse
         t.action_l_min = if t.action_l_min < 5.0 { 10.0 } else { 0.0 };
     }
     assert!(matches!(
-        validate_candidate(&candidate, &far, equal, &gate),
+        verdict(&candidate, &far, equal, &gate),
         Err(GateRejection::FarFromApplied { .. })
     ));
 
@@ -211,7 +251,7 @@ fn the_gate_accepts_a_close_policy_and_rejects_nan_weights_far_actions_and_worse
         current: 100.0,
     };
     assert!(matches!(
-        validate_candidate(&candidate, &recent, worse, &gate),
+        verdict(&candidate, &recent, worse, &gate),
         Err(GateRejection::WorseThanCurrent { .. })
     ));
 }
@@ -266,4 +306,84 @@ fn finetune_writes_a_new_candidate_and_never_touches_the_parent() {
     let again =
         finetune_command(&parent_dir, &new, None, &candidate_dir, None, overrides).unwrap_err();
     assert!(matches!(again, TrainingError::Artifact(_)), "{again}");
+}
+
+/// The nightly cycle's one fine-tune: the daemon's child (`phagent finetune` with the night's
+/// options, as `daemon::nightly` starts it) and the study's in-process night
+/// (`nightly::fine_tune_candidate` on the same day buffer) train the same candidate.
+#[test]
+fn the_daemons_child_and_the_studys_night_train_the_same_candidate() {
+    tch::set_num_threads(1);
+    let dir = tempfile::tempdir().unwrap();
+    let (old, day) = (dir.path().join("old.csv"), dir.path().join("day.csv"));
+    write_pi_like_file(&old, 300, 0.0);
+    write_pi_like_file(&day, 400, 2.0);
+    let parent_dir = dir.path().join("parent");
+    let offline = TrainOverrides {
+        epochs: Some(1),
+        steps_per_epoch: Some(40),
+        seed: Some(3),
+        learning_rate: None,
+    };
+    train_command(&old, &parent_dir, Preset::Residual, None, offline).unwrap();
+    let parent = PolicyArtifact::load(&parent_dir).unwrap();
+
+    let settings = NightlySettings {
+        epochs: 3,
+        steps_per_epoch: 7,
+        learning_rate: None,
+        buffer_days: 14,
+        seed: 5,
+        gate: GateConfig::default(),
+    };
+    let night = Utc
+        .with_ymd_and_hms(2023, 4, 12, 21, 59, 0)
+        .single()
+        .unwrap();
+    let overrides = settings.overrides(night);
+    assert_eq!(
+        overrides.seed,
+        Some(5 + night.timestamp().div_euclid(86_400) as u64)
+    );
+
+    let child_dir = dir.path().join("child");
+    let status = std::process::Command::new(crate::hil::support::phagent())
+        .env("OMP_NUM_THREADS", "1")
+        .args(["finetune", "--policy"])
+        .arg(&parent_dir)
+        .arg("--recent")
+        .arg(&day)
+        .arg("--historical")
+        .arg(&old)
+        .arg("--out")
+        .arg(&child_dir)
+        .args(child_options(overrides))
+        .status()
+        .unwrap();
+    assert!(status.success());
+    let from_child = PolicyArtifact::load(&child_dir).unwrap();
+
+    let buffer = DayBuffer::from_rows(read_transition_rows(&day).unwrap(), settings.buffer_days);
+    let summary = buffer.summary(0);
+    assert_eq!(summary.days.len(), 1);
+    assert_eq!(summary.usable_transitions, 394);
+    let in_process = fine_tune_candidate(
+        &parent,
+        parent.manifest.hyperparameters.clone(),
+        &buffer.dataset().unwrap(),
+        &read_dataset(&old).transitions,
+        overrides,
+    )
+    .unwrap()
+    .artifact;
+    assert_eq!(
+        in_process.weights, from_child.weights,
+        "the two paths trained apart"
+    );
+    // The night's budget, after the critic-only steps of the parent's own settings.
+    assert_eq!(
+        in_process.manifest.training.gradient_steps,
+        parent.manifest.hyperparameters.critic_pretraining_steps + settings.gradient_steps()
+    );
+    assert_ne!(in_process.weights, parent.weights);
 }
