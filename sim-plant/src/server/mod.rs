@@ -537,6 +537,7 @@ pub fn run_serve(path: &Path) -> Result<(), ServerError> {
         .map_err(|e| ServerError::Stack(format!("tokio runtime: {e}")))?;
     runtime.block_on(async move {
         let server = PlantServer::start(config).await?;
+        let shutdown = shutdown_signal();
         eprintln!(
             "sim-plant: serving {} ({} endpoint(s), time {:?}); tags:",
             server.endpoint_url(),
@@ -546,30 +547,42 @@ pub fn run_serve(path: &Path) -> Result<(), ServerError> {
         for tag in Tag::ALL {
             eprintln!("  {:<28} {}", tag.key(), server.node_id(tag));
         }
-        server.serve_until(shutdown_signal()).await
+        server.serve_until(shutdown).await
     })
 }
 
-/// Completes on SIGINT or SIGTERM (or never, if no handler can be installed).
-async fn shutdown_signal() {
+/// Installs the SIGINT and SIGTERM handlers now and completes on either (or never, if no
+/// handler can be installed). Installed before the server says it serves, so a signal sent as
+/// soon as the tags are listed stops it cleanly instead of killing it.
+fn shutdown_signal() -> impl std::future::Future<Output = ()> {
     #[cfg(unix)]
     {
         use tokio::signal::unix::{signal, SignalKind};
-        match signal(SignalKind::terminate()) {
-            Ok(mut term) => {
-                tokio::select! {
-                    _ = tokio::signal::ctrl_c() => {}
-                    _ = term.recv() => {}
+        let term = signal(SignalKind::terminate()).ok();
+        let int = signal(SignalKind::interrupt()).ok();
+        async move {
+            match (term, int) {
+                (Some(mut term), Some(mut int)) => {
+                    tokio::select! {
+                        _ = int.recv() => {}
+                        _ = term.recv() => {}
+                    }
                 }
-            }
-            Err(_) => {
-                let _ = tokio::signal::ctrl_c().await;
+                (Some(mut term), None) => {
+                    let _ = term.recv().await;
+                }
+                (None, Some(mut int)) => {
+                    let _ = int.recv().await;
+                }
+                (None, None) => std::future::pending().await,
             }
         }
     }
     #[cfg(not(unix))]
     {
-        let _ = tokio::signal::ctrl_c().await;
+        async {
+            let _ = tokio::signal::ctrl_c().await;
+        }
     }
 }
 
