@@ -162,3 +162,66 @@ fn ph_mean_window_and_sensor_faults() {
     assert!(!sim.readings().ph_s2.good);
     assert_eq!(sim.ph_s2_mean_10s(), None);
 }
+
+/// FNV-1a over the run's shown readings (every channel is quantised, so a last-bit difference of
+/// a libm function does not reach them) and the PLC's commands (the CO2 setpoint to 1e-6 L/min).
+fn fingerprint(sim: &mut Simulation, seconds: u32) -> u64 {
+    let mut hash: u64 = 0xcbf2_9ce4_8422_2325;
+    let mut mix = |word: u64| {
+        for byte in word.to_le_bytes() {
+            hash = (hash ^ u64::from(byte)).wrapping_mul(0x0100_0000_01b3);
+        }
+    };
+    for _ in 0..seconds {
+        sim.step();
+        let r = sim.readings();
+        for m in [
+            r.ph_s1,
+            r.ph_s2,
+            r.do_s1_percent,
+            r.do_s2_percent,
+            r.culture_temperature_c,
+            r.irradiance_w_m2,
+            r.air_flow_l_min,
+            r.dilution_flow_l_min,
+            r.co2_flow_l_min,
+            r.depth_m,
+            r.air_temperature_c,
+            r.relative_humidity_percent,
+            r.wind_speed_m_s,
+        ] {
+            mix(m.value.to_bits());
+        }
+        let out = sim.plc_outputs();
+        mix((out.co2_setpoint_l_min * 1e6).round() as u64);
+        mix(u64::from(out.air_on)
+            | u64::from(out.dilution_on) << 1
+            | u64::from(out.harvest_on) << 2
+            | u64::from(out.local_control) << 3
+            | u64::from(out.loop_active) << 4
+            | u64::from(out.co2_interlock) << 5);
+    }
+    hash
+}
+
+#[test]
+fn scenarios_without_drift_run_as_before() {
+    // Recorded before the season drift existed: a scenario without drift must give these
+    // readings and commands exactly (mornings of june-week and november-test, each with its
+    // 11:00 harvest).
+    // (scenario, seed, hash of 09:00-12:00 local of the first day)
+    let table = [
+        ("june-week", 11, 0x48f8_a5fb_91ba_3c6d),
+        ("november-test", 12, 0x0f30_b20c_a18d_5a8c),
+    ];
+    for (name, seed, expected) in table {
+        let scenario = Scenario::by_name(name).expect("built-in scenario");
+        let mut config = SimConfig::new(scenario, PlantParams::default());
+        config.seed = seed;
+        config.warm_up_days = 0;
+        let mut sim = Simulation::new(config).expect("valid config");
+        sim.advance(9 * 3600);
+        let hash = fingerprint(&mut sim, 3 * 3600);
+        assert_eq!(hash, expected, "{name}: {hash:#018x}");
+    }
+}
