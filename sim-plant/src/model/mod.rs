@@ -606,6 +606,22 @@ impl Raceway {
         }
     }
 
+    /// Sets the make-up/dilution medium's DIC C_T,in, mol m⁻³, and alkalinity A_in, eq m⁻³
+    /// (a change of water source; ignored unless both are finite and in the parameters' ranges,
+    /// [0, 500] and [−50, 500]). The culture changes only through what the pumps bring in from
+    /// the next step on; the inventories' dilution terms follow the medium in use.
+    pub fn set_dilution_medium(&mut self, dic_mol_m3: f64, alkalinity_eq_m3: f64) {
+        if dic_mol_m3.is_finite()
+            && (0.0..=500.0).contains(&dic_mol_m3)
+            && alkalinity_eq_m3.is_finite()
+            && (-50.0..=500.0).contains(&alkalinity_eq_m3)
+        {
+            let medium = &mut self.setup.params.dilution;
+            medium.dic_mol_m3 = dic_mol_m3;
+            medium.alkalinity_eq_m3 = alkalinity_eq_m3;
+        }
+    }
+
     /// Solves [H⁺] in every cell for the current state and takes the sites from it.
     fn refresh_sites(&mut self) {
         self.solve_state();

@@ -144,6 +144,35 @@ fn carbon_and_charge_inventories_close_over_a_day() {
 }
 
 #[test]
+fn a_new_dilution_water_enters_with_the_pumps_and_keeps_the_inventories_closed() {
+    let mut m = model(&PlantParams::default(), 20.0);
+    let make_up = ModelInputs {
+        dilution_flow_l_min: 35.0,
+        ..ModelInputs::default()
+    };
+    // Evaporation is the only outflow: the make-up's alkalinity goes into the culture whole.
+    run(&mut m, 600, &night(), &make_up);
+    let (a0, f0) = (m.charge_inventory_eq(), *m.fluxes());
+    m.set_dilution_medium(3.57, 3.5);
+    // Out of range or not finite: ignored.
+    m.set_dilution_medium(f64::NAN, 1.0);
+    m.set_dilution_medium(3.0, -60.0);
+    assert_eq!(m.params().dilution.alkalinity_eq_m3, 3.5);
+    assert_eq!(m.params().dilution.dic_mol_m3, 3.57);
+    run(&mut m, 600, &night(), &make_up);
+    let f = *m.fluxes();
+    let pumped_m3 = 600.0 * 35.0 / 60_000.0;
+    let gained_eq = f.charge_dilution_eq - f0.charge_dilution_eq;
+    assert!((gained_eq - 3.5 * pumped_m3).abs() < 1e-9, "{gained_eq}");
+    assert!(
+        (f0.charge_dilution_eq - 5.0 * pumped_m3).abs() < 1e-9,
+        "the default medium before"
+    );
+    let charge_err = (m.charge_inventory_eq() - a0 - (f.net_charge_eq() - f0.net_charge_eq())) / a0;
+    assert!(charge_err.abs() < 1e-12, "charge {charge_err}");
+}
+
+#[test]
 fn solver_residual_is_below_1e12_in_every_cell() {
     let mut m = model(&PlantParams::default(), 25.0);
     let inputs = ModelInputs {
