@@ -1,10 +1,16 @@
 //! Named simulation scenarios (spec §8.4 presets and multi‑day sequences): a start date, a number
-//! of days, a sky schedule per day and a harvest preset name.
+//! of days, a sky schedule per day, a harvest preset name and, for a season, its drift
+//! ([`SeasonDrift`]: the culture's activity, the make-up water, the pH probe's offset and spells
+//! of another harvest preset, day by day; applied by `Simulation` itself). A preset lists its
+//! days or generates them from the day index (`spring-season`'s 65 days, in `scenario/season.rs`).
 //!
 //! Invariants: every scenario has `days ≥ 1` and exactly `days` schedules; it starts at 00:00
 //! local time of `start_date`. The weather source it builds can be sampled from any time: days
 //! before the start (the simulation's warm‑up day) reuse the first day's schedule, days after the
-//! end reuse the last one's.
+//! end reuse the last one's. A scenario's days, skies and drift are its data: the same whatever
+//! the run's seed (which draws the clouds inside each sky class).
+
+mod season;
 
 use chrono::{Duration, NaiveDate};
 use rand_chacha::ChaCha8Rng;
@@ -13,6 +19,11 @@ use crate::clock::PlantTime;
 use crate::weather::sky::{DaySchedule, ScheduleError, SkyClass};
 use crate::weather::synthetic::{SkyPlan, SyntheticConfig, SyntheticWeather};
 use crate::weather::WeatherSource;
+
+pub use season::{
+    ActivityRamp, DriftState, HarvestSpell, Medium, MediumSwitch, ProbeDrift, ProbeRecalibration,
+    SeasonDrift,
+};
 
 /// Errors finding or building a scenario.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
@@ -87,8 +98,26 @@ pub struct Scenario {
     pub days: u32,
     /// Sky schedule of each day, `days` of them.
     pub schedules: Vec<DaySchedule>,
-    /// Harvest preset name for the PLC.
+    /// Harvest preset name for the PLC (a season's normal regime; its drift may replace it on
+    /// some days).
     pub harvest: HarvestPreset,
+    /// How the culture, the make-up water, the pH probe and the harvests change over the days
+    /// (`None`: nothing drifts).
+    pub drift: Option<SeasonDrift>,
+}
+
+/// One day's sky as a preset gives it: the class from 00:00, then `(local hour, class)` changes.
+type DayPlan = (SkyClass, &'static [(f64, SkyClass)]);
+
+/// The days of a built‑in scenario.
+enum PresetDays {
+    /// Listed one by one.
+    Listed(&'static [DayPlan]),
+    /// `count` days, day `index` being `plan(index, count)`.
+    Generated {
+        count: u32,
+        plan: fn(u32, u32) -> DayPlan,
+    },
 }
 
 /// A built‑in scenario before its schedules are checked.
@@ -96,89 +125,111 @@ struct Preset {
     name: &'static str,
     description: &'static str,
     start: (i32, u32, u32),
-    days: &'static [(SkyClass, &'static [(f64, SkyClass)])],
+    days: PresetDays,
     harvest: HarvestPreset,
+    drift: Option<SeasonDrift>,
 }
 
 use SkyClass::{Broken, Clear, Overcast};
 
 /// The clear‑morning, broken‑afternoon April day of §8.4.
-const APRIL_DAY: (SkyClass, &[(f64, SkyClass)]) = (Clear, &[(12.0, Broken)]);
+const APRIL_DAY: DayPlan = (Clear, &[(12.0, Broken)]);
 /// The broken summer day, like the variable days of the data (≈ 30 % of daytime below k 0.7).
-const BROKEN_SUMMER_DAY: (SkyClass, &[(f64, SkyClass)]) = (Clear, &[(10.0, Broken), (19.0, Clear)]);
+const BROKEN_SUMMER_DAY: DayPlan = (Clear, &[(10.0, Broken), (19.0, Clear)]);
 /// The November day of §8.4: overcast until 11:00, then broken, then clear.
-const NOVEMBER_DAY: (SkyClass, &[(f64, SkyClass)]) = (Overcast, &[(11.0, Broken), (14.0, Clear)]);
-const CLEAR_DAY: (SkyClass, &[(f64, SkyClass)]) = (Clear, &[]);
-const BROKEN_DAY: (SkyClass, &[(f64, SkyClass)]) = (Broken, &[]);
+const NOVEMBER_DAY: DayPlan = (Overcast, &[(11.0, Broken), (14.0, Clear)]);
+/// Overcast until noon, then broken (june-week's sixth day).
+const OVERCAST_THEN_BROKEN_DAY: DayPlan = (Overcast, &[(12.0, Broken)]);
+const CLEAR_DAY: DayPlan = (Clear, &[]);
+const BROKEN_DAY: DayPlan = (Broken, &[]);
 
-const PRESETS: [Preset; 8] = [
+const PRESETS: [Preset; 9] = [
     Preset {
         name: "april-15",
         description: "15 April: clear morning, broken clouds from 12:00 CEST (T_L 3.25)",
         start: (2023, 4, 15),
-        days: &[APRIL_DAY],
+        days: PresetDays::Listed(&[APRIL_DAY]),
         harvest: HarvestPreset::DataLike,
+        drift: None,
     },
     Preset {
         name: "june-21",
         description: "21 June: clear summer solstice day (T_L 3.65)",
         start: (2023, 6, 21),
-        days: &[CLEAR_DAY],
+        days: PresetDays::Listed(&[CLEAR_DAY]),
         harvest: HarvestPreset::DataLike,
+        drift: None,
     },
     Preset {
         name: "june-21-broken",
         description: "21 June, broken summer variant: broken clouds 10:00-19:00 CEST, like the variable days of the data",
         start: (2023, 6, 21),
-        days: &[BROKEN_SUMMER_DAY],
+        days: PresetDays::Listed(&[BROKEN_SUMMER_DAY]),
         harvest: HarvestPreset::DataLike,
+        drift: None,
     },
     Preset {
         name: "november-15",
         description: "15 November: overcast until 11:00 CET, broken until 14:00, then clear (T_L 2.65)",
         start: (2023, 11, 15),
-        days: &[NOVEMBER_DAY],
+        days: PresetDays::Listed(&[NOVEMBER_DAY]),
         harvest: HarvestPreset::DataLike,
+        drift: None,
     },
     Preset {
         name: "april-training",
         description: "14-15 April: a clear-morning/broken-afternoon day, then broken until 13:00 and clear; random harvests",
         start: (2023, 4, 14),
-        days: &[APRIL_DAY, (Broken, &[(13.0, Clear)])],
+        days: PresetDays::Listed(&[APRIL_DAY, (Broken, &[(13.0, Clear)])]),
         harvest: HarvestPreset::Random,
+        drift: None,
     },
     Preset {
         name: "november-test",
         description: "14-16 November: overcast/broken/clear, then a clear day, then overcast morning and broken afternoon",
         start: (2023, 11, 14),
-        days: &[NOVEMBER_DAY, CLEAR_DAY, (Overcast, &[(12.5, Broken)])],
+        days: PresetDays::Listed(&[NOVEMBER_DAY, CLEAR_DAY, (Overcast, &[(12.5, Broken)])]),
         harvest: HarvestPreset::DataLike,
+        drift: None,
     },
     Preset {
         name: "october-development",
         description: "9-11 October, the study's development days: broken until 12:00 then clear, then overcast until 13:00 and broken, then clear",
         start: (2023, 10, 9),
-        days: &[
+        days: PresetDays::Listed(&[
             (Broken, &[(12.0, Clear)]),
             (Overcast, &[(13.0, Broken)]),
             CLEAR_DAY,
-        ],
+        ]),
         harvest: HarvestPreset::DataLike,
+        drift: None,
     },
     Preset {
         name: "june-week",
         description: "19-25 June: clear, clear, broken summer, clear, broken all day, overcast then broken, clear; random harvests",
         start: (2023, 6, 19),
-        days: &[
+        days: PresetDays::Listed(&[
             CLEAR_DAY,
             CLEAR_DAY,
             BROKEN_SUMMER_DAY,
             CLEAR_DAY,
             BROKEN_DAY,
-            (Overcast, &[(12.0, Broken)]),
+            OVERCAST_THEN_BROKEN_DAY,
             CLEAR_DAY,
-        ],
+        ]),
         harvest: HarvestPreset::Random,
+        drift: None,
+    },
+    Preset {
+        name: "spring-season",
+        description: "20 April-23 June, 65 days: a spring mix of clear, clear-morning/broken-afternoon, broken and overcast-then-broken days, clearer towards June; an ageing culture, a new make-up water, a drifting pH probe and a week of benchmark harvests (drift below)",
+        start: (2023, 4, 20),
+        days: PresetDays::Generated {
+            count: season::SPRING_DAYS,
+            plan: season::spring_day_plan,
+        },
+        harvest: HarvestPreset::DataLike,
+        drift: Some(season::SPRING_DRIFT),
     },
 ];
 
@@ -186,8 +237,11 @@ impl Preset {
     fn build(&self) -> Result<Scenario, ScenarioError> {
         let (y, m, d) = self.start;
         let start_date = NaiveDate::from_ymd_opt(y, m, d).unwrap_or_default();
-        let schedules = self
-            .days
+        let plans: Vec<DayPlan> = match self.days {
+            PresetDays::Listed(days) => days.to_vec(),
+            PresetDays::Generated { count, plan } => (0..count).map(|i| plan(i, count)).collect(),
+        };
+        let schedules = plans
             .iter()
             .map(|(first, changes)| DaySchedule::new(*first, changes))
             .collect::<Result<Vec<_>, _>>()
@@ -202,6 +256,7 @@ impl Preset {
             days: u32::try_from(schedules.len()).unwrap_or(u32::MAX),
             schedules,
             harvest: self.harvest,
+            drift: self.drift,
         })
     }
 }
@@ -242,6 +297,24 @@ impl Scenario {
     /// The local date of day `index` (0 = first day; negative for warm‑up days).
     pub fn date_of_day(&self, index: i64) -> NaiveDate {
         self.start_date + Duration::days(index)
+    }
+
+    /// The day index of the local date `date` (0 = the first day; negative for warm‑up days).
+    pub fn day_index(&self, date: NaiveDate) -> i64 {
+        (date - self.start_date).num_days()
+    }
+
+    /// The drift at `local_hour` of day `index` (`None` for a scenario without drift).
+    pub fn drift_at(&self, index: i64, local_hour: f64) -> Option<DriftState> {
+        self.drift
+            .as_ref()
+            .map(|d| d.at(index, local_hour, self.harvest))
+    }
+
+    /// The drift at 00:00 local of day `index` (`None` for a scenario without drift): what a
+    /// report prints for that day.
+    pub fn drift_on_day(&self, index: i64) -> Option<DriftState> {
+        self.drift_at(index, 0.0)
     }
 
     /// The sky schedule of day `index` (nearest planned day outside `0..days`; `None` only for
@@ -329,6 +402,9 @@ mod tests {
             ("april-training", 2, 1, 10.0, Broken),
             ("november-test", 3, 2, 10.0, Overcast),
             ("june-week", 7, 4, 10.0, Broken),
+            ("spring-season", 65, 0, 13.0, Broken),
+            ("spring-season", 65, 4, 10.0, Overcast),
+            ("spring-season", 65, 64, 13.0, Clear),
         ];
         for (name, days, day, hour, class) in table {
             let s = Scenario::by_name(name).unwrap();
