@@ -10,10 +10,19 @@
 //! operation), then switches the CO2 mode to `config.plc.co2_mode` and zeroes the [`Totals`].
 //! After `new`, `time()` is the scenario start and nothing of the warm-up is in any total.
 //!
+//! Season drift: a scenario with a [`SeasonDrift`] changes the plant as its days pass, inside the
+//! step, whoever drives it: at each local midnight (and at construction) the culture's activity
+//! (a factor on the parameters' `bio.mu_max_s`), the make-up water and, unless
+//! `harvest_from_scenario` is false, the PLC's harvest preset take the day's values before the
+//! PLC's first scan of the day; every step, before the instruments sample, the S2 pH probe's
+//! offset takes the drift's value for that instant (added to the instrument's fault offset, so
+//! another offset, e.g. a recalibration fault of `serve`, adds to it). [`Simulation::drift_state`]
+//! says what is applied.
+//!
 //! Invariants: every random stream is drawn at a rate fixed by time alone (weather: per
 //! sample; sensors: one noise draw per noisy instrument per second, from its own stream; events:
 //! three per local day), so the same seed gives every controller the same weather, sensor noise
-//! and harvest events.
+//! and harvest events. The drift draws nothing; a scenario without drift takes none of its code.
 
 use crate::actuators::{ActuatorConfig, AirValve, Co2Flows, Co2Valve, Pump};
 use crate::clock::PlantTime;
@@ -21,8 +30,8 @@ use crate::model::{ModelError, ModelInputs, Raceway, Site};
 use crate::params::PlantParams;
 use crate::plc::{Co2Mode, HarvestMode, Plc, PlcConfig, PlcError, PlcInputs, PlcOutputs};
 use crate::rng::{RngStreams, Stream};
-use crate::scenario::{HarvestPreset, Scenario};
-use crate::sensors::{SensorBank, SensorConfig, TrueSignals};
+use crate::scenario::{DriftState, HarvestPreset, Scenario, SeasonDrift};
+use crate::sensors::{Channel, SensorBank, SensorConfig, TrueSignals};
 use crate::weather::{Weather, WeatherSource};
 
 pub use crate::sensors::{Measurement, Readings};
@@ -127,6 +136,80 @@ pub fn harvest_mode(preset: HarvestPreset) -> HarvestMode {
     }
 }
 
+/// Local hour of `local`, in [0, 24).
+fn hour_of(local: &chrono::NaiveDateTime) -> f64 {
+    use chrono::Timelike;
+    f64::from(local.num_seconds_from_midnight()) / 3600.0
+        + f64::from(local.nanosecond()) * 1e-9 / 3600.0
+}
+
+/// A scenario's drift as a run applies it: what it started from and what it last applied.
+#[derive(Clone, Debug)]
+struct DriftRun {
+    drift: SeasonDrift,
+    start_date: chrono::NaiveDate,
+    /// The scenario's harvest preset (the drift's spells replace it on their days).
+    normal_harvest: HarvestPreset,
+    /// Whether the PLC's harvest mode follows the scenario (`SimConfig::harvest_from_scenario`).
+    harvest_from_scenario: bool,
+    /// The parameters' μ_max, s⁻¹, the activity factor's base.
+    base_mu_max_s: f64,
+    /// The parameters' make-up water: DIC, mol m⁻³, and alkalinity, eq m⁻³.
+    base_medium: (f64, f64),
+    /// The local date whose values are applied (`NaiveDate::MIN` before the first).
+    date: chrono::NaiveDate,
+    /// Its day index.
+    day: i64,
+    /// The probe offset last added to the S2 pH instrument, pH.
+    probe_applied_ph: f64,
+}
+
+impl DriftRun {
+    fn new(drift: SeasonDrift, config: &SimConfig) -> DriftRun {
+        let p = &config.params;
+        DriftRun {
+            drift,
+            start_date: config.scenario.start_date,
+            normal_harvest: config.scenario.harvest,
+            harvest_from_scenario: config.harvest_from_scenario,
+            base_mu_max_s: p.bio.mu_max_s,
+            base_medium: (p.dilution.dic_mol_m3, p.dilution.alkalinity_eq_m3),
+            date: chrono::NaiveDate::MIN,
+            day: 0,
+            probe_applied_ph: 0.0,
+        }
+    }
+
+    /// Applies the drift at local time `local`: the day's values when the date has changed,
+    /// then the probe's offset.
+    fn follow(
+        &mut self,
+        local: &chrono::NaiveDateTime,
+        raceway: &mut Raceway,
+        plc: &mut Plc,
+        sensors: &mut SensorBank,
+    ) {
+        let date = local.date();
+        if date != self.date {
+            self.date = date;
+            self.day = (date - self.start_date).num_days();
+            let today = self.drift.on_day(self.day, self.normal_harvest);
+            raceway.set_mu_max_s(self.base_mu_max_s * today.activity_factor);
+            let (dic, alkalinity) = today
+                .medium
+                .map_or(self.base_medium, |m| (m.dic_mol_m3, m.alkalinity_eq_m3));
+            raceway.set_dilution_medium(dic, alkalinity);
+            if self.harvest_from_scenario {
+                plc.set_harvest_mode(harvest_mode(today.harvest));
+            }
+        }
+        let offset = self.drift.probe.offset_ph(self.day, hour_of(local));
+        let probe = sensors.sensor_mut(Channel::PhS2);
+        probe.set_offset(probe.fault().offset + (offset - self.probe_applied_ph));
+        self.probe_applied_ph = offset;
+    }
+}
+
 /// The simulated plant.
 pub struct Simulation {
     time: PlantTime,
@@ -154,6 +237,8 @@ pub struct Simulation {
     local: chrono::NaiveDateTime,
     /// Local civil time of the previous step's `time` (the sample the step just closed).
     previous_local: chrono::NaiveDateTime,
+    /// The scenario's drift, when it has one.
+    drift: Option<DriftRun>,
 }
 
 impl Simulation {
@@ -185,6 +270,7 @@ impl Simulation {
         let final_mode = plc_config.co2_mode;
         plc_config.co2_mode = Co2Mode::Local;
         let plc = Plc::new(plc_config, streams.stream(Stream::Events))?;
+        let drift = config.scenario.drift.map(|d| DriftRun::new(d, &config));
         let mut simulation = Simulation {
             time,
             start_time,
@@ -223,7 +309,9 @@ impl Simulation {
             ph_s2_window_next: 0,
             local: time.local(),
             previous_local: time.local(),
+            drift,
         };
+        simulation.follow_drift();
         while simulation.time < start_time {
             simulation.step();
         }
@@ -249,6 +337,7 @@ impl Simulation {
         self.previous_local = self.local;
         self.local = self.time.local();
         self.accumulate_totals();
+        self.follow_drift();
         let truth = TrueSignals {
             ph_s1: self.raceway.ph(Site::S1),
             ph_s2: self.raceway.ph(Site::S2),
@@ -273,6 +362,18 @@ impl Simulation {
             heartbeat: self.heartbeat,
         };
         self.plc_outputs = self.plc.scan(&self.readings, &plc_inputs, STEP_S);
+    }
+
+    /// Applies the scenario's drift at the current time (nothing without one).
+    fn follow_drift(&mut self) {
+        if let Some(drift) = self.drift.as_mut() {
+            drift.follow(
+                &self.local,
+                &mut self.raceway,
+                &mut self.plc,
+                &mut self.sensors,
+            );
+        }
     }
 
     fn accumulate_totals(&mut self) {
@@ -314,9 +415,7 @@ impl Simulation {
 
     /// Local hour of day now, in [0, 24): `time().local_hour()`, kept from the step.
     pub fn local_hour(&self) -> f64 {
-        use chrono::Timelike;
-        f64::from(self.local.num_seconds_from_midnight()) / 3600.0
-            + f64::from(self.local.nanosecond()) * 1e-9 / 3600.0
+        hour_of(&self.local)
     }
 
     /// Local civil time one step ago (1 s before `time()`): the instant of the sample the last
@@ -394,6 +493,20 @@ impl Simulation {
     /// The instruments, for fault injection (offset, freeze, bad quality, forced values).
     pub fn sensors_mut(&mut self) -> &mut SensorBank {
         &mut self.sensors
+    }
+
+    /// The instruments (their specs, drift and fault state).
+    pub fn sensors(&self) -> &SensorBank {
+        &self.sensors
+    }
+
+    /// The scenario's drift as applied now: today's activity factor, make-up water and harvest
+    /// preset, and the probe's offset at this instant (`None` for a scenario without drift).
+    /// The PLC runs the harvest preset only while `SimConfig::harvest_from_scenario` is true.
+    pub fn drift_state(&self) -> Option<DriftState> {
+        self.drift
+            .as_ref()
+            .map(|d| d.drift.at(d.day, self.local_hour(), d.normal_harvest))
     }
 
     /// The true plant state, for indices and tests.

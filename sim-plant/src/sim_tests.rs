@@ -225,3 +225,111 @@ fn scenarios_without_drift_run_as_before() {
         assert_eq!(hash, expected, "{name}: {hash:#018x}");
     }
 }
+
+/// `spring-season` with every event on day 1: activity 1 → 0.5, the new water, a recalibration
+/// at 10:00 and a benchmark harvest.
+fn quick_season() -> Scenario {
+    use crate::scenario::{
+        ActivityRamp, HarvestSpell, Medium, MediumSwitch, ProbeDrift, ProbeRecalibration,
+    };
+    let mut scenario = Scenario::by_name("spring-season").expect("built-in scenario");
+    scenario.drift = Some(SeasonDrift {
+        activity: ActivityRamp {
+            first_factor: 1.0,
+            last_factor: 0.5,
+            last_day: 1,
+        },
+        medium_switch: Some(MediumSwitch {
+            from_day: 1,
+            medium: Medium {
+                alkalinity_eq_m3: 3.5,
+                dic_mol_m3: 3.57,
+            },
+        }),
+        probe: ProbeDrift {
+            rate_ph_per_day: 0.003,
+            recalibrations: &[ProbeRecalibration {
+                day: 1,
+                local_hour: 10.0,
+            }],
+        },
+        harvest_spells: &[HarvestSpell {
+            first_day: 1,
+            last_day: 1,
+            preset: HarvestPreset::Benchmark,
+        }],
+    });
+    scenario
+}
+
+fn probe_offset(sim: &Simulation) -> f64 {
+    sim.sensors().sensor(Channel::PhS2).fault().offset
+}
+
+#[test]
+fn the_drift_changes_the_plant_at_midnight_and_the_probe_every_step() {
+    let params = PlantParams::default();
+    let mut sim = Simulation::new(SimConfig::new(quick_season(), params.clone())).expect("valid");
+    // After the warm-up (day −1, day 0's values and no offset yet): day 0 starts.
+    assert_eq!(probe_offset(&sim), 0.0);
+    sim.advance(86_400 - 1);
+    let day0 = sim.drift_state().expect("drifts");
+    assert_eq!(day0.day, 0);
+    assert!((probe_offset(&sim) - 0.003 * (86_399.0 / 86_400.0)).abs() < 1e-12);
+    assert!((probe_offset(&sim) - day0.probe_offset_ph).abs() < 1e-12);
+    assert_eq!(sim.truth().params().bio.mu_max_s, params.bio.mu_max_s);
+    assert_eq!(sim.truth().params().dilution, params.dilution);
+    assert_eq!(sim.plc().config().harvest.mode, HarvestMode::DataLike);
+    // 00:00 of day 1: the day's values before the PLC's first scan of it.
+    sim.step();
+    assert_eq!(sim.drift_state().map(|d| d.day), Some(1));
+    assert_eq!(sim.truth().params().bio.mu_max_s, 0.5 * params.bio.mu_max_s);
+    assert_eq!(sim.truth().params().dilution.alkalinity_eq_m3, 3.5);
+    assert_eq!(sim.truth().params().dilution.dic_mol_m3, 3.57);
+    assert_eq!(sim.plc().config().harvest.mode, HarvestMode::Benchmark);
+    // 21 April is an odd day of the year: the benchmark pulse, 20 % of the depth, at 09:00.
+    sim.advance(9 * 3600 + 60);
+    assert!(sim.plc_outputs().harvest_on);
+    let plan = sim.plc().harvester().plan().expect("a harvest today");
+    assert!((plan.start_hour - 9.0).abs() < 1e-12 && (plan.total_drop_m - 0.03).abs() < 1e-12);
+    // The recalibration at 10:00 (the offset grew to 0.003 · (1 + 10/24) by then).
+    sim.advance(3600 - 60 - 2);
+    let before = probe_offset(&sim);
+    sim.advance(2);
+    let after = probe_offset(&sim);
+    assert!(
+        (before - 0.003 * (1.0 + 10.0 / 24.0)).abs() < 1e-6,
+        "{before}"
+    );
+    assert!(after.abs() < 1e-7, "{after}");
+    // Another offset (a recalibration fault) adds to the drift's and stays.
+    let probe = sim.sensors_mut().sensor_mut(Channel::PhS2);
+    probe.set_offset(probe.fault().offset + 0.2);
+    sim.advance(3600);
+    let expected = 0.2 + 0.003 / 24.0;
+    assert!((probe_offset(&sim) - expected).abs() < 1e-9);
+}
+
+#[test]
+fn spring_season_drifts_for_any_caller_and_is_deterministic() {
+    let run = |seed: u64| {
+        let scenario = Scenario::by_name("spring-season").expect("built-in scenario");
+        let mut config = SimConfig::new(scenario, PlantParams::default());
+        config.seed = seed;
+        let mut sim = Simulation::new(config).expect("valid config");
+        let hash = fingerprint(&mut sim, 12 * 3600);
+        (hash, probe_offset(&sim), sim.drift_state())
+    };
+    let (a, b, c) = (run(101), run(101), run(102));
+    assert_eq!(a, b);
+    assert_ne!(a.0, c.0, "another seed, other clouds and noise");
+    // Noon of day 0: half a day of probe drift, full activity, the plant's water.
+    assert!((a.1 - 0.0015).abs() < 1e-12, "{}", a.1);
+    assert_eq!(a.2, c.2);
+    let state = a.2.expect("spring-season drifts");
+    assert_eq!(
+        (state.day, state.activity_factor, state.medium),
+        (0, 1.0, None)
+    );
+    assert_eq!(state.harvest, HarvestPreset::DataLike);
+}
