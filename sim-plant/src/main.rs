@@ -47,7 +47,7 @@ enum TwinState {
 
 #[derive(Subcommand)]
 enum Command {
-    /// List the scenarios with a one-line description each.
+    /// List the scenarios with a one-line description each (and a season's drift below it).
     Scenarios,
     /// Run a scenario closed loop (the PLC's PI) or open loop; print a summary.
     Simulate {
@@ -195,6 +195,9 @@ fn run(cli: Cli) -> anyhow::Result<()> {
                     "{:<16} {} d  {}",
                     scenario.name, scenario.days, scenario.description
                 );
+                if let Some(drift) = &scenario.drift {
+                    println!("{:<16} drift: {drift}", "");
+                }
             }
         }
         Command::Simulate {
