@@ -248,17 +248,18 @@ pub(super) const SPRING_DAYS: u32 = 65;
 /// The drift of `spring-season`. Why each number:
 /// - **Activity 1.0 → 0.8 over days 0–64** [A]: a semi-continuous culture kept for two months
 ///   without re-inoculation loses photosynthetic capacity (ageing cells, grazers and bacteria,
-///   photodamage in the brighter weeks); −20 % in nine weeks is a moderate decline, about the
-///   size the twin's activity state (`assimilate`, prior σ 0.2) is meant to follow. The factor is
-///   on μ_max, the one rate behind both the CO₂ uptake and the O₂ production.
+///   photodamage in the brighter weeks); −20 % in nine weeks is a moderate decline, one prior
+///   standard deviation of the twin's activity state (`assimilate`, σ 0.2). The factor is on
+///   μ_max, the one rate behind both the CO₂ uptake and the O₂ production.
 /// - **Make-up water 3.5 eq/m³, DIC 3.57 mol/m³ from day 20** [A]: the plant's supply switches
 ///   from the calibrated water (A_in 5.0, C_T,in 5.3: a CO₂-rich groundwater, pH ≈ 7.6 at 20 °C) to
 ///   a softer water with less CO₂, as a blend of reservoir and desalinated water would be
 ///   (3.5 meq/L, pH 8.0 at the medium's 20 °C: `chem::dic_from_ph` gives 3.57 mol/m³; tested).
 ///   Dilution then lowers the culture's buffer: with 10 %/day harvests refilled and ≈ 5 mm/day of
 ///   evaporation made up, the culture's alkalinity tends to A_in·(15 + 5)/15 ≈ 1.33·A_in, ≈ 6.7
-///   eq/m³ on the old water and ≈ 4.7 on the new (e-folding ≈ 7–10 days), so the PI's process
-///   gain grows by about the ratio, towards §13b's low-buffer plant that limit-cycles at 3.
+///   eq/m³ on the old water and ≈ 4.7 on the new (e-folding ≈ two weeks), so the PI's process
+///   gain grows by about the ratio, towards §13b's low-buffer plant that limit-cycles at 3 (with
+///   seed 101 the PLC's PI limit-cycles on days 45–53, at 4.4–4.9 eq/m³: `sim-plant/README.md`).
 /// - **pH probe +0.003 pH/day, recalibrated on day 35 at 10:00**: a glass electrode's
 ///   calibration drifts by a few mpH a day (§9's drift is ±0.02/day as a random walk; this one is
 ///   its deterministic, one-signed part); +0.003/day reaches +0.106 after five weeks, the error a

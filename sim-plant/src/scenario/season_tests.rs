@@ -149,6 +149,9 @@ fn the_make_up_water_changes_on_day_20() {
     );
     let dic = dic_from_ph(8.0, new_water.alkalinity_eq_m3, &c);
     assert!((dic - new_water.dic_mol_m3).abs() < 0.005, "{dic}");
+    // The plant's own water is the CO₂-richer one: pH ≈ 7.6 at the same temperature.
+    let own_dic = dic_from_ph(7.6, own.alkalinity_eq_m3, &c);
+    assert!((own_dic - own.dic_mol_m3).abs() < 0.05, "{own_dic}");
 }
 
 #[test]
