@@ -231,6 +231,47 @@ pub struct RunOutput {
     pub ticks: Vec<SimTick>,
     /// The indices.
     pub indices: Indices,
+    /// The indices of each local day of the run, in order.
+    pub days: Vec<DayIndices>,
+}
+
+/// The indices of one local day of a run (its CO2 and biomass from the plant's totals at the
+/// day's first and last tick).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, serde::Deserialize)]
+pub struct DayIndices {
+    /// Local date.
+    pub date: chrono::NaiveDate,
+    /// The day's indices.
+    pub indices: Indices,
+}
+
+/// The indices of each day: `starts` are the first tick of each day and the run's totals at
+/// it, `end` the totals at the end of the run.
+fn daily_indices(
+    ticks: &[IndexTick],
+    tick_period_s: f64,
+    starts: &[(chrono::NaiveDate, usize, RunTotals)],
+    end: RunTotals,
+) -> Vec<DayIndices> {
+    starts
+        .iter()
+        .enumerate()
+        .map(|(k, (date, first, at_start))| {
+            let (last, at_end) = match starts.get(k + 1) {
+                Some((_, next, totals)) => (*next, *totals),
+                None => (ticks.len(), end),
+            };
+            let totals = RunTotals {
+                co2_used_m3: at_end.co2_used_m3 - at_start.co2_used_m3,
+                biomass_produced_g: at_end.biomass_produced_g - at_start.biomass_produced_g,
+                surface_area_m2: end.surface_area_m2,
+            };
+            DayIndices {
+                date: *date,
+                indices: compute_indices(&ticks[*first..last], tick_period_s, &totals),
+            }
+        })
+        .collect()
 }
 
 fn sample(m: &Measurement, at: DateTime<Utc>) -> Sample {
@@ -289,9 +330,14 @@ pub fn run_with_nightly(
     let mut before_hook = true;
     let biomass_at_start_g = sim.truth().biomass_g();
     let mut irradiance = Vec::new();
+    let mut day_starts: Vec<(chrono::NaiveDate, usize, RunTotals)> = Vec::new();
     while !sim.is_finished() {
         let plant_time = sim.time();
         let now = TickTime::new(plant_time.utc, plant_time.utc_offset_hours() * 3600);
+        let date = now.local_date();
+        if day_starts.last().is_none_or(|(d, _, _)| *d != date) {
+            day_starts.push((date, ticks.len(), RunTotals::of(&sim, biomass_at_start_g)));
+        }
         let late = now.local_seconds_of_day() >= NIGHTLY_LOCAL_SECONDS_OF_DAY;
         if late && before_hook {
             nightly(controller, &ticks[day_start..]);
@@ -336,12 +382,14 @@ pub fn run_with_nightly(
             irradiance_w_m2,
         })
         .collect();
-    let indices = compute_indices(
-        &index_ticks,
-        tick_period_s,
-        &RunTotals::of(&sim, biomass_at_start_g),
-    );
-    Ok(RunOutput { ticks, indices })
+    let totals = RunTotals::of(&sim, biomass_at_start_g);
+    let indices = compute_indices(&index_ticks, tick_period_s, &totals);
+    let days = daily_indices(&index_ticks, tick_period_s, &day_starts, totals);
+    Ok(RunOutput {
+        ticks,
+        indices,
+        days,
+    })
 }
 
 #[cfg(test)]
@@ -365,6 +413,35 @@ mod tests {
             co2_used_m3,
             ..RunTotals::default()
         }
+    }
+
+    #[test]
+    fn daily_indices_split_the_run_at_each_day_and_take_the_days_totals() {
+        let date = |d| chrono::NaiveDate::from_ymd_opt(2023, 4, d).unwrap_or_default();
+        let ticks = [
+            tick(true, true, -0.3, 1.0),
+            tick(true, false, -0.1, 2.0),
+            tick(true, true, 0.2, 4.0), // the second day starts here
+            tick(true, false, 0.1, 3.0),
+        ];
+        let at = |co2_used_m3, biomass_produced_g| RunTotals {
+            co2_used_m3,
+            biomass_produced_g,
+            surface_area_m2: 80.0,
+        };
+        let starts = [(date(1), 0, at(0.0, 0.0)), (date(2), 2, at(1.5, 40.0))];
+        let days = daily_indices(&ticks, 10.0, &starts, at(2.0, 100.0));
+        assert_eq!(days.len(), 2);
+        assert_eq!((days[0].date, days[1].date), (date(1), date(2)));
+        assert!((days[0].indices.iae_ph_s - 4.0).abs() < 1e-12);
+        assert!((days[1].indices.iae_ph_s - 3.0).abs() < 1e-12);
+        // Each day's first tick opens its period: |Δu| only inside a day.
+        assert!((days[0].indices.cce_l_min - 1.0).abs() < 1e-12);
+        assert!((days[1].indices.cce_l_min - 1.0).abs() < 1e-12);
+        assert!((days[0].indices.co2_used_m3 - 1.5).abs() < 1e-12);
+        assert!((days[1].indices.co2_used_m3 - 0.5).abs() < 1e-12);
+        let per_m2_day = |g: f64| g / 80.0 / (2.0 * 10.0 / 86_400.0);
+        assert!((days[1].indices.productivity_g_m2_day - per_m2_day(60.0)).abs() < 1e-6);
     }
 
     #[test]
@@ -430,6 +507,8 @@ mod tests {
         let b = sim_run(nominal, 7);
         assert_eq!(a.indices, b.indices, "same seed, same numbers");
         assert_eq!(a.ticks.len(), 8640, "one day of 10 s ticks");
+        assert_eq!(a.days.len(), 1, "one local day");
+        assert_eq!(a.days[0].indices, a.indices, "the one day is the run");
         // The heartbeat keeps the PLC in remote mode: its local PI (in charge during the
         // warm-up) hands over at the first heartbeat and never takes over again.
         let local: Vec<usize> = a

@@ -43,6 +43,7 @@ pub mod plants;
 pub mod plots;
 pub mod protocol;
 pub mod report;
+pub mod season;
 pub mod stats;
 
 use serde::{Deserialize, Serialize};

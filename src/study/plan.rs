@@ -14,6 +14,7 @@ use crate::study::learned::LearnedOptions;
 use crate::study::plants::{self, Plant};
 use crate::study::protocol::Split;
 use crate::study::report::{self, StudyReport};
+use crate::study::season::SeasonOptions;
 use crate::study::{self, GridPoint, StudyOptions, TuningReport};
 use crate::training;
 
@@ -153,6 +154,19 @@ pub struct StudyPlan {
     /// no plots).
     #[arg(long)]
     pub plots: Option<PathBuf>,
+    /// Run the drifting season NAME (a sim-plant scenario, e.g. `spring-season`) instead of
+    /// the split: rows pid, pi-ff (tuned on its first days), rl and rl-ft (trained on the PI's
+    /// first days; rl-ft through the nightly cycle every night); weather seeds default
+    /// 101,102,103, training seeds 0,1,2; one thread per weather seed up to `--jobs`.
+    #[arg(long)]
+    pub season: Option<String>,
+    /// Days at the start of the season under the PI that the learned rows train on and pi-ff
+    /// is tuned on.
+    #[arg(long, default_value_t = 7, requires = "season")]
+    pub season_training_days: u32,
+    /// The last days of the season that are scored.
+    #[arg(long, default_value_t = 30, requires = "season")]
+    pub season_scored_days: usize,
 }
 
 impl StudyPlan {
@@ -332,6 +346,9 @@ impl StudyPlan {
             let (design, cells) = cells::read_cells(dir)?;
             return self.finish(&design, cells);
         }
+        if let Some(scenario) = &self.season {
+            return self.run_season(scenario, &mut progress);
+        }
         if let (Some(k), Some(plan), Some(out)) = (self.cell, &self.plan, &self.out) {
             let design = read_design(plan)?;
             // `--plots` (not `--json`: the cell's file is its output) plots this cell's plant.
@@ -396,6 +413,59 @@ impl StudyPlan {
         }
         Ok(StudyRun {
             tables: report::render(&report),
+            plots,
+        })
+    }
+
+    /// `--season`: the season's runs, report, JSON and plots.
+    fn run_season(
+        &self,
+        scenario: &str,
+        progress: &mut impl FnMut(&str),
+    ) -> Result<StudyRun, Error> {
+        let plant = if self.plant_files.is_empty() && self.plant_variants.is_empty() {
+            Plant::nominal()
+        } else {
+            self.plants()?
+                .into_iter()
+                .next()
+                .unwrap_or_else(Plant::nominal)
+        };
+        let season = SeasonOptions {
+            scenario: scenario.to_owned(),
+            weather_seeds: self.seeds.clone().unwrap_or_else(|| vec![101, 102, 103]),
+            train_seeds: self.train_seeds.clone().unwrap_or_else(|| vec![0, 1, 2]),
+            training_days: self.season_training_days,
+            scored_days: self.season_scored_days,
+            jobs: self
+                .jobs
+                .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, usize::from)),
+        };
+        let lines = std::sync::Mutex::new(Vec::new());
+        let report = study::season::run_season(
+            &self.options(),
+            &self.learned_options()?,
+            &plant,
+            &season,
+            &|line: &str| {
+                if let Ok(mut l) = lines.lock() {
+                    l.push(line.to_owned());
+                }
+                eprintln!("{line}");
+            },
+        )?;
+        for line in lines.into_inner().unwrap_or_default() {
+            progress(&line);
+        }
+        let mut plots = Vec::new();
+        if let Some(dir) = self.plots_dir() {
+            plots = report.write_plots(&dir)?;
+        }
+        if let Some(path) = &self.json {
+            write_json(path, &report)?;
+        }
+        Ok(StudyRun {
+            tables: report.markdown(),
             plots,
         })
     }

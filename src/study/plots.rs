@@ -166,6 +166,16 @@ fn range_of(all: &[Series], pad_fraction: f64) -> (f64, f64) {
 }
 
 fn draw_chart(path: &Path, title: &str, y_label: &str, all: &[Series]) -> Result<(), PlotError> {
+    draw_chart_over(path, title, (0.0, 24.0, "local time (h)"), y_label, all)
+}
+
+fn draw_chart_over(
+    path: &Path,
+    title: &str,
+    (x_lo, x_hi, x_label): (f64, f64, &str),
+    y_label: &str,
+    all: &[Series],
+) -> Result<(), PlotError> {
     let draw_error = |e: &dyn std::fmt::Display| PlotError::Draw {
         path: path.to_owned(),
         message: e.to_string(),
@@ -179,11 +189,11 @@ fn draw_chart(path: &Path, title: &str, y_label: &str, all: &[Series]) -> Result
         .margin(12)
         .x_label_area_size(44)
         .y_label_area_size(70)
-        .build_cartesian_2d(0.0_f64..24.0_f64, y_lo..y_hi)
+        .build_cartesian_2d(x_lo..x_hi, y_lo..y_hi)
         .map_err(|e| draw_error(&e))?;
     chart
         .configure_mesh()
-        .x_desc("local time (h)")
+        .x_desc(x_label)
         .y_desc(y_label)
         .x_labels(13)
         .label_style((family, 14))
@@ -318,6 +328,47 @@ pub fn write_day_plots(dir: &Path, traces: &[ControllerTrace]) -> Result<Vec<Pat
     )?;
     written.push(path);
     Ok(written)
+}
+
+/// One line of a season chart: a row's daily values (day index, value).
+pub struct DailySeries {
+    /// The row.
+    pub label: String,
+    /// (day of the season, value).
+    pub values: Vec<(f64, f64)>,
+}
+
+/// Writes one chart of daily values over a season into `path` (its directory created if
+/// missing): x the day of the season, one line per series.
+pub fn write_daily_chart(
+    path: &Path,
+    title: &str,
+    y_label: &str,
+    lines: &[DailySeries],
+) -> Result<PathBuf, PlotError> {
+    if let Some(dir) = path.parent() {
+        std::fs::create_dir_all(dir).map_err(|e| PlotError::Directory {
+            path: dir.to_owned(),
+            message: e.to_string(),
+        })?;
+    }
+    let all: Vec<Series> = lines
+        .iter()
+        .enumerate()
+        .map(|(k, l)| {
+            series(
+                l.label.clone(),
+                PALETTE[k % PALETTE.len()],
+                l.values.clone(),
+            )
+        })
+        .collect();
+    let days = lines
+        .iter()
+        .flat_map(|l| l.values.iter().map(|(x, _)| *x))
+        .fold(1.0_f64, f64::max);
+    draw_chart_over(path, title, (0.0, days, "day of the season"), y_label, &all)?;
+    Ok(path.to_owned())
 }
 
 #[cfg(test)]
