@@ -198,6 +198,20 @@ pub enum Command {
         #[command(subcommand)]
         command: PolicyCommand,
     },
+    /// The report of one plant day from the daemon's records (`state_dir/reports/DAY.md` and
+    /// its plots): indices, modes, fallbacks, failed reads and writes, the policies that acted,
+    /// the night's candidate and the gate's verdict. The daemon writes the same after each night.
+    Report {
+        /// The daemon's config file (its state directory; the historian is opened read-only).
+        #[arg(long)]
+        config: PathBuf,
+        /// The local plant date, YYYY-MM-DD.
+        #[arg(long)]
+        day: chrono::NaiveDate,
+        /// The directory of the report (default: the state directory's `reports`).
+        #[arg(long)]
+        out: Option<PathBuf>,
+    },
     /// Write the historian's ticks of [--from, --to) as CSV (every column, RFC 3339 times).
     Export {
         /// The historian database (opened read-only).
@@ -682,6 +696,23 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                 }
             };
             policy_command(&root, command)?
+        }
+        Command::Report { config, day, out } => {
+            let config = DaemonConfig::from_path(&config)?;
+            let state_dir = &config.paths.state_dir;
+            let out = out.unwrap_or_else(|| state_dir.join(crate::daemon::REPORTS_DIR));
+            let report = crate::day_report::write_day_report(
+                state_dir,
+                day,
+                config.control.setpoint_ph,
+                config.control.tick_period_s,
+                &out,
+            )?;
+            println!("{}", report.markdown());
+            println!(
+                "report written: {}",
+                out.join(format!("{day}.md")).display()
+            );
         }
         Command::Export {
             db,

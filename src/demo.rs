@@ -14,9 +14,10 @@ use chrono::{DateTime, NaiveDate, Utc};
 use serde::Serialize;
 
 use crate::agent::train;
-use crate::closed_loop::{self, IndexTick, PhInput};
-use crate::control::{Channel, ControlConfig, Controller, Mode};
+use crate::closed_loop::{self, PhInput};
+use crate::control::{ControlConfig, Controller};
 use crate::daemon::{self, DaemonConfig, RunOptions, TickSummary};
+use crate::day_report::{local_date, per_day, trace_of_records, DayIndices, IndexInput};
 use crate::field::NodeIds;
 use crate::historian::Historian;
 use crate::study::learned::LearnedOptions;
@@ -57,80 +58,6 @@ pub struct DemoOptions {
     pub trainer_exe: PathBuf,
     /// Print a progress line every this many wall seconds (0: never).
     pub progress_every_s: f64,
-}
-
-/// The measured-pH indices of one day (what an operator computes from the historian).
-#[derive(Clone, Debug, Default, PartialEq, Serialize)]
-pub struct DayIndices {
-    /// Local date.
-    pub date: String,
-    /// Σ|e|·Ts over active ticks, measured pH, pH·s.
-    pub iae_ph_s: f64,
-    /// Σ|Δu| over consecutive active ticks, L/min.
-    pub cce_l_min: f64,
-    /// Largest |e| over active ticks, pH.
-    pub max_abs_error_ph: f64,
-    /// Share of active ticks with |e| ≤ 0.1.
-    pub within_0_1_fraction: f64,
-    /// Ticks per mode: idle, agent, pid, fallback.
-    pub mode_ticks: [u32; 4],
-}
-
-/// One tick as the indices need it.
-struct IndexInput {
-    date: NaiveDate,
-    active: bool,
-    error_ph: f64,
-    setpoint_l_min: f64,
-    mode: Mode,
-}
-
-fn mode_index(mode: Mode) -> usize {
-    match mode {
-        Mode::Idle => 0,
-        Mode::Agent => 1,
-        Mode::Pi => 2,
-        Mode::Fallback => 3,
-    }
-}
-
-/// The indices of each local day, by the study's own [`closed_loop::compute_indices`] on the
-/// measured error (a tick without a valid pH does not count), and the ticks per mode.
-fn per_day(ticks: &[IndexInput], tick_period_s: f64) -> Vec<DayIndices> {
-    let mut days = Vec::new();
-    for day in ticks.chunk_by(|a, b| a.date == b.date) {
-        let mut mode_ticks = [0; 4];
-        for t in day {
-            mode_ticks[mode_index(t.mode)] += 1;
-        }
-        let measured: Vec<IndexTick> = day
-            .iter()
-            .filter(|t| t.error_ph.is_finite())
-            .map(|t| IndexTick {
-                active: t.active,
-                activated: false,
-                true_error_ph: t.error_ph,
-                measured_error_ph: t.error_ph,
-                co2_setpoint_l_min: t.setpoint_l_min,
-                fallback: t.mode == Mode::Fallback,
-                irradiance_w_m2: f64::NAN,
-            })
-            .collect();
-        let indices = closed_loop::compute_indices(
-            &measured,
-            tick_period_s,
-            &closed_loop::RunTotals::default(),
-        );
-        days.push(DayIndices {
-            date: day[0].date.to_string(),
-            iae_ph_s: indices.iae_ph_s,
-            cce_l_min: indices.cce_l_min,
-            max_abs_error_ph: indices.max_abs_error_ph,
-            within_0_1_fraction: indices.within_0_1_fraction,
-            mode_ticks,
-        });
-    }
-    days
 }
 
 /// What the demo did.
@@ -406,13 +333,7 @@ pub async fn run_demo(options: DemoOptions) -> Result<DemoReport, DemoError> {
     let setpoint = ControlConfig::default().setpoint_ph;
     let daemon_inputs: Vec<IndexInput> = rows
         .iter()
-        .map(|r| IndexInput {
-            date: local_date(r.time.utc, r.time.utc_offset_s),
-            active: r.active,
-            error_ph: setpoint - r.samples[Channel::Ph].value,
-            setpoint_l_min: r.co2_setpoint_l_min,
-            mode: r.mode,
-        })
+        .map(|r| IndexInput::of_record(r, setpoint))
         .collect();
     let pi_ticks = {
         let sim_config = sim_config.clone();
@@ -465,14 +386,6 @@ fn write_plots(
     pi: &[closed_loop::SimTick],
     setpoint_ph: f64,
 ) -> Result<Vec<PathBuf>, DemoError> {
-    use crate::control::{Channel, Quality};
-    let good = |s: &crate::control::Sample| {
-        if s.quality == Quality::Good {
-            s.value
-        } else {
-            f64::NAN
-        }
-    };
     let mut dates: Vec<NaiveDate> = rows
         .iter()
         .map(|r| local_date(r.time.utc, r.time.utc_offset_s))
@@ -480,24 +393,11 @@ fn write_plots(
     dates.dedup();
     let mut written = Vec::new();
     for date in dates {
-        let daemon = ControllerTrace {
-            controller: "daemon".into(),
-            points: rows
-                .iter()
-                .filter(|r| local_date(r.time.utc, r.time.utc_offset_s) == date)
-                .map(|r| TracePoint {
-                    local_time_h: r.time.local_seconds_of_day() / 3600.0,
-                    measured_ph: good(r.sample(Channel::Ph)),
-                    true_ph: f64::NAN,
-                    setpoint_ph,
-                    co2_setpoint_l_min: r.co2_setpoint_l_min,
-                    irradiance_w_m2: good(r.sample(Channel::Irradiance)),
-                    dilution_flow_l_min: good(r.sample(Channel::DilutionFlow)),
-                    reward: r.reward.unwrap_or(f64::NAN),
-                    active: r.active,
-                })
-                .collect(),
-        };
+        let day: Vec<&crate::historian::TickRecord> = rows
+            .iter()
+            .filter(|r| local_date(r.time.utc, r.time.utc_offset_s) == date)
+            .collect();
+        let daemon = trace_of_records("daemon", &day, setpoint_ph);
         let pi_trace = ControllerTrace {
             controller: "PI alone".into(),
             points: pi
@@ -520,10 +420,6 @@ fn write_plots(
         written.extend(write_day_plots(&dir, &[daemon, pi_trace]).map_err(err("plots"))?);
     }
     Ok(written)
-}
-
-fn local_date(utc: DateTime<Utc>, offset_s: i32) -> NaiveDate {
-    (utc + chrono::Duration::seconds(i64::from(offset_s))).date_naive()
 }
 
 /// The report as Markdown: per day, the daemon's indices next to the PI's.

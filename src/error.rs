@@ -59,6 +59,9 @@ pub enum Error {
     /// `demo`.
     #[error(transparent)]
     Demo(#[from] crate::demo::DemoError),
+    /// `report`.
+    #[error(transparent)]
+    Report(#[from] crate::day_report::ReportError),
     /// A report that cannot be serialised.
     #[error(transparent)]
     Json(#[from] serde_json::Error),
@@ -109,6 +112,8 @@ impl Error {
             ),
             // A training config file or preset that cannot be used.
             Error::TrainConfig(_) => true,
+            // A day the historian has no tick of.
+            Error::Report(e) => matches!(e, crate::day_report::ReportError::NoTicks(_)),
             // A study the protocol refuses, an unknown plant, scenario or row.
             Error::Study(e) => e.is_bad_input(),
             // A plant file that cannot be imported (not a failure writing the transitions).

@@ -22,6 +22,7 @@ pub mod closed_loop;
 pub mod control;
 pub mod daemon;
 pub mod dataset;
+pub mod day_report;
 pub mod demo;
 pub mod error;
 pub mod field;

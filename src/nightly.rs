@@ -248,7 +248,7 @@ pub struct NightReport {
     pub started_at: DateTime<Utc>,
     /// Its seed ([`NightlySettings::seed_of`]).
     pub seed: u64,
-    /// Its gradient steps.
+    /// The candidate's gradient steps (its manifest's: the critic-only ones included).
     pub gradient_steps: usize,
     /// What it trained on.
     pub buffer: BufferSummary,
@@ -398,10 +398,109 @@ impl Night<'_> {
         Ok(NightReport {
             started_at: self.started_at,
             seed: self.settings.seed_of(self.started_at),
-            gradient_steps: self.settings.gradient_steps(),
+            gradient_steps: candidate.artifact.manifest.training.gradient_steps,
             buffer: buffer.summary(self.historical_transitions),
             candidate,
             outcome,
         })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::control::observation::Observation;
+    use crate::control::Mode;
+    use chrono::TimeZone;
+
+    /// A row at `hour` UTC of 2023-04-`day` (CEST: local = UTC + 2 h).
+    fn row(day: u32, hour: u32, usable: bool) -> TransitionRow {
+        let time_utc = Utc
+            .with_ymd_and_hms(2023, 4, day, hour, 0, 0)
+            .single()
+            .unwrap_or_default();
+        TransitionRow {
+            time_utc,
+            utc_offset_s: 7200,
+            mode: Mode::Pi,
+            active: usable,
+            usable,
+            observation: Observation([0.0; 13]),
+            action_co2_l_min: 1.0,
+            reward: 1.0,
+            next_time_utc: time_utc + Duration::seconds(10),
+            next_active: usable,
+            next_observation: Observation([0.0; 13]),
+        }
+    }
+
+    #[test]
+    fn the_buffer_keeps_the_newest_local_days_and_drops_the_oldest_first() {
+        let mut buffer = DayBuffer::new(2);
+        // 22:30 UTC on the 10th is 00:30 local on the 11th.
+        buffer.push([row(10, 8, true), row(10, 22, true), row(11, 9, false)]);
+        let s = buffer.summary(5);
+        let dates: Vec<String> = s.days.iter().map(|d| d.date.to_string()).collect();
+        assert_eq!(dates, ["2023-04-10", "2023-04-11"]);
+        assert_eq!((s.days[1].rows, s.days[1].usable), (2, 1));
+        assert_eq!((s.usable_transitions, s.historical_transitions), (2, 5));
+        buffer.push([row(12, 9, true)]);
+        let s = buffer.summary(0);
+        assert_eq!(s.days.len(), 2);
+        assert_eq!(
+            s.days[0].date.to_string(),
+            "2023-04-11",
+            "the oldest day went"
+        );
+        assert_eq!(buffer.dataset().map(|d| d.transitions.len()).ok(), Some(2));
+        assert!(
+            s.text().starts_with("2 of 2 days 2023-04-11..2023-04-12"),
+            "{}",
+            s.text()
+        );
+        // The same rows give the same buffer (the daemon rebuilds it from the historian).
+        let rebuilt = DayBuffer::from_rows(
+            vec![
+                row(10, 8, true),
+                row(10, 22, true),
+                row(11, 9, false),
+                row(12, 9, true),
+            ],
+            2,
+        );
+        assert_eq!(rebuilt.summary(0), s);
+        assert!(
+            DayBuffer::new(3).dataset().is_err(),
+            "an empty buffer has no data"
+        );
+    }
+
+    #[test]
+    fn every_night_has_its_own_seed_and_the_same_night_the_same() {
+        let settings = NightlySettings {
+            epochs: 50,
+            steps_per_epoch: 20,
+            learning_rate: None,
+            buffer_days: 14,
+            seed: 100_000,
+            gate: GateConfig::default(),
+        };
+        let at = |d, h| {
+            Utc.with_ymd_and_hms(2023, 4, d, h, 59, 0)
+                .single()
+                .unwrap_or_default()
+        };
+        assert_eq!(settings.seed_of(at(15, 21)), settings.seed_of(at(15, 3)));
+        assert_eq!(
+            settings.seed_of(at(16, 21)),
+            settings.seed_of(at(15, 21)) + 1
+        );
+        let o = settings.overrides(at(15, 21));
+        assert_eq!((o.epochs, o.steps_per_epoch), (Some(50), Some(20)));
+        assert_eq!(settings.gradient_steps(), 1000);
+        assert_eq!(
+            child_options(o)[..4],
+            ["--epochs", "50", "--steps-per-epoch", "20"]
+        );
     }
 }

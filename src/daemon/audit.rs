@@ -347,6 +347,16 @@ pub fn nightly_buffer(
     tracing::info!(target: TARGET, event = "nightly_buffer", version, seed, gradient_steps, buffer, days = days_json, "nightly replay buffer");
 }
 
+/// The report of a plant day was written after its night.
+pub fn day_report_written(date: &str, path: &Path) {
+    tracing::info!(target: TARGET, event = "day_report_written", date, path = %path.display(), "day report written");
+}
+
+/// The report of a plant day could not be written (control is not affected).
+pub fn day_report_failed(date: &str, reason: &str) {
+    tracing::warn!(target: TARGET, event = "day_report_failed", date, reason, "day report not written");
+}
+
 /// The nightly job failed before a candidate existed (the child crashed, hung, ran out of
 /// memory, or the data were missing).
 pub fn nightly_failed(plant_time: &str, reason: &str) {

@@ -116,6 +116,8 @@ pub struct NightlyConfig {
     pub steps_per_epoch: usize,
     /// Adam learning rate of actor and critics for fine-tuning; absent: the policy's own.
     pub learning_rate: Option<f64>,
+    /// Gradient steps per epoch of the first offline training; absent: the preset's.
+    pub train_steps_per_epoch: Option<usize>,
     /// Epochs of the first offline training, when there is no policy yet; absent: the preset's.
     pub train_epochs: Option<usize>,
     /// Hyperparameter preset of the first offline training.
@@ -157,6 +159,7 @@ impl Default for NightlyConfig {
             epochs: crate::nightly::DEFAULT_EPOCHS,
             steps_per_epoch: crate::nightly::DEFAULT_STEPS_PER_EPOCH,
             learning_rate: None,
+            train_steps_per_epoch: None,
             train_epochs: None,
             train_preset: "residual".to_string(),
             train_config: None,
@@ -587,6 +590,7 @@ fn nightly_problems(n: &NightlyConfig) -> Vec<String> {
         ("epochs", Some(n.epochs)),
         ("steps_per_epoch", Some(n.steps_per_epoch)),
         ("train_epochs", n.train_epochs),
+        ("train_steps_per_epoch", n.train_steps_per_epoch),
     ] {
         if value == Some(0) {
             p.push(format!("nightly.{key}: value 0 must be at least 1"));

@@ -37,6 +37,9 @@ use crate::policy_store::PolicyStore;
 /// Directory of the policy store in the state directory.
 pub const POLICIES_DIR: &str = "policies";
 
+/// Directory of the daily reports under the state directory (`YYYY-MM-DD.md` and its plots).
+pub const REPORTS_DIR: &str = "reports";
+
 /// What the loop reports after each tick (the demo's live progress).
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct TickSummary {
@@ -84,6 +87,10 @@ pub(super) struct Daemon<F: FieldIo> {
     installed: Option<(String, Arc<LearnedPolicy>)>,
     nightly_tx: mpsc::Sender<NightlyOutcome>,
     nightly_task: Option<tokio::task::JoinHandle<()>>,
+    /// The local date of the day before the running night's job (its report follows the job).
+    night_date: Option<chrono::NaiveDate>,
+    /// Day reports being written (joined at stop, so a stopping daemon finishes them).
+    report_threads: Vec<std::thread::JoinHandle<()>>,
     trainer_exe: PathBuf,
     progress: Option<tokio::sync::watch::Sender<TickSummary>>,
     started: DateTime<Utc>,
@@ -165,6 +172,8 @@ impl<F: FieldIo> Daemon<F> {
             installed: None,
             nightly_tx,
             nightly_task: None,
+            night_date: None,
+            report_threads: Vec::new(),
             trainer_exe,
             progress: options.progress.clone(),
             heartbeat: 0,
@@ -625,6 +634,7 @@ impl<F: FieldIo> Daemon<F> {
             trainer_exe: self.trainer_exe.clone(),
         };
         self.nightly.mark_ran(local_date);
+        self.night_date = Some(local_date);
         let tx = self.nightly_tx.clone();
         self.nightly_task = Some(tokio::spawn(async move {
             let _ = tx.send(nightly::run_job(job).await).await;
@@ -650,6 +660,46 @@ impl<F: FieldIo> Daemon<F> {
         }
         self.report.nightly.push(summary.clone());
         self.last_nightly = Some(summary);
+        if let Some(date) = self.night_date.take() {
+            self.write_day_report(date);
+        }
+    }
+
+    /// The report of the day before the night that just ended (`state_dir/reports`), on a
+    /// thread of its own at the training's lower priority: it reads the historian read-only
+    /// and never holds the loop.
+    fn write_day_report(&mut self, date: chrono::NaiveDate) {
+        let state_dir = self.config.paths.state_dir.clone();
+        let (setpoint_ph, tick_period_s) = (
+            self.config.control.setpoint_ph,
+            self.config.control.tick_period_s,
+        );
+        let spawned = std::thread::Builder::new()
+            .name("phagent-report".into())
+            .spawn(move || {
+                crate::training::lower_thread_priority();
+                let out = state_dir.join(REPORTS_DIR);
+                match crate::day_report::write_day_report(
+                    &state_dir,
+                    date,
+                    setpoint_ph,
+                    tick_period_s,
+                    &out,
+                ) {
+                    Ok(_) => audit::day_report_written(
+                        &date.to_string(),
+                        &out.join(format!("{date}.md")),
+                    ),
+                    Err(e) => audit::day_report_failed(&date.to_string(), &e.to_string()),
+                }
+            });
+        match spawned {
+            Ok(handle) => self.report_threads.push(handle),
+            Err(e) => {
+                audit::day_report_failed(&date.to_string(), &format!("thread not started: {e}"))
+            }
+        }
+        self.report_threads.retain(|h| !h.is_finished());
     }
 
     /// SIGHUP: re-reads the config file; a bad one is refused and the running one stays.
@@ -709,6 +759,13 @@ impl<F: FieldIo> Daemon<F> {
             task.abort();
             let _ = task.await;
         }
+        let reports = std::mem::take(&mut self.report_threads);
+        let _ = tokio::task::spawn_blocking(move || {
+            for handle in reports {
+                let _ = handle.join();
+            }
+        })
+        .await;
         audit::stopping(
             reason,
             self.ticks,

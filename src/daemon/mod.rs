@@ -42,7 +42,7 @@ use crate::field::{FieldIo, OpcUaField};
 
 pub use clock::{Clock, SystemClock, TokioClock};
 pub use config::{ConfigError, DaemonConfig};
-pub use control_loop::{TickSummary, POLICIES_DIR};
+pub use control_loop::{TickSummary, POLICIES_DIR, REPORTS_DIR};
 
 /// Errors that stop the daemon from starting (running, it only logs).
 #[derive(Debug, thiserror::Error)]

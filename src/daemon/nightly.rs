@@ -538,8 +538,8 @@ pub fn finetune_args(
     args
 }
 
-/// `phagent train`'s arguments for a first policy: the preset's own budget (its epochs, or
-/// `nightly.train_epochs`) and the night's seed.
+/// `phagent train`'s arguments for a first policy: the preset's own budget (or
+/// `nightly.train_epochs` × `nightly.train_steps_per_epoch`) and the night's seed.
 fn train_args(
     job: &NightlyJob,
     dataset: &Path,
@@ -557,7 +557,7 @@ fn train_args(
     ];
     args.extend(crate::nightly::child_options(TrainOverrides {
         epochs: job.config.train_epochs,
-        steps_per_epoch: None,
+        steps_per_epoch: job.config.train_steps_per_epoch,
         seed: overrides.seed,
         learning_rate: None,
     }));

@@ -107,6 +107,41 @@ async fn three_days_of_the_daemon_with_two_nightly_jobs_and_a_row_per_tick() {
         .iter()
         .all(|r| r.read_error.is_none() && r.write_error.is_none()));
 
+    // A report per night: the day's indices, modes and the night's verdict, with its plots.
+    assert_eq!(of_kind(&events, "day_report_written").len(), 2, "{stderr}");
+    for day in ["2023-11-14", "2023-11-15"] {
+        let path = dir.path().join(format!("state/reports/{day}.md"));
+        let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{path:?}: {e}"));
+        assert!(text.contains(&format!("# Plant day {day}")), "{text}");
+        assert!(
+            text.contains("ACCEPTED") || text.contains("REJECTED"),
+            "the night's verdict is in the report:\n{text}"
+        );
+        assert!(dir
+            .path()
+            .join(format!("state/reports/{day}/ph.png"))
+            .is_file());
+    }
+    // On demand, for a day of the historian (the third, unfinished), and refused for a day it
+    // has no tick of.
+    let on_demand = std::process::Command::new(phagent())
+        .args(["report", "--config"])
+        .arg(&config_path)
+        .args(["--day", "2023-11-16", "--out"])
+        .arg(dir.path().join("reports"))
+        .output()
+        .unwrap();
+    assert!(on_demand.status.success(), "{on_demand:?}");
+    assert!(dir.path().join("reports/2023-11-16.md").is_file());
+    let none = std::process::Command::new(phagent())
+        .args(["report", "--config"])
+        .arg(&config_path)
+        .args(["--day", "2023-01-01"])
+        .output()
+        .unwrap();
+    assert_eq!(none.status.code(), Some(2), "{none:?}");
+    assert!(String::from_utf8_lossy(&none.stderr).contains("no tick on local date 2023-01-01"));
+
     // Both candidates are kept in the store, whatever the verdict.
     let store =
         phagent::policy_store::PolicyStore::open(&dir.path().join("state/policies")).unwrap();

@@ -141,7 +141,7 @@ async fn every_field_fault_of_a_day_falls_back_recovers_and_keeps_the_plant_in_b
         0.003,
         &format!(
             "[nightly]\nat_local = \"{NIGHTLY_AT}\"\nepochs = 1\nsteps_per_epoch = 10\n\
-             train_epochs = 1\ntime_limit_s = 300.0\n"
+             train_epochs = 1\ntrain_steps_per_epoch = 10\ntime_limit_s = 300.0\n"
         ),
     );
     let mut child = tokio::process::Command::new(phagent())

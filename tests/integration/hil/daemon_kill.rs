@@ -63,7 +63,7 @@ impl Trial<'_> {
             &format!(
                 "[control]\nprimary = \"agent\"\n\
                  [nightly]\nat_local = \"{nightly_at}\"\nepochs = 2\nsteps_per_epoch = 200\n\
-                 train_epochs = 2\ntime_limit_s = 300.0\n"
+                 train_epochs = 2\ntrain_steps_per_epoch = 200\ntime_limit_s = 300.0\n"
             ),
         )
     }

@@ -114,6 +114,7 @@ primary = "agent"
 epochs = 1
 steps_per_epoch = 20
 train_epochs = 1
+train_steps_per_epoch = 20
 train_preset = "residual"
 time_limit_s = 300.0
 [log]

@@ -1,0 +1,392 @@
+//! The report of one plant day from the daemon's own records: `phagent report --day D`, and
+//! `state/reports/YYYY-MM-DD.md` (with its PNGs in `YYYY-MM-DD/`) that the daemon writes after
+//! each night. An operator reads what the day and the night did without reading JSON.
+//!
+//! Inputs: the historian's ticks of the local day (opened read-only) and the policy store's
+//! history of the night that follows it (the candidate, the gate's verdict and why). Indices are
+//! the study's own ([`closed_loop::compute_indices`]) on the measured pH (a tick without a valid
+//! pH does not count); plots are the study's day plots ([`write_day_plots`]).
+
+use std::path::{Path, PathBuf};
+
+use chrono::{DateTime, Duration, NaiveDate, Utc};
+use serde::Serialize;
+
+use crate::closed_loop::{self, IndexTick};
+use crate::control::{Channel, Mode, Quality, Sample};
+use crate::historian::{Historian, HistorianError, TickRecord};
+use crate::policy_store::history::{Action, HistoryEntry};
+use crate::study::plots::{write_day_plots, ControllerTrace, PlotError, TracePoint};
+
+/// Why a report could not be made.
+#[derive(Debug, thiserror::Error)]
+pub enum ReportError {
+    /// The historian cannot be read.
+    #[error(transparent)]
+    Historian(#[from] HistorianError),
+    /// The policy store's history cannot be read.
+    #[error(transparent)]
+    Store(#[from] crate::policy_store::StoreError),
+    /// The plots could not be drawn.
+    #[error(transparent)]
+    Plot(#[from] PlotError),
+    /// The report file cannot be written where it goes.
+    #[error(transparent)]
+    Output(#[from] crate::output::OutputError),
+    /// The report's directory cannot be made.
+    #[error("report directory {}: {error}", path.display())]
+    Write {
+        /// The file.
+        path: PathBuf,
+        /// Why.
+        error: std::io::Error,
+    },
+    /// The historian has no tick of that day.
+    #[error("historian: no tick on local date {0}")]
+    NoTicks(NaiveDate),
+}
+
+/// The measured-pH indices of one day (what an operator computes from the historian).
+#[derive(Clone, Debug, Default, PartialEq, Serialize)]
+pub struct DayIndices {
+    /// Local date.
+    pub date: String,
+    /// Σ|e|·Ts over active ticks, measured pH, pH·s.
+    pub iae_ph_s: f64,
+    /// Σ|Δu| over consecutive active ticks, L/min.
+    pub cce_l_min: f64,
+    /// Largest |e| over active ticks, pH.
+    pub max_abs_error_ph: f64,
+    /// Share of active ticks with |e| ≤ 0.1.
+    pub within_0_1_fraction: f64,
+    /// Ticks per mode: idle, agent, pid, fallback.
+    pub mode_ticks: [u32; 4],
+}
+
+/// One tick as the indices need it.
+pub struct IndexInput {
+    /// Local date.
+    pub date: NaiveDate,
+    /// Controller active.
+    pub active: bool,
+    /// Setpoint − measured pH (NaN: no valid pH).
+    pub error_ph: f64,
+    /// CO2 setpoint written, L/min.
+    pub setpoint_l_min: f64,
+    /// Who set it.
+    pub mode: Mode,
+}
+
+impl IndexInput {
+    /// The input of a historian row, `setpoint_ph` the controller's.
+    pub fn of_record(r: &TickRecord, setpoint_ph: f64) -> IndexInput {
+        IndexInput {
+            date: local_date(r.time.utc, r.time.utc_offset_s),
+            active: r.active,
+            error_ph: setpoint_ph - good(r.sample(Channel::Ph)),
+            setpoint_l_min: r.co2_setpoint_l_min,
+            mode: r.mode,
+        }
+    }
+}
+
+fn mode_index(mode: Mode) -> usize {
+    match mode {
+        Mode::Idle => 0,
+        Mode::Agent => 1,
+        Mode::Pi => 2,
+        Mode::Fallback => 3,
+    }
+}
+
+/// The indices of each local day, by the study's own [`closed_loop::compute_indices`] on the
+/// measured error (a tick without a valid pH does not count), and the ticks per mode.
+pub fn per_day(ticks: &[IndexInput], tick_period_s: f64) -> Vec<DayIndices> {
+    let mut days = Vec::new();
+    for day in ticks.chunk_by(|a, b| a.date == b.date) {
+        let mut mode_ticks = [0; 4];
+        for t in day {
+            mode_ticks[mode_index(t.mode)] += 1;
+        }
+        let measured: Vec<IndexTick> = day
+            .iter()
+            .filter(|t| t.error_ph.is_finite())
+            .map(|t| IndexTick {
+                active: t.active,
+                activated: false,
+                true_error_ph: t.error_ph,
+                measured_error_ph: t.error_ph,
+                co2_setpoint_l_min: t.setpoint_l_min,
+                fallback: t.mode == Mode::Fallback,
+                irradiance_w_m2: f64::NAN,
+            })
+            .collect();
+        let indices = closed_loop::compute_indices(
+            &measured,
+            tick_period_s,
+            &closed_loop::RunTotals::default(),
+        );
+        days.push(DayIndices {
+            date: day[0].date.to_string(),
+            iae_ph_s: indices.iae_ph_s,
+            cce_l_min: indices.cce_l_min,
+            max_abs_error_ph: indices.max_abs_error_ph,
+            within_0_1_fraction: indices.within_0_1_fraction,
+            mode_ticks,
+        });
+    }
+    days
+}
+
+/// The local date of a tick.
+pub fn local_date(utc: DateTime<Utc>, offset_s: i32) -> NaiveDate {
+    (utc + Duration::seconds(i64::from(offset_s))).date_naive()
+}
+
+/// A sample's value when its quality is good, else NaN.
+fn good(s: &Sample) -> f64 {
+    if s.quality == Quality::Good {
+        s.value
+    } else {
+        f64::NAN
+    }
+}
+
+/// The day plots' trace of `rows` (one local day of the historian).
+pub fn trace_of_records(label: &str, rows: &[&TickRecord], setpoint_ph: f64) -> ControllerTrace {
+    ControllerTrace {
+        controller: label.into(),
+        points: rows
+            .iter()
+            .map(|r| TracePoint {
+                local_time_h: r.time.local_seconds_of_day() / 3600.0,
+                measured_ph: good(r.sample(Channel::Ph)),
+                true_ph: f64::NAN,
+                setpoint_ph,
+                co2_setpoint_l_min: r.co2_setpoint_l_min,
+                irradiance_w_m2: good(r.sample(Channel::Irradiance)),
+                dilution_flow_l_min: good(r.sample(Channel::DilutionFlow)),
+                reward: r.reward.unwrap_or(f64::NAN),
+                active: r.active,
+            })
+            .collect(),
+    }
+}
+
+/// What one day and its night did.
+#[derive(Clone, Debug, Serialize)]
+pub struct DayReport {
+    /// The local date.
+    pub date: NaiveDate,
+    /// Ticks recorded.
+    pub ticks: usize,
+    /// The indices on the measured pH.
+    pub indices: DayIndices,
+    /// Ticks whose field read failed.
+    pub read_failures: usize,
+    /// Ticks whose setpoint write failed.
+    pub write_failures: usize,
+    /// Fallback ticks by reason, most frequent first.
+    pub fallback_reasons: Vec<(String, usize)>,
+    /// Policy versions that acted during the day.
+    pub policy_versions: Vec<String>,
+    /// The policy store's history of the night after the day (its candidate and verdict).
+    pub night: Vec<HistoryEntry>,
+    /// The plots written.
+    pub plots: Vec<PathBuf>,
+}
+
+/// The ticks of the local day `date` (a window two days wide around it, then filtered by the
+/// ticks' own offsets).
+pub fn day_ticks(historian: &Historian, date: NaiveDate) -> Result<Vec<TickRecord>, ReportError> {
+    let midnight = date.and_time(chrono::NaiveTime::MIN).and_utc();
+    let rows = historian.ticks(midnight - Duration::days(1), midnight + Duration::days(2))?;
+    Ok(rows
+        .into_iter()
+        .filter(|r| local_date(r.time.utc, r.time.utc_offset_s) == date)
+        .collect())
+}
+
+/// The report of `date` from `rows` (its ticks) and the store's `history`; the plots go into
+/// `plots_dir` when given.
+pub fn build(
+    date: NaiveDate,
+    rows: &[TickRecord],
+    history: &[HistoryEntry],
+    setpoint_ph: f64,
+    tick_period_s: f64,
+    plots_dir: Option<&Path>,
+) -> Result<DayReport, ReportError> {
+    let Some(last) = rows.last() else {
+        return Err(ReportError::NoTicks(date));
+    };
+    let inputs: Vec<IndexInput> = rows
+        .iter()
+        .map(|r| IndexInput::of_record(r, setpoint_ph))
+        .collect();
+    let indices = per_day(&inputs, tick_period_s)
+        .into_iter()
+        .next()
+        .unwrap_or_default();
+    let mut fallback_reasons: Vec<(String, usize)> = Vec::new();
+    for r in rows.iter().filter(|r| r.mode == Mode::Fallback) {
+        let reason = r.reason.clone().unwrap_or_else(|| "unknown".into());
+        match fallback_reasons.iter_mut().find(|(k, _)| *k == reason) {
+            Some((_, n)) => *n += 1,
+            None => fallback_reasons.push((reason, 1)),
+        }
+    }
+    fallback_reasons.sort_by_key(|(_, n)| std::cmp::Reverse(*n));
+    let mut policy_versions: Vec<String> = Vec::new();
+    for v in rows.iter().filter_map(|r| r.policy_version.as_ref()) {
+        if !policy_versions.contains(v) {
+            policy_versions.push(v.clone());
+        }
+    }
+    // The night after the day: from the day's last tick to noon of the next day.
+    let offset = Duration::seconds(i64::from(last.time.utc_offset_s));
+    let noon_next = (date + Duration::days(1))
+        .and_hms_opt(12, 0, 0)
+        .unwrap_or_default()
+        .and_utc()
+        - offset;
+    let evening = date.and_hms_opt(12, 0, 0).unwrap_or_default().and_utc() - offset;
+    let night: Vec<HistoryEntry> = history
+        .iter()
+        .filter(|e| e.time >= evening && e.time < noon_next)
+        .cloned()
+        .collect();
+    let plots = match plots_dir {
+        Some(dir) => {
+            let refs: Vec<&TickRecord> = rows.iter().collect();
+            write_day_plots(dir, &[trace_of_records("daemon", &refs, setpoint_ph)])?
+        }
+        None => Vec::new(),
+    };
+    Ok(DayReport {
+        date,
+        ticks: rows.len(),
+        indices,
+        read_failures: rows.iter().filter(|r| r.read_error.is_some()).count(),
+        write_failures: rows.iter().filter(|r| r.write_error.is_some()).count(),
+        fallback_reasons,
+        policy_versions,
+        night,
+        plots,
+    })
+}
+
+impl DayReport {
+    /// The report as Markdown.
+    pub fn markdown(&self) -> String {
+        let i = &self.indices;
+        let hours = |n: u32| f64::from(n) * 10.0 / 3600.0;
+        let mut s = format!(
+            "# Plant day {}\n\n{} ticks recorded.\n\n## Control\n\n| IAE (pH·s) | CCE (L/min) | max \\|e\\| (pH) | within ±0.1 |\n|---|---|---|---|\n| {:.1} | {:.1} | {:.3} | {:.1} % |\n\nModes (ticks; hours at 10 s): idle {} ({:.1} h), agent {} ({:.1} h), PI {} ({:.1} h), fallback {} ({:.1} h).\n",
+            self.date,
+            self.ticks,
+            i.iae_ph_s,
+            i.cce_l_min,
+            i.max_abs_error_ph,
+            100.0 * i.within_0_1_fraction,
+            i.mode_ticks[0],
+            hours(i.mode_ticks[0]),
+            i.mode_ticks[1],
+            hours(i.mode_ticks[1]),
+            i.mode_ticks[2],
+            hours(i.mode_ticks[2]),
+            i.mode_ticks[3],
+            hours(i.mode_ticks[3]),
+        );
+        s.push_str(&format!(
+            "\nField: {} failed reads, {} failed writes.\n",
+            self.read_failures, self.write_failures
+        ));
+        if self.fallback_reasons.is_empty() {
+            s.push_str("\nNo fallback tick.\n");
+        } else {
+            s.push_str("\nFallbacks by reason:\n\n");
+            for (reason, n) in &self.fallback_reasons {
+                s.push_str(&format!("- {n} ticks: {reason}\n"));
+            }
+        }
+        s.push_str(&format!(
+            "\nPolicies that acted: {}.\n\n## The night\n\n",
+            if self.policy_versions.is_empty() {
+                "none (the PI)".to_string()
+            } else {
+                self.policy_versions.join(", ")
+            }
+        ));
+        if self.night.is_empty() {
+            s.push_str("The policy store has no entry for the night.\n");
+        }
+        for e in &self.night {
+            let what = match e.action {
+                Action::Add => "candidate stored",
+                Action::Promote => "ACCEPTED and made current",
+                Action::Rollback => "rolled back to",
+                Action::Reject => "REJECTED",
+            };
+            s.push_str(&format!(
+                "- {} {what}: `{}` — {}\n",
+                e.time.format("%Y-%m-%d %H:%M:%S UTC"),
+                e.version,
+                e.reason
+            ));
+        }
+        if !self.plots.is_empty() {
+            s.push_str("\n## Plots\n\n");
+            for p in &self.plots {
+                let name = p
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default();
+                let dir = p
+                    .parent()
+                    .and_then(|d| d.file_name())
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default();
+                s.push_str(&format!("![{name}]({dir}/{name})\n"));
+            }
+        }
+        s
+    }
+}
+
+/// Writes the report of `date` from the state directory `state_dir` into `out_dir`
+/// (`YYYY-MM-DD.md` and the PNGs in `YYYY-MM-DD/`): the historian opened read-only, the
+/// policy store's history read if there is one.
+pub fn write_day_report(
+    state_dir: &Path,
+    date: NaiveDate,
+    setpoint_ph: f64,
+    tick_period_s: f64,
+    out_dir: &Path,
+) -> Result<DayReport, ReportError> {
+    let historian_path = state_dir.join(crate::daemon::recorder::HISTORIAN_FILE);
+    let historian = Historian::open_read_only(&historian_path)?;
+    let rows = day_ticks(&historian, date)?;
+    let store_dir = state_dir.join(crate::daemon::POLICIES_DIR);
+    let history = if store_dir.is_dir() {
+        crate::policy_store::PolicyStore::open_existing(&store_dir)?.history_entries()?
+    } else {
+        Vec::new()
+    };
+    let plots_dir = out_dir.join(date.to_string());
+    let report = build(
+        date,
+        &rows,
+        &history,
+        setpoint_ph,
+        tick_period_s,
+        Some(&plots_dir),
+    )?;
+    let path = out_dir.join(format!("{date}.md"));
+    std::fs::create_dir_all(out_dir).map_err(|error| ReportError::Write {
+        path: out_dir.to_owned(),
+        error,
+    })?;
+    crate::output::write_whole(&path, &[&historian_path], report.markdown().as_bytes())?;
+    Ok(report)
+}
