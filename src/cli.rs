@@ -114,6 +114,10 @@ pub enum Command {
         /// Plant seed (weather, noise, events).
         #[arg(long, default_value_t = 1)]
         seed: u64,
+        /// A documented sim-plant variant (`sim-plant/params/variants/`) as the served plant:
+        /// the initial policy is still trained on the nominal plant.
+        #[arg(long)]
+        plant_variant: Option<String>,
         /// Wall seconds per 10 s tick (the plant runs in lockstep).
         #[arg(long, default_value_t = 0.01)]
         wall_period_s: f64,
@@ -493,6 +497,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             out,
             scenario,
             seed,
+            plant_variant,
             wall_period_s,
         } => {
             if days < 1 {
@@ -505,6 +510,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                 out: out.clone(),
                 scenario,
                 seed,
+                plant_variant,
                 wall_period_s,
                 trainer_exe: std::env::current_exe().map_err(|source| Error::Io {
                     what: "the phagent executable".into(),

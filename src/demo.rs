@@ -52,6 +52,9 @@ pub struct DemoOptions {
     pub scenario: String,
     /// Seed of the plant (weather, noise, events).
     pub seed: u64,
+    /// A documented plant variant of sim-plant the server runs instead of the nominal plant
+    /// (the initial policy is trained on the nominal plant's April days all the same).
+    pub plant_variant: Option<String>,
     /// Wall seconds per 10 s tick (lockstep).
     pub wall_period_s: f64,
     /// The `phagent` executable of the nightly child.
@@ -89,8 +92,22 @@ const USER: &str = "operator";
 const PASSWORD: &str = "raceway-operator";
 
 fn serve_config(options: &DemoOptions) -> Result<ServeConfig, DemoError> {
+    let settings = match &options.plant_variant {
+        Some(name) => {
+            let text = sim_plant::variants::text(name).ok_or_else(|| DemoError {
+                step: "plant variant",
+                message: format!(
+                    "{name:?} is not a variant (known: {})",
+                    sim_plant::variants::names().join(", ")
+                ),
+            })?;
+            std::fs::write(options.out.join("plant.toml"), text).map_err(err("plant variant"))?;
+            "settings = \"plant.toml\"\n"
+        }
+        None => "",
+    };
     let text = format!(
-        "[plant]\nscenario = {:?}\nseed = {}\ndays = {}\nwarm_up_days = 1\n\
+        "[plant]\n{settings}scenario = {:?}\nseed = {}\ndays = {}\nwarm_up_days = 1\n\
          [time]\nmode = \"lockstep\"\ntick_period_s = 10\n\
          [server]\nport = 0\npki_dir = \"pki/server\"\ntrust_client_certs = true\n\
          [[users]]\nname = \"{USER}\"\npassword = \"{PASSWORD}\"\n\
