@@ -588,6 +588,8 @@ impl<F: FieldIo> Daemon<F> {
         };
         if self.nightly_running() {
             audit::nightly_failed(&plant_time, "the previous night's job is still running");
+            // The day still gets its report (without a night of its own).
+            self.write_day_report(local_date);
             return;
         }
         let (Some(store), Some(exporter)) = (self.store.clone(), self.recorder.exporter()) else {
