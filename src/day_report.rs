@@ -196,30 +196,56 @@ pub struct DayReport {
     pub plots: Vec<PathBuf>,
 }
 
-/// The ticks of the local day `date` (a window two days wide around it, then filtered by the
-/// ticks' own offsets).
-pub fn day_ticks(historian: &Historian, date: NaiveDate) -> Result<Vec<TickRecord>, ReportError> {
+/// The ticks of the local day `date` and of the day after it (a window around them, then
+/// filtered by the ticks' own offsets).
+pub fn day_ticks(
+    historian: &Historian,
+    date: NaiveDate,
+) -> Result<(Vec<TickRecord>, Vec<TickRecord>), ReportError> {
     let midnight = date.and_time(chrono::NaiveTime::MIN).and_utc();
-    let rows = historian.ticks(midnight - Duration::days(1), midnight + Duration::days(2))?;
-    Ok(rows
+    let rows = historian.ticks(midnight - Duration::days(1), midnight + Duration::days(3))?;
+    let next = date + Duration::days(1);
+    let (day, after): (Vec<_>, Vec<_>) = rows
         .into_iter()
-        .filter(|r| local_date(r.time.utc, r.time.utc_offset_s) == date)
-        .collect())
+        .filter(|r| {
+            let d = local_date(r.time.utc, r.time.utc_offset_s);
+            d == date || d == next
+        })
+        .partition(|r| local_date(r.time.utc, r.time.utc_offset_s) == date);
+    Ok((day, after))
 }
 
-/// The report of `date` from `rows` (its ticks) and the store's `history`; the plots go into
+/// The wall time of a day's night: its first tick at or after 23:59 local.
+fn night_start(rows: &[TickRecord]) -> Option<DateTime<Utc>> {
+    rows.iter()
+        .find(|r| r.time.local_seconds_of_day() >= closed_loop::NIGHTLY_LOCAL_SECONDS_OF_DAY)
+        .map(|r| r.wall_time)
+}
+
+/// The wall-time window of the night after `day` (`next`: the day after's ticks): from its
+/// start to the next night's (open while there is none).
+pub fn night_window(
+    day: &[TickRecord],
+    next: &[TickRecord],
+) -> Option<(DateTime<Utc>, Option<DateTime<Utc>>)> {
+    Some((night_start(day)?, night_start(next)))
+}
+
+/// The report of `date` from `rows` (its ticks) and the store's `history` within `window`
+/// (wall times: the night's start and the next night's, [`night_window`]); the plots go into
 /// `plots_dir` when given.
 pub fn build(
     date: NaiveDate,
     rows: &[TickRecord],
     history: &[HistoryEntry],
+    window: Option<(DateTime<Utc>, Option<DateTime<Utc>>)>,
     setpoint_ph: f64,
     tick_period_s: f64,
     plots_dir: Option<&Path>,
 ) -> Result<DayReport, ReportError> {
-    let Some(last) = rows.last() else {
+    if rows.is_empty() {
         return Err(ReportError::NoTicks(date));
-    };
+    }
     let inputs: Vec<IndexInput> = rows
         .iter()
         .map(|r| IndexInput::of_record(r, setpoint_ph))
@@ -243,19 +269,17 @@ pub fn build(
             policy_versions.push(v.clone());
         }
     }
-    // The night after the day: from the day's last tick to noon of the next day.
-    let offset = Duration::seconds(i64::from(last.time.utc_offset_s));
-    let noon_next = (date + Duration::days(1))
-        .and_hms_opt(12, 0, 0)
-        .unwrap_or_default()
-        .and_utc()
-        - offset;
-    let evening = date.and_hms_opt(12, 0, 0).unwrap_or_default().and_utc() - offset;
-    let night: Vec<HistoryEntry> = history
-        .iter()
-        .filter(|e| e.time >= evening && e.time < noon_next)
-        .cloned()
-        .collect();
+    // The night after the day: the store's entries from the wall time of the night's first
+    // tick (23:59 local) to that of the next night's (the policy store keeps wall times; a
+    // night ends before the next one can start).
+    let night: Vec<HistoryEntry> = match window {
+        Some((start, end)) => history
+            .iter()
+            .filter(|e| e.time >= start && end.is_none_or(|end| e.time < end))
+            .cloned()
+            .collect(),
+        None => Vec::new(),
+    };
     let plots = match plots_dir {
         Some(dir) => {
             let refs: Vec<&TickRecord> = rows.iter().collect();
@@ -366,7 +390,8 @@ pub fn write_day_report(
 ) -> Result<DayReport, ReportError> {
     let historian_path = state_dir.join(crate::daemon::recorder::HISTORIAN_FILE);
     let historian = Historian::open_read_only(&historian_path)?;
-    let rows = day_ticks(&historian, date)?;
+    let (rows, next) = day_ticks(&historian, date)?;
+    let window = night_window(&rows, &next);
     let store_dir = state_dir.join(crate::daemon::POLICIES_DIR);
     let history = if store_dir.is_dir() {
         crate::policy_store::PolicyStore::open_existing(&store_dir)?.history_entries()?
@@ -378,6 +403,7 @@ pub fn write_day_report(
         date,
         &rows,
         &history,
+        window,
         setpoint_ph,
         tick_period_s,
         Some(&plots_dir),
