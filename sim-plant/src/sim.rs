@@ -210,7 +210,9 @@ impl DriftRun {
     }
 }
 
-/// The simulated plant.
+/// The simulated plant. A clone is the same plant in the same state, random streams included:
+/// driven with the same commands it gives the same readings (a counterfactual from here on).
+#[derive(Clone)]
 pub struct Simulation {
     time: PlantTime,
     start_time: PlantTime,

@@ -333,3 +333,29 @@ fn spring_season_drifts_for_any_caller_and_is_deterministic() {
     );
     assert_eq!(state.harvest, HarvestPreset::DataLike);
 }
+
+#[test]
+fn a_clone_is_the_same_plant_from_here_on_and_independent_of_the_original() {
+    let mut original = sim_at_ten(Co2Mode::Remote, 7);
+    let mut copy = original.clone();
+    let drive = |sim: &mut Simulation, setpoint: f64| {
+        let mut trace = Vec::new();
+        for second in 0..1800 {
+            sim.set_heartbeat(second);
+            sim.set_co2_setpoint_l_min(setpoint);
+            sim.step();
+            let r = sim.readings();
+            trace.push((r.ph_s2.value, r.do_s2_percent.value, r.co2_flow_l_min.value));
+        }
+        trace
+    };
+    let before = original.clone();
+    assert_eq!(drive(&mut original, 3.0), drive(&mut copy, 3.0));
+    assert_eq!(original.totals(), copy.totals());
+    // Driven differently, the copy of the earlier state goes its own way; the original is
+    // untouched by what was done to a copy.
+    let mut other = before.clone();
+    let mut again = before;
+    assert_ne!(drive(&mut other, 0.0), drive(&mut again, 3.0));
+    assert_eq!(again.totals(), original.totals());
+}

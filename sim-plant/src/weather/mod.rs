@@ -40,4 +40,13 @@ pub struct Weather {
 pub trait WeatherSource: Send {
     /// Weather at `time`; called with non-decreasing times, normally every 1 s.
     fn sample(&mut self, time: &crate::clock::PlantTime) -> Weather;
+
+    /// A copy in the same state: the copy gives the same samples from here on.
+    fn boxed_clone(&self) -> Box<dyn WeatherSource>;
+}
+
+impl Clone for Box<dyn WeatherSource> {
+    fn clone(&self) -> Self {
+        self.boxed_clone()
+    }
 }

@@ -584,6 +584,10 @@ impl WeatherSource for ReplayWeather {
         w.global_irradiance_w_m2 *= self.irradiance_scale;
         w
     }
+
+    fn boxed_clone(&self) -> Box<dyn WeatherSource> {
+        Box::new(self.clone())
+    }
 }
 
 #[cfg(test)]

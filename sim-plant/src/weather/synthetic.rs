@@ -101,6 +101,7 @@ struct UtcDay {
 }
 
 /// The synthetic weather generator.
+#[derive(Clone)]
 pub struct SyntheticWeather {
     config: SyntheticConfig,
     plan: SkyPlan,
@@ -344,6 +345,10 @@ impl WeatherSource for SyntheticWeather {
             wind_speed_m_s: climate.wind_speed_m_s,
             culture_temperature_c: climate.culture_temperature_c,
         }
+    }
+
+    fn boxed_clone(&self) -> Box<dyn WeatherSource> {
+        Box::new(self.clone())
     }
 }
 
