@@ -107,6 +107,21 @@ pub struct Indices {
     pub productivity_g_m2_day: f64,
 }
 
+impl IndexTick {
+    /// The index content of `tick` at `irradiance_w_m2`, errors against `setpoint_ph`.
+    pub fn of(tick: &SimTick, irradiance_w_m2: f64, setpoint_ph: f64) -> IndexTick {
+        IndexTick {
+            active: tick.decision.active,
+            activated: tick.decision.switch == Switch::Activated,
+            true_error_ph: setpoint_ph - tick.true_ph_s2,
+            measured_error_ph: setpoint_ph - tick.measured_ph,
+            co2_setpoint_l_min: tick.decision.co2_setpoint_l_min,
+            fallback: tick.decision.mode == Mode::Fallback,
+            irradiance_w_m2,
+        }
+    }
+}
+
 /// Irradiance above which a tick is in the common IAE mask, W/m² (the paper's activation level).
 pub const COMMON_MASK_IRRADIANCE_W_M2: f64 = 100.0;
 
@@ -302,49 +317,52 @@ pub fn run(
     controller: &mut Controller,
     ph_input: PhInput,
 ) -> Result<RunOutput, ClosedLoopError> {
-    run_with_nightly(sim_config, controller, ph_input, |_, _| {})
+    run_with_nightly(sim_config, controller, ph_input, |_, _, _| {})
 }
 
 /// Local time of day of the nightly hook, s (23:59).
 pub const NIGHTLY_LOCAL_SECONDS_OF_DAY: f64 = 86_340.0;
 
-/// [`run`] with a nightly hook: at the first tick at or after local 23:59 of each day, before
-/// that tick's decision, `nightly` gets the controller (e.g. to swap its policy) and the ticks
-/// since the previous call (the day's experience).
-pub fn run_with_nightly(
-    sim_config: SimConfig,
-    controller: &mut Controller,
+/// The closed loop between two ticks: the plant and the loop's own state (the heartbeat). A
+/// clone is the same plant from here on: [`LoopState::counterfactual`] runs another controller
+/// on a copy, the run itself untouched.
+#[derive(Clone)]
+pub struct LoopState {
+    sim: Simulation,
+    heartbeat: u64,
+    steps_per_tick: u32,
     ph_input: PhInput,
-    mut nightly: impl FnMut(&mut Controller, &[SimTick]),
-) -> Result<RunOutput, ClosedLoopError> {
-    let tick_period_s = controller.config().tick_period_s;
-    if !(tick_period_s >= 1.0 && tick_period_s.fract() == 0.0 && tick_period_s <= 3600.0) {
-        return Err(ClosedLoopError::TickPeriod(tick_period_s));
+}
+
+impl LoopState {
+    fn new(
+        sim: Simulation,
+        tick_period_s: f64,
+        ph_input: PhInput,
+    ) -> Result<Self, ClosedLoopError> {
+        if !(tick_period_s >= 1.0 && tick_period_s.fract() == 0.0 && tick_period_s <= 3600.0) {
+            return Err(ClosedLoopError::TickPeriod(tick_period_s));
+        }
+        Ok(LoopState {
+            sim,
+            heartbeat: 0,
+            steps_per_tick: tick_period_s as u32,
+            ph_input,
+        })
     }
-    let steps_per_tick = tick_period_s as u32;
-    let setpoint_ph = controller.config().setpoint_ph;
-    let mut sim = Simulation::new(sim_config)?;
-    let mut heartbeat: u64 = 0;
-    let mut ticks = Vec::new();
-    let mut day_start = 0;
-    let mut before_hook = true;
-    let biomass_at_start_g = sim.truth().biomass_g();
-    let mut irradiance = Vec::new();
-    let mut day_starts: Vec<(chrono::NaiveDate, usize, RunTotals)> = Vec::new();
-    while !sim.is_finished() {
+
+    /// The plant now.
+    pub fn simulation(&self) -> &Simulation {
+        &self.sim
+    }
+
+    /// One tick: read, decide, write the setpoint and the heartbeat, advance one tick period.
+    /// Returns the tick and the true irradiance at it.
+    fn tick(&mut self, controller: &mut Controller) -> (SimTick, f64) {
+        let sim = &mut self.sim;
         let plant_time = sim.time();
         let now = TickTime::new(plant_time.utc, plant_time.utc_offset_hours() * 3600);
-        let date = now.local_date();
-        if day_starts.last().is_none_or(|(d, _, _)| *d != date) {
-            day_starts.push((date, ticks.len(), RunTotals::of(&sim, biomass_at_start_g)));
-        }
-        let late = now.local_seconds_of_day() >= NIGHTLY_LOCAL_SECONDS_OF_DAY;
-        if late && before_hook {
-            nightly(controller, &ticks[day_start..]);
-            day_start = ticks.len();
-        }
-        before_hook = !late;
-        let ph = match ph_input {
+        let ph = match self.ph_input {
             PhInput::LastSample => sim.readings().ph_s2,
             PhInput::Mean10s => sim.ph_s2_mean_10s().map_or(
                 Measurement {
@@ -355,34 +373,100 @@ pub fn run_with_nightly(
             ),
         };
         let snapshot = snapshot_from_readings(sim.readings(), ph, plant_time.utc);
-        irradiance.push(sim.weather().global_irradiance_w_m2);
+        let irradiance_w_m2 = sim.weather().global_irradiance_w_m2;
         let decision = controller.step(&snapshot, now);
-        heartbeat = heartbeat.wrapping_add(1);
+        self.heartbeat = self.heartbeat.wrapping_add(1);
         sim.set_co2_setpoint_l_min(decision.co2_setpoint_l_min);
-        sim.set_heartbeat(heartbeat);
-        ticks.push(SimTick {
+        sim.set_heartbeat(self.heartbeat);
+        let tick = SimTick {
             time: now,
             measured_ph: ph.usable().unwrap_or(f64::NAN),
             true_ph_s2: sim.truth().ph(Site::S2),
             plc_local_control: sim.plc_local_control_active(),
             decision,
-        });
-        sim.advance(steps_per_tick);
+        };
+        sim.advance(self.steps_per_tick);
+        (tick, irradiance_w_m2)
+    }
+
+    /// What would happen from here with `controller`: a copy of the plant run for `seconds`
+    /// (to the simulation's end at most). Returns the copy's ticks and its totals over that
+    /// window; the run is untouched.
+    pub fn counterfactual(
+        &self,
+        controller: &mut Controller,
+        seconds: f64,
+    ) -> (Vec<IndexTick>, RunTotals) {
+        let mut copy = self.clone();
+        let setpoint_ph = controller.config().setpoint_ph;
+        let biomass_at_start_g = copy.sim.truth().biomass_g();
+        let at_start = RunTotals::of(&copy.sim, biomass_at_start_g);
+        let end = copy.sim.time().plus_seconds(seconds);
+        let mut ticks = Vec::new();
+        while !copy.sim.is_finished() && copy.sim.time() < end {
+            let (tick, irradiance) = copy.tick(controller);
+            ticks.push(IndexTick::of(&tick, irradiance, setpoint_ph));
+        }
+        let at_end = RunTotals::of(&copy.sim, biomass_at_start_g);
+        let totals = RunTotals {
+            co2_used_m3: at_end.co2_used_m3 - at_start.co2_used_m3,
+            biomass_produced_g: at_end.biomass_produced_g - at_start.biomass_produced_g,
+            surface_area_m2: at_end.surface_area_m2,
+        };
+        (ticks, totals)
+    }
+
+    /// The tick period, s.
+    pub fn tick_period_s(&self) -> f64 {
+        f64::from(self.steps_per_tick)
+    }
+}
+
+/// [`run`] with a nightly hook: at the first tick at or after local 23:59 of each day, before
+/// that tick's decision, `nightly` gets the controller (e.g. to swap its policy), the ticks
+/// since the previous call (the day's experience) and the loop's state (for a counterfactual).
+pub fn run_with_nightly(
+    sim_config: SimConfig,
+    controller: &mut Controller,
+    ph_input: PhInput,
+    mut nightly: impl FnMut(&mut Controller, &[SimTick], &LoopState),
+) -> Result<RunOutput, ClosedLoopError> {
+    let tick_period_s = controller.config().tick_period_s;
+    let setpoint_ph = controller.config().setpoint_ph;
+    let mut state = LoopState::new(Simulation::new(sim_config)?, tick_period_s, ph_input)?;
+    let mut ticks = Vec::new();
+    let mut day_start = 0;
+    let mut before_hook = true;
+    let biomass_at_start_g = state.sim.truth().biomass_g();
+    let mut irradiance = Vec::new();
+    let mut day_starts: Vec<(chrono::NaiveDate, usize, RunTotals)> = Vec::new();
+    while !state.sim.is_finished() {
+        let plant_time = state.sim.time();
+        let now = TickTime::new(plant_time.utc, plant_time.utc_offset_hours() * 3600);
+        let date = now.local_date();
+        if day_starts.last().is_none_or(|(d, _, _)| *d != date) {
+            day_starts.push((
+                date,
+                ticks.len(),
+                RunTotals::of(&state.sim, biomass_at_start_g),
+            ));
+        }
+        let late = now.local_seconds_of_day() >= NIGHTLY_LOCAL_SECONDS_OF_DAY;
+        if late && before_hook {
+            nightly(controller, &ticks[day_start..], &state);
+            day_start = ticks.len();
+        }
+        before_hook = !late;
+        let (tick, irradiance_w_m2) = state.tick(controller);
+        ticks.push(tick);
+        irradiance.push(irradiance_w_m2);
     }
     let index_ticks: Vec<IndexTick> = ticks
         .iter()
         .zip(irradiance)
-        .map(|(t, irradiance_w_m2)| IndexTick {
-            active: t.decision.active,
-            activated: t.decision.switch == Switch::Activated,
-            true_error_ph: setpoint_ph - t.true_ph_s2,
-            measured_error_ph: setpoint_ph - t.measured_ph,
-            co2_setpoint_l_min: t.decision.co2_setpoint_l_min,
-            fallback: t.decision.mode == Mode::Fallback,
-            irradiance_w_m2,
-        })
+        .map(|(t, irradiance_w_m2)| IndexTick::of(t, irradiance_w_m2, setpoint_ph))
         .collect();
-    let totals = RunTotals::of(&sim, biomass_at_start_g);
+    let totals = RunTotals::of(&state.sim, biomass_at_start_g);
     let indices = compute_indices(&index_ticks, tick_period_s, &totals);
     let days = daily_indices(&index_ticks, tick_period_s, &day_starts, totals);
     Ok(RunOutput {
@@ -578,13 +662,18 @@ mod tests {
         let mut controller = Controller::new(crate::control::ControlConfig::default())
             .unwrap_or_else(|e| panic!("{e}"));
         let mut calls = Vec::new();
-        let output = run_with_nightly(sim_config, &mut controller, PhInput::LastSample, |_, t| {
-            calls.push((
-                t.len(),
-                t.first().map(|r| r.time.utc),
-                t.last().map(|r| r.time.local_seconds_of_day()),
-            ));
-        })
+        let output = run_with_nightly(
+            sim_config,
+            &mut controller,
+            PhInput::LastSample,
+            |_, t, _| {
+                calls.push((
+                    t.len(),
+                    t.first().map(|r| r.time.utc),
+                    t.last().map(|r| r.time.local_seconds_of_day()),
+                ));
+            },
+        )
         .unwrap_or_else(|e| panic!("{e}"));
         assert_eq!(calls.len(), 1, "{calls:?}");
         let (day_ticks, first_utc, last_s) = calls[0];
@@ -598,6 +687,63 @@ mod tests {
             output.ticks[day_ticks].time.local_seconds_of_day(),
             NIGHTLY_LOCAL_SECONDS_OF_DAY
         );
+    }
+
+    #[test]
+    fn a_counterfactual_day_from_the_night_is_what_the_run_then_does_and_leaves_it_untouched() {
+        let scenario = sim_plant::scenario::Scenario::by_name("november-test")
+            .unwrap_or_else(|e| panic!("{e}"));
+        let params =
+            sim_plant::params::PlantParams::preset("default").unwrap_or_else(|e| panic!("{e}"));
+        let mut sim_config = SimConfig::new(scenario, params);
+        sim_config.seed = 3;
+        sim_config.days = 2;
+        let config = crate::control::ControlConfig::default();
+        let mut slow = config;
+        slow.pi.ph_filter_time_constant_s = 120.0;
+        let mut controller = Controller::new(config).unwrap_or_else(|e| panic!("{e}"));
+        let mut nights = Vec::new();
+        let output = run_with_nightly(
+            sim_config.clone(),
+            &mut controller,
+            PhInput::LastSample,
+            |c, t, state| {
+                let indices = |(ticks, totals): (Vec<IndexTick>, RunTotals)| {
+                    compute_indices(&ticks, state.tick_period_s(), &totals)
+                };
+                let same = indices(state.counterfactual(&mut c.clone(), 86_400.0));
+                let mut other = Controller::new(slow).unwrap_or_else(|e| panic!("{e}"));
+                let other = indices(state.counterfactual(&mut other, 86_400.0));
+                nights.push((t.len(), same, other));
+            },
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        let mut plain = Controller::new(config).unwrap_or_else(|e| panic!("{e}"));
+        let without =
+            run(sim_config, &mut plain, PhInput::LastSample).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(
+            output.ticks, without.ticks,
+            "the counterfactuals changed the run"
+        );
+        assert_eq!(nights.len(), 2, "one call per day");
+        // From the first night, a copy with the run's own controller does what the run did on
+        // the next day (the day after the hook's tick: 8 640 ticks).
+        let (first_day, same, other) = nights[0];
+        let next: Vec<IndexTick> = output.ticks[first_day..first_day + 8640]
+            .iter()
+            .map(|t| IndexTick::of(t, 0.0, config.setpoint_ph))
+            .collect();
+        let expected = compute_indices(&next, 10.0, &co2(0.0));
+        assert!(same.iae_ph_s > 100.0, "{same:?}");
+        assert_eq!(same.iae_ph_s, expected.iae_ph_s);
+        assert_eq!(same.cce_l_min, expected.cce_l_min);
+        assert_eq!(same.activations, expected.activations);
+        assert!((same.evaluated_days - 1.0).abs() < 1e-9, "{same:?}");
+        assert!(same.co2_used_m3 > 0.0 && same.co2_used_m3 < without.indices.co2_used_m3);
+        // Another controller from the same state does otherwise.
+        assert_ne!(other.cce_l_min, same.cce_l_min);
+        // The last night's window ends with the simulation.
+        assert!(nights[1].1.evaluated_days < 0.01, "{:?}", nights[1].1);
     }
 
     #[test]

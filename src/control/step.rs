@@ -149,7 +149,9 @@ enum Actor {
     Hold,
 }
 
-/// The controller: its configuration and every piece of state a tick needs.
+/// The controller: its configuration and every piece of state a tick needs. A clone continues
+/// from the same state (its policy shared).
+#[derive(Clone)]
 pub struct Controller {
     config: ControlConfig,
     pi: PiController,

@@ -136,6 +136,11 @@ pub struct LearnedOptions {
     /// `rl-paper` trains with the paper's own budget (4 000 epochs × 500 steps) instead of the
     /// study's.
     pub paper_budget: bool,
+    /// `rl-ft` also measures the gate's accuracy: each night the path not taken (the candidate
+    /// if refused, the policy kept if accepted) runs the next day on a copy of the plant
+    /// ([`NightRecord::next_day`]; one more simulated day a night).
+    #[serde(default)]
+    pub gate_accuracy: bool,
 }
 
 impl LearnedOptions {
@@ -169,6 +174,7 @@ impl LearnedOptions {
             handover_band_ph: 0.05,
             pi_tuning: None,
             paper_budget: false,
+            gate_accuracy: false,
         }
     }
 
@@ -300,6 +306,85 @@ pub struct NightRecord {
     pub reason: Option<String>,
     /// The simulated check's costs, when it ran.
     pub cost: Option<CostEstimate>,
+    /// What the simulator knows of the next day (with [`LearnedOptions::gate_accuracy`]).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub next_day: Option<NextDayCosts>,
+}
+
+/// The next day's cost `IAE + w·CCE` (true pH, the gate's weight) with the night's candidate
+/// and with the policy it would replace, from the same plant state at the night: one of them is
+/// what the run did, the other ran on a copy of the plant.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NextDayCosts {
+    /// With the candidate installed.
+    pub candidate: f64,
+    /// With the policy kept.
+    pub current: f64,
+}
+
+impl NextDayCosts {
+    /// Whether the candidate did better on the next day than the policy it would replace.
+    pub fn candidate_better(&self) -> bool {
+        self.candidate < self.current
+    }
+}
+
+/// How often the gate was right, judged by the next day ([`NightRecord::next_day`]).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct GateAccuracy {
+    /// Accepted candidates with a next day.
+    pub accepted: usize,
+    /// Of those, the ones that did worse (or no better) than the policy they replaced.
+    pub accepted_worse: usize,
+    /// Refused candidates with a next day.
+    pub refused: usize,
+    /// Of those, the ones that would have done better.
+    pub refused_better: usize,
+    /// Mean next-day cost change (candidate − kept) of the accepted candidates.
+    pub accepted_mean_change: Option<f64>,
+    /// The same for the refused candidates.
+    pub refused_mean_change: Option<f64>,
+}
+
+impl GateAccuracy {
+    /// Over `nights` (those without a next day are left out).
+    pub fn of<'a>(nights: impl IntoIterator<Item = &'a NightRecord>) -> GateAccuracy {
+        let mut out = GateAccuracy::default();
+        let (mut accepted_sum, mut refused_sum) = (0.0, 0.0);
+        for night in nights {
+            let Some(next) = night.next_day else {
+                continue;
+            };
+            let change = next.candidate - next.current;
+            if night.accepted {
+                out.accepted += 1;
+                out.accepted_worse += usize::from(!next.candidate_better());
+                accepted_sum += change;
+            } else {
+                out.refused += 1;
+                out.refused_better += usize::from(next.candidate_better());
+                refused_sum += change;
+            }
+        }
+        let mean = |sum: f64, n: usize| (n > 0).then(|| sum / n as f64);
+        out.accepted_mean_change = mean(accepted_sum, out.accepted);
+        out.refused_mean_change = mean(refused_sum, out.refused);
+        out
+    }
+
+    /// One paragraph of Markdown.
+    pub fn text(&self) -> String {
+        let change = |c: Option<f64>| c.map_or("–".to_string(), |c| format!("{c:+.1}"));
+        format!(
+            "Judged by the next day on the same plant state (the path not taken run on a copy of the plant): of {} accepted candidates {} did worse than the policy they replaced (mean next-day cost change {}); of {} refused candidates {} would have done better (mean change {}).",
+            self.accepted,
+            self.accepted_worse,
+            change(self.accepted_mean_change),
+            self.refused,
+            self.refused_better,
+            change(self.refused_mean_change)
+        )
+    }
 }
 
 /// One run of a learned controller.
@@ -509,24 +594,28 @@ struct Nightly<'a> {
     train_seed: u64,
     weather_seed: u64,
     nights: Vec<NightRecord>,
+    /// The last night whose next day is under way (gate accuracy): its index in `nights` and
+    /// the ticks of the path not taken.
+    pending: Option<(usize, Vec<closed_loop::IndexTick>)>,
     error: Option<StudyError>,
 }
 
 impl Nightly<'_> {
     /// One night of the cycle: the day into the buffer, candidate, gate, swap.
+    /// Returns the night's candidate, when one was made.
     fn night(
         &mut self,
         controller: &mut Controller,
         ticks: &[SimTick],
         record: &mut NightRecord,
-    ) -> Result<(), StudyError> {
+    ) -> Result<Option<PolicyArtifact>, StudyError> {
         self.buffer.push(rows_of_ticks(ticks)?);
         if let Err(e) = self.buffer.dataset() {
             record.reason = Some(e.to_string());
-            return Ok(());
+            return Ok(None);
         }
         let Some(last) = ticks.last() else {
-            return Ok(());
+            return Ok(None);
         };
         let night = Night {
             settings: &self.settings,
@@ -563,15 +652,79 @@ impl Nightly<'_> {
             controller.set_policy(Some(Arc::new(LearnedPolicy::from_artifact(
                 &report.candidate.artifact,
             )?)));
-            self.current = report.candidate.artifact;
+            self.current = report.candidate.artifact.clone();
+        }
+        Ok(Some(report.candidate.artifact))
+    }
+
+    /// The gate's cost IAE + w·CCE (true pH) of `ticks`.
+    fn cost_of(&self, ticks: &[closed_loop::IndexTick], tick_period_s: f64) -> f64 {
+        let i = closed_loop::compute_indices(ticks, tick_period_s, &Default::default());
+        i.iae_ph_s + self.options.cce_weight * i.cce_l_min
+    }
+
+    /// Gate accuracy: the day just ended was the taken path of the pending night. Both paths
+    /// are scored over the same ticks from the night on (the shorter of the two: a night of a
+    /// clock change makes a day of 23 or 25 h).
+    fn close_next_day(&mut self, ticks: &[SimTick], setpoint_ph: f64, tick_period_s: f64) {
+        let Some((index, untaken)) = self.pending.take() else {
+            return;
+        };
+        let n = ticks.len().min(untaken.len());
+        let taken: Vec<_> = ticks[..n]
+            .iter()
+            .map(|t| closed_loop::IndexTick::of(t, f64::NAN, setpoint_ph))
+            .collect();
+        let (taken, untaken) = (
+            self.cost_of(&taken, tick_period_s),
+            self.cost_of(&untaken[..n], tick_period_s),
+        );
+        if let Some(record) = self.nights.get_mut(index) {
+            let (candidate, current) = if record.accepted {
+                (taken, untaken)
+            } else {
+                (untaken, taken)
+            };
+            record.next_day = Some(NextDayCosts { candidate, current });
+        }
+    }
+
+    /// Gate accuracy: the path not taken tonight runs the next day on a copy of the plant;
+    /// `before` is the controller as it was before the night.
+    fn open_next_day(
+        &mut self,
+        before: Controller,
+        candidate: &PolicyArtifact,
+        accepted: bool,
+        state: &closed_loop::LoopState,
+    ) -> Result<(), StudyError> {
+        let mut untaken = before;
+        if !accepted {
+            untaken.set_policy(Some(Arc::new(LearnedPolicy::from_artifact(candidate)?)));
+        }
+        let (ticks, _) = state.counterfactual(&mut untaken, 86_400.0);
+        // The last night of a run has no next day to judge by.
+        if ticks.len() as f64 * state.tick_period_s() > 0.99 * 86_400.0 {
+            self.pending = Some((self.nights.len(), ticks));
         }
         Ok(())
     }
 
-    fn hook(&mut self, controller: &mut Controller, ticks: &[SimTick]) {
+    fn hook(
+        &mut self,
+        controller: &mut Controller,
+        ticks: &[SimTick],
+        state: &closed_loop::LoopState,
+    ) {
         if self.error.is_some() {
             return;
         }
+        let (setpoint_ph, tick_period_s) = {
+            let c = controller.config();
+            (c.setpoint_ph, c.tick_period_s)
+        };
+        self.close_next_day(ticks, setpoint_ph, tick_period_s);
+        let before = self.learned.gate_accuracy.then(|| controller.clone());
         let mut record = NightRecord {
             train_seed: self.train_seed,
             weather_seed: self.weather_seed,
@@ -583,9 +736,19 @@ impl Nightly<'_> {
             accepted: false,
             reason: None,
             cost: None,
+            next_day: None,
         };
-        if let Err(e) = self.night(controller, ticks, &mut record) {
-            self.error = Some(e);
+        let candidate = match self.night(controller, ticks, &mut record) {
+            Ok(candidate) => candidate,
+            Err(e) => {
+                self.error = Some(e);
+                None
+            }
+        };
+        if let (Some(before), Some(candidate)) = (before, candidate) {
+            if let Err(e) = self.open_next_day(before, &candidate, record.accepted, state) {
+                self.error = Some(e);
+            }
         }
         self.nights.push(record);
     }
@@ -635,11 +798,12 @@ impl LearnedRunInput<'_> {
             train_seed: self.train_seed,
             weather_seed: self.weather_seed,
             nights: Vec::new(),
+            pending: None,
             error: None,
         };
         let output =
-            closed_loop::run_with_nightly(sim, &mut controller, PhInput::LastSample, |c, t| {
-                nightly.hook(c, t)
+            closed_loop::run_with_nightly(sim, &mut controller, PhInput::LastSample, |c, t, s| {
+                nightly.hook(c, t, s)
             })?;
         match nightly.error {
             Some(e) => Err(e),
@@ -852,6 +1016,101 @@ mod tests {
             e.starts_with("gate check day (--ft-check-scenario): scenario november-15"),
             "{e}"
         );
+    }
+
+    #[test]
+    fn with_gate_accuracy_every_night_but_the_last_knows_both_paths_next_day() {
+        tch::set_num_threads(1);
+        let (options, mut learned) = tiny_options();
+        learned.gate_accuracy = true;
+        let plant = Plant::nominal();
+        let dataset = training_data(&options, &plant, &learned).unwrap_or_else(|e| panic!("{e}"));
+        let config = TrainConfig {
+            seed: 3,
+            ..learned.train.clone()
+        };
+        let artifact = train(&dataset, &config)
+            .unwrap_or_else(|e| panic!("{e}"))
+            .artifact;
+        let input = LearnedRunInput {
+            options: &options,
+            plant: &plant,
+            learned: &learned,
+            historical: &dataset.transitions,
+            artifact: &artifact,
+            train_seed: 3,
+            weather_seed: 5,
+        };
+        let mut sim = plant
+            .sim_config("april-training", 5)
+            .unwrap_or_else(|e| panic!("{e}"));
+        sim.days = 3;
+        let (frozen, _) = input
+            .run(sim.clone(), false)
+            .unwrap_or_else(|e| panic!("{e}"));
+        let (_, nights) = input.run(sim, true).unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(nights.len(), 3);
+        assert!(
+            nights[2].next_day.is_none(),
+            "the last night has no next day"
+        );
+        for night in &nights[..2] {
+            let next = night.next_day.unwrap_or_else(|| panic!("{night:?}"));
+            assert!(next.candidate > 0.0 && next.current > 0.0, "{next:?}");
+        }
+        // The policy kept on the first night is the frozen one, whichever path the run took:
+        // its next-day cost is the frozen run's ticks from the first 23:59 on.
+        let next = nights[0].next_day.map(|n| n.current).unwrap_or_default();
+        let setpoint_ph = options.base_config().setpoint_ph;
+        let day: Vec<_> = frozen.ticks[8634..8634 + 8640]
+            .iter()
+            .map(|t| closed_loop::IndexTick::of(t, f64::NAN, setpoint_ph))
+            .collect();
+        let i = closed_loop::compute_indices(&day, 10.0, &Default::default());
+        let cost = i.iae_ph_s + options.cce_weight * i.cce_l_min;
+        assert!((next - cost).abs() < 1e-9, "{next} vs {cost}");
+        let accuracy = GateAccuracy::of(&nights);
+        assert_eq!(accuracy.accepted + accuracy.refused, 2, "{accuracy:?}");
+        assert!(accuracy.accepted_worse <= accuracy.accepted);
+        assert!(accuracy.refused_better <= accuracy.refused);
+    }
+
+    #[test]
+    fn gate_accuracy_counts_wrong_verdicts_by_the_next_day() {
+        let night = |accepted, candidate, current| NightRecord {
+            train_seed: 0,
+            weather_seed: 1,
+            night: 0,
+            date: None,
+            seed: 0,
+            buffer_days: 1,
+            recent_transitions: 1,
+            accepted,
+            reason: None,
+            cost: None,
+            next_day: Some(NextDayCosts { candidate, current }),
+        };
+        let mut unjudged = night(true, 0.0, 0.0);
+        unjudged.next_day = None;
+        let nights = [
+            night(true, 90.0, 100.0),
+            night(true, 120.0, 100.0),
+            night(false, 80.0, 100.0),
+            night(false, 130.0, 100.0),
+            night(false, 110.0, 100.0),
+            unjudged,
+        ];
+        let a = GateAccuracy::of(&nights);
+        assert_eq!((a.accepted, a.accepted_worse), (2, 1));
+        assert_eq!((a.refused, a.refused_better), (3, 1));
+        assert_eq!(a.accepted_mean_change, Some(5.0));
+        assert_eq!(a.refused_mean_change, Some(20.0 / 3.0));
+        assert!(
+            a.text().contains("of 2 accepted candidates 1 did worse"),
+            "{}",
+            a.text()
+        );
+        assert_eq!(GateAccuracy::of(&[]).accepted_mean_change, None);
     }
 
     #[test]

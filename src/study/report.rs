@@ -379,6 +379,7 @@ mod tests {
             accepted,
             reason: None,
             cost: None,
+            next_day: None,
         };
         let ft = LearnedResult {
             controller: "rl-ft".into(),

@@ -22,7 +22,9 @@ use crate::agent::{train, PolicyArtifact, TrainConfig};
 use crate::closed_loop::{self, DayIndices, Indices, PhInput};
 use crate::control::{ControlConfig, Controller};
 use crate::dataset::training_dataset;
-use crate::study::learned::{rows_of_ticks, LearnedOptions, LearnedRunInput, NightRecord};
+use crate::study::learned::{
+    rows_of_ticks, GateAccuracy, LearnedOptions, LearnedRunInput, NightRecord,
+};
 use crate::study::plants::Plant;
 use crate::study::stats::{paired, PairedDifference};
 use crate::study::{tune_on, Baseline, StudyError, StudyOptions, Tuning};
@@ -96,6 +98,8 @@ pub struct SeasonReport {
     /// Per `rl-ft` run: days after the training days on which its IAE was above 1.10 × the
     /// same day's `pi-ff` IAE, and the days compared.
     pub days_above_pi_ff: Vec<(u64, u64, usize, usize)>,
+    /// The gate judged by the next day, over every night of every `rl-ft` run.
+    pub gate_accuracy: GateAccuracy,
 }
 
 /// One index of a day.
@@ -147,6 +151,7 @@ pub fn run_season(
     }
     let comparisons = compare(&runs, season);
     let days_above_pi_ff = days_above(&runs, season);
+    let gate_accuracy = GateAccuracy::of(runs.iter().flat_map(|r| &r.nights));
     Ok(SeasonReport {
         options: season.clone(),
         plant: plant.name.clone(),
@@ -154,6 +159,7 @@ pub fn run_season(
         runs,
         comparisons,
         days_above_pi_ff,
+        gate_accuracy,
     })
 }
 
@@ -217,6 +223,7 @@ fn season_unit(
     ];
     let learned = LearnedOptions {
         pi_tuning: Some(tuning),
+        gate_accuracy: true,
         ..learned.clone()
     };
     for train_seed in &season.train_seeds {
@@ -397,6 +404,7 @@ impl SeasonReport {
         for (kind, count) in reasons {
             s.push_str(&format!("- refused, reason starting `{kind}`: {count}\n"));
         }
+        s.push_str(&format!("\n{}\n", self.gate_accuracy.text()));
         s.push_str("\nDays (after the training days) with rl-ft's IAE above 1.10 × pi-ff's on the same day:\n\n");
         for (w, t, above, of) in &self.days_above_pi_ff {
             s.push_str(&format!(
