@@ -30,6 +30,7 @@ pub mod sim;
 pub mod summary;
 pub mod targets;
 pub mod thermal;
+pub mod twin_day;
 pub mod validation;
 pub mod variants;
 pub mod weather;

@@ -32,6 +32,7 @@ use crate::plc::{Co2Mode, HarvestMode, Plc, PlcConfig, PlcError, PlcInputs, PlcO
 use crate::rng::{RngStreams, Stream};
 use crate::scenario::{DriftState, HarvestPreset, Scenario, SeasonDrift};
 use crate::sensors::{Channel, SensorBank, SensorConfig, TrueSignals};
+use crate::weather::measured::MeasuredWeather;
 use crate::weather::{Weather, WeatherSource};
 
 pub use crate::sensors::{Measurement, Readings};
@@ -87,6 +88,8 @@ pub struct SimConfig {
     pub sensors: SensorConfig,
     /// Actuator parameters.
     pub actuators: ActuatorConfig,
+    /// When set, this measured day (repeated) replaces the scenario's weather.
+    pub measured_weather: Option<std::sync::Arc<crate::weather::measured::MeasuredDay>>,
 }
 
 impl SimConfig {
@@ -103,6 +106,7 @@ impl SimConfig {
             harvest_from_scenario: true,
             sensors: SensorConfig::default(),
             actuators: ActuatorConfig::default(),
+            measured_weather: None,
         }
     }
 }
@@ -259,9 +263,12 @@ impl Simulation {
         let start_time = config.scenario.start_time();
         let end_time = start_time.plus_seconds(f64::from(config.days) * 86_400.0);
         let time = start_time.plus_seconds(-f64::from(config.warm_up_days) * 86_400.0);
-        let mut weather_source = config
-            .scenario
-            .weather_source(streams.stream(Stream::Clouds));
+        let mut weather_source: Box<dyn WeatherSource> = match &config.measured_weather {
+            Some(day) => Box::new(MeasuredWeather::new(day.clone())),
+            None => config
+                .scenario
+                .weather_source(streams.stream(Stream::Clouds)),
+        };
         let weather = weather_source.sample(&time);
         let raceway = Raceway::new(&config.params, weather.culture_temperature_c)?;
         let sensors = SensorBank::new(&config.sensors, &streams).map_err(SimError::Sensors)?;

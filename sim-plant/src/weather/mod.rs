@@ -7,7 +7,9 @@
 //!   ([`clearsky`]), a clear‑sky index process ([`clouds`]) following per‑day sky schedules
 //!   ([`sky`]), and the daily shapes of air temperature, humidity, wind and culture temperature
 //!   ([`climate`]);
-//! - [`replay::ReplayWeather`]: measured one‑minute data interpolated to 1 s ([`replay`]).
+//! - [`replay::ReplayWeather`]: measured one‑minute data interpolated to 1 s ([`replay`]);
+//! - [`measured::MeasuredWeather`]: one day of what a controller records (irradiance, culture
+//!   temperature), repeated ([`measured`]): a twin's check day.
 //!
 //! Invariants: sources are sampled with non‑decreasing times; random numbers are drawn from a
 //! stream handed over at construction, at a rate that depends only on time (never on the
@@ -16,6 +18,7 @@
 pub mod clearsky;
 pub mod climate;
 pub mod clouds;
+pub mod measured;
 pub mod replay;
 pub mod sky;
 pub mod solar;
