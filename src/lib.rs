@@ -32,3 +32,4 @@ pub mod output;
 pub mod policy_store;
 pub mod study;
 pub mod training;
+pub mod twin;

@@ -34,6 +34,36 @@ pub const DEFAULT_STEPS_PER_EPOCH: usize = 20;
 /// Days of the plant's own transitions in a night's buffer.
 pub const DEFAULT_BUFFER_DAYS: u32 = 14;
 
+/// Where the gate's check day runs.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CheckPlant {
+    /// The plant's twin, re-estimated every night from the newest records
+    /// ([`crate::twin::check_day`]): the plant being controlled, as its records show it.
+    #[default]
+    Twin,
+    /// One day of a named scenario on the nominal model (the same plant every night, whatever
+    /// plant is controlled).
+    Model,
+}
+
+impl CheckPlant {
+    /// The name in configs and on the command line.
+    pub fn name(self) -> &'static str {
+        match self {
+            CheckPlant::Twin => "twin",
+            CheckPlant::Model => "model",
+        }
+    }
+
+    /// The check of `name`.
+    pub fn parse(name: &str) -> Option<CheckPlant> {
+        [CheckPlant::Twin, CheckPlant::Model]
+            .into_iter()
+            .find(|c| c.name() == name)
+    }
+}
+
 /// What a night runs: the one seed rule, the one step budget, the buffer's length, the gate.
 #[derive(Clone, Debug, PartialEq)]
 pub struct NightlySettings {

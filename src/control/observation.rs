@@ -69,6 +69,17 @@ pub const OBSERVATION_FIELDS: [&str; OBSERVATION_DIM] = [
     "reference_co2_l_min",
 ];
 
+/// The observation's field of each channel, in [`Channel::ALL`] order (the pH has none).
+const CHANNEL_FIELDS: [&str; Channel::COUNT] = [
+    "-",
+    "irradiance_w_m2",
+    "culture_temperature_c",
+    "dissolved_oxygen_percent",
+    "air_flow_l_min",
+    "dilution_flow_l_min",
+    "co2_flow_l_min",
+];
+
 /// Index of the control error in the observation.
 pub const ERROR_INDEX: usize = 8;
 /// Index of the clipped error integral in the observation.
@@ -133,6 +144,15 @@ impl Observation {
     /// What the reference PI requests, L/min.
     pub fn reference_co2_l_min(&self) -> f64 {
         self.0[REFERENCE_INDEX]
+    }
+
+    /// The last good value of a measured channel the observation carries (NaN where none was
+    /// ever seen); `None` for the pH, which it carries as the error only.
+    pub fn channel(&self, channel: Channel) -> Option<f64> {
+        let index = OBSERVATION_FIELDS
+            .iter()
+            .position(|f| *f == CHANNEL_FIELDS[channel.index()])?;
+        Some(self.0[index])
     }
 
     /// Whether every entry is finite.

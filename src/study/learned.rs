@@ -36,12 +36,15 @@ use crate::closed_loop::{self, Indices, PhInput, SimTick};
 use crate::control::observation::{ERROR_FILTERED_INDEX, OBSERVATION_FIELDS};
 use crate::control::{ControlConfig, Controller, Primary};
 use crate::dataset::{read_transitions, training_dataset, DatasetTick, TransitionWriter};
-use crate::nightly::{self, Candidate, DayBuffer, Night, NightHost, NightlySettings, Promotion};
+use crate::nightly::{
+    self, Candidate, CheckPlant, DayBuffer, Night, NightHost, NightlySettings, Promotion,
+};
 use crate::study::plants::Plant;
 use crate::study::plots::{trace_of_first_day, ControllerTrace};
 use crate::study::protocol::{self, ProtocolError};
 use crate::study::{generate_dataset, mean_indices, Baseline, StudyError, StudyOptions, Tuning};
 use crate::training::TrainOverrides;
+use crate::twin::{self, TwinSettings, TwinTick};
 
 /// A learned controller of the study.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize)]
@@ -102,6 +105,14 @@ impl Learned {
     }
 }
 
+fn model_check() -> CheckPlant {
+    CheckPlant::Model
+}
+
+fn default_twin_days() -> u32 {
+    twin::DEFAULT_TWIN_DAYS
+}
+
 /// How the learned rows are trained and fine-tuned.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct LearnedOptions {
@@ -136,6 +147,12 @@ pub struct LearnedOptions {
     /// `rl-paper` trains with the paper's own budget (4 000 epochs × 500 steps) instead of the
     /// study's.
     pub paper_budget: bool,
+    /// Where the gate's check day runs (plans written before the twin check read `model`).
+    #[serde(default = "model_check")]
+    pub check: CheckPlant,
+    /// Days of the run's newest ticks the twin check is estimated from.
+    #[serde(default = "default_twin_days")]
+    pub twin_days: u32,
     /// `rl-ft` also measures the gate's accuracy: each night the path not taken (the candidate
     /// if refused, the policy kept if accepted) runs the next day on a copy of the plant
     /// ([`NightRecord::next_day`]; one more simulated day a night).
@@ -174,6 +191,8 @@ impl LearnedOptions {
             handover_band_ph: 0.05,
             pi_tuning: None,
             paper_budget: false,
+            check: CheckPlant::Twin,
+            twin_days: twin::DEFAULT_TWIN_DAYS,
             gate_accuracy: false,
         }
     }
@@ -483,20 +502,15 @@ fn agent_controller(
     Ok(controller)
 }
 
-/// The cost `IAE + w·CCE` of `artifact` on the gate's validation day of `plant`.
-fn validation_cost(
+/// The cost `IAE + w·CCE` of `artifact` on the check day `sim`.
+fn check_cost(
     options: &StudyOptions,
-    plant: &Plant,
     learned: &LearnedOptions,
     artifact: &PolicyArtifact,
+    sim: sim_plant::sim::SimConfig,
 ) -> Result<f64, StudyError> {
     let mut controller = agent_controller(options, learned, artifact)?;
-    let indices = closed_loop::run(
-        plant.sim_config(&learned.validation_scenario, learned.validation_seed)?,
-        &mut controller,
-        PhInput::LastSample,
-    )?
-    .indices;
+    let indices = closed_loop::run(sim, &mut controller, PhInput::LastSample)?.indices;
     Ok(indices.iae_ph_s + options.cce_weight * indices.cce_l_min)
 }
 
@@ -510,8 +524,11 @@ struct StudyHost<'a> {
     historical: &'a [Transition],
     /// The name of this night's candidate in records.
     label: String,
-    /// The current policy's check cost, once computed (it changes with the policy only).
+    /// The current policy's check cost, once computed (the model check: it changes with the
+    /// policy only).
     current_cost: &'a mut Option<f64>,
+    /// The run's newest ticks (the twin check's records).
+    twin_ticks: &'a [TwinTick],
 }
 
 impl NightHost for StudyHost<'_> {
@@ -547,18 +564,41 @@ impl NightHost for StudyHost<'_> {
         current: Option<&PolicyArtifact>,
     ) -> impl Future<Output = Result<CostEstimate, StudyError>> + Send {
         let cost = (|| {
-            let current_cost = match (*self.current_cost, current) {
-                (Some(c), _) => c,
-                (None, Some(current)) => {
-                    validation_cost(self.options, self.plant, self.learned, current)?
-                }
-                (None, None) => return Err(StudyError::Night("no current policy".into())),
+            let Some(current) = current else {
+                return Err(StudyError::Night("no current policy".into()));
             };
-            *self.current_cost = Some(current_cost);
-            Ok(CostEstimate {
-                candidate: validation_cost(self.options, self.plant, self.learned, candidate)?,
-                current: current_cost,
-            })
+            let (options, learned) = (self.options, self.learned);
+            match learned.check {
+                CheckPlant::Model => {
+                    let day = || {
+                        self.plant
+                            .sim_config(&learned.validation_scenario, learned.validation_seed)
+                    };
+                    // The same day every night: the current policy's cost changes with it only.
+                    let current_cost = match *self.current_cost {
+                        Some(c) => c,
+                        None => check_cost(options, learned, current, day()?)?,
+                    };
+                    *self.current_cost = Some(current_cost);
+                    Ok(CostEstimate {
+                        candidate: check_cost(options, learned, candidate, day()?)?,
+                        current: current_cost,
+                    })
+                }
+                CheckPlant::Twin => {
+                    let settings = TwinSettings {
+                        params: sim_plant::params::PlantParams::default(),
+                        days: learned.twin_days,
+                        seed: learned.validation_seed,
+                    };
+                    let day = twin::check_day(self.twin_ticks, &settings)
+                        .map_err(|e| StudyError::Night(e.to_string()))?;
+                    Ok(CostEstimate {
+                        candidate: check_cost(options, learned, candidate, day.config.clone())?,
+                        current: check_cost(options, learned, current, day.config)?,
+                    })
+                }
+            }
         })();
         std::future::ready(cost)
     }
@@ -589,6 +629,8 @@ struct Nightly<'a> {
     settings: NightlySettings,
     historical: &'a [Transition],
     buffer: DayBuffer,
+    /// The newest ticks of the run, the twin check's records ([`LearnedOptions::twin_days`]).
+    twin_ticks: Vec<TwinTick>,
     current: PolicyArtifact,
     current_cost: Option<f64>,
     train_seed: u64,
@@ -610,6 +652,9 @@ impl Nightly<'_> {
         record: &mut NightRecord,
     ) -> Result<Option<PolicyArtifact>, StudyError> {
         self.buffer.push(rows_of_ticks(ticks)?);
+        if self.learned.check == CheckPlant::Twin {
+            self.keep_twin_ticks(ticks);
+        }
         if let Err(e) = self.buffer.dataset() {
             record.reason = Some(e.to_string());
             return Ok(None);
@@ -635,6 +680,7 @@ impl Nightly<'_> {
             historical: self.historical,
             label: label.clone(),
             current_cost: &mut self.current_cost,
+            twin_ticks: &self.twin_ticks,
         };
         let current = self.current.clone();
         let report = night
@@ -655,6 +701,16 @@ impl Nightly<'_> {
             self.current = report.candidate.artifact.clone();
         }
         Ok(Some(report.candidate.artifact))
+    }
+
+    /// Adds the day's ticks to the twin's records, keeping the newest `twin_days`.
+    fn keep_twin_ticks(&mut self, ticks: &[SimTick]) {
+        self.twin_ticks
+            .extend(ticks.iter().map(TwinTick::of_sim_tick));
+        if let Some(last) = self.twin_ticks.last().map(|t| t.time.utc) {
+            let since = last - chrono::Duration::days(i64::from(self.learned.twin_days.max(1)));
+            self.twin_ticks.retain(|t| t.time.utc > since);
+        }
     }
 
     /// The gate's cost IAE + w·CCE (true pH) of `ticks`.
@@ -793,6 +849,7 @@ impl LearnedRunInput<'_> {
             settings: self.learned.nightly_settings(self.train_seed),
             historical: self.historical,
             buffer: DayBuffer::new(self.learned.buffer_days),
+            twin_ticks: Vec::new(),
             current: self.artifact.clone(),
             current_cost: None,
             train_seed: self.train_seed,

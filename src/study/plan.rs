@@ -8,6 +8,7 @@ use std::process::{Child, Command, Stdio};
 
 use crate::agent::{ActorBase, Residual};
 use crate::error::Error;
+use crate::nightly::CheckPlant;
 use crate::output;
 use crate::study::cells::{self, CellFile, CellResult, StudyDesign};
 use crate::study::learned::LearnedOptions;
@@ -149,6 +150,14 @@ pub struct StudyPlan {
     /// scenario or a test-season day is refused)
     #[arg(long)]
     pub ft_check_scenario: Option<String>,
+    /// Where the gate's check day runs in `rl-ft`: `twin` (default: the plant's twin,
+    /// re-estimated every night from the run's newest ticks) or `model` (one day of
+    /// `--ft-check-scenario` on the nominal model)
+    #[arg(long, value_parser = parse_check)]
+    pub ft_check: Option<CheckPlant>,
+    /// Days of the run's newest ticks the twin check is estimated from (1–14, default 2)
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=14))]
+    pub ft_twin_days: Option<u32>,
     /// Write PNG plots of the first plant's first evaluated day (pH, CO2 flows, irradiance and
     /// dilution, reward) into this directory (with `--cell K`: cell K's plant; a `--merge` has
     /// no plots).
@@ -167,6 +176,10 @@ pub struct StudyPlan {
     /// The last days of the season that are scored.
     #[arg(long, default_value_t = 30, requires = "season")]
     pub season_scored_days: usize,
+}
+
+fn parse_check(name: &str) -> Result<CheckPlant, String> {
+    CheckPlant::parse(name).ok_or_else(|| format!("`{name}` is not one of twin, model"))
 }
 
 impl StudyPlan {
@@ -257,6 +270,12 @@ impl StudyPlan {
         }
         if let Some(s) = &self.ft_check_scenario {
             options.validation_scenario.clone_from(s);
+        }
+        if let Some(c) = self.ft_check {
+            options.check = c;
+        }
+        if let Some(d) = self.ft_twin_days {
+            options.twin_days = d;
         }
         options.paper_budget = self.paper_budget;
         options.train.validate()?;
