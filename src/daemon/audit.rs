@@ -347,6 +347,26 @@ pub fn nightly_buffer(
     tracing::info!(target: TARGET, event = "nightly_buffer", version, seed, gradient_steps, buffer, days = days_json, "nightly replay buffer");
 }
 
+/// The twin the night's check day starts from: its estimate of the culture and what it rests on.
+pub fn nightly_twin(day: &sim_plant::twin_day::TwinDay, ticks: usize) {
+    let e = &day.estimate;
+    tracing::info!(
+        target: TARGET,
+        event = "nightly_twin",
+        ticks,
+        updates = day.updates,
+        weather_samples = day.weather_samples,
+        alkalinity_eq_m3 = e.alkalinity_eq_m3,
+        alkalinity_sd_eq_m3 = e.alkalinity_sd_eq_m3,
+        dic_mol_m3 = e.dic_mol_m3,
+        activity = e.activity,
+        ph = e.ph,
+        do_percent = e.do_percent,
+        check_date = %day.config.scenario.start_date,
+        "nightly check day on the plant's twin"
+    );
+}
+
 /// The report of a plant day was written after its night.
 pub fn day_report_written(date: &str, path: &Path) {
     tracing::info!(target: TARGET, event = "day_report_written", date, path = %path.display(), "day report written");

@@ -149,6 +149,11 @@ pub struct NightlyConfig {
     pub check_seed: u64,
     /// Weight of CCE in the check's cost.
     pub check_cce_weight: f64,
+    /// Where the check day runs: `twin` (the plant's twin from the historian's newest days) or
+    /// `model` (`check_scenario` on the nominal model).
+    pub check: crate::nightly::CheckPlant,
+    /// Days of the historian the twin is estimated from.
+    pub twin_days: u32,
 }
 
 impl Default for NightlyConfig {
@@ -173,6 +178,8 @@ impl Default for NightlyConfig {
             check_scenario: "april-15".to_string(),
             check_seed: 19,
             check_cce_weight: 1.0,
+            check: crate::nightly::CheckPlant::Twin,
+            twin_days: crate::twin::DEFAULT_TWIN_DAYS,
         }
     }
 }
@@ -649,6 +656,12 @@ fn nightly_problems(n: &NightlyConfig) -> Vec<String> {
         p.push(format!(
             "nightly.check_scenario / nightly.check_seed: {}",
             e.message
+        ));
+    }
+    if n.twin_days == 0 || n.twin_days > 14 {
+        p.push(format!(
+            "nightly.twin_days: value {:?} must be in [1, 14]",
+            n.twin_days
         ));
     }
     if !(n.check_cce_weight.is_finite() && n.check_cce_weight >= 0.0) {

@@ -134,6 +134,17 @@ fn bad_configs_name_the_key_and_the_value_all_at_once() {
         ),
         (
             format!(
+                "{}\n[nightly]\ntwin_days = 0\ncheck = \"oracle\"\n",
+                minimal()
+            ),
+            vec!["nightly", "oracle"],
+        ),
+        (
+            format!("{}\n[nightly]\ntwin_days = 15\n", minimal()),
+            vec!["nightly.twin_days", "15"],
+        ),
+        (
+            format!(
                 "{}\n[nightly]\ncheck_scenario = \"november-15\"\n",
                 minimal()
             ),

@@ -634,6 +634,7 @@ impl<F: FieldIo> Daemon<F> {
             started_at: time.utc,
             utc_offset_s: time.utc_offset_s,
             trainer_exe: self.trainer_exe.clone(),
+            historian: state_dir.join(super::recorder::HISTORIAN_FILE),
         };
         self.nightly.mark_ran(local_date);
         self.night_date = Some(local_date);

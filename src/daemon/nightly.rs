@@ -1,9 +1,13 @@
 //! The nightly job: export the recent experience from the historian, train a candidate in a
 //! child process (`phagent finetune`, or `phagent train` when there is no policy yet) under a
 //! wall-time and a resident-memory limit, put it in the policy store, and validate it through
-//! the gate: finite weights, in-bound actions close to the applied ones on the recent data, and
-//! an offline cost check on one simulated day of the plant model (a digital twin of the plant)
-//! that must not be worse than the current policy's (or the PI's, with no policy yet).
+//! the gate: finite weights, in-bound actions close to the applied ones on the recent data and
+//! inside their support, and an offline cost check on one simulated day that must not be worse
+//! than the current policy's (or the PI's, with no policy yet). The check day is the plant's
+//! twin (`nightly.check = "twin"`, [`crate::twin`]: re-estimated every night from the
+//! historian's newest `nightly.twin_days`, under their last measured day) or one day of
+//! `nightly.check_scenario` on the nominal model (`"model"`; the initial import, which has no
+//! plant history yet, always uses it).
 //!
 //! Nothing here runs on the control loop: the loop spawns [`run_job`] and gets a
 //! [`NightlyOutcome`] back through a channel; a crash, hang or out-of-memory of the child is a
@@ -22,10 +26,15 @@ use crate::agent::gate::{check_cost, validate_candidate, CostEstimate, GateEvide
 use crate::agent::{ArtifactError, LearnedPolicy, PolicyArtifact};
 use crate::closed_loop::{self, PhInput};
 use crate::control::{ControlConfig, Controller, Primary};
-use crate::nightly::{Candidate, DayBuffer, Night, NightHost, NightOutcome, Promotion};
+use crate::historian::Historian;
+use crate::nightly::{
+    Candidate, CheckPlant, DayBuffer, Night, NightHost, NightOutcome, Promotion,
+};
 use crate::policy_store::{PolicyStore, StoreError};
 use crate::training::TrainOverrides;
 use crate::training::TrainingError;
+use crate::twin::{self, TwinSettings, TwinTick};
+use sim_plant::sim::SimConfig;
 
 /// Why a night (or the initial import) ended without a candidate to judge.
 #[derive(Debug, thiserror::Error)]
@@ -176,6 +185,8 @@ pub struct NightlyJob {
     pub utc_offset_s: i32,
     /// The `phagent` executable that trains.
     pub trainer_exe: PathBuf,
+    /// The historian (the twin check reads its newest days, read-only).
+    pub historian: PathBuf,
 }
 
 /// How a night ended.
@@ -398,14 +409,22 @@ impl NightHost for DaemonHost<'_> {
         let config = self.job.config.clone();
         let control = self.job.control;
         let (candidate, current) = (candidate.clone(), current.cloned());
-        // Two simulated days of the plant model: on a thread of its own at the training
+        let (historian, at) = (self.job.historian.clone(), self.job.started_at);
+        // The twin's estimate and two simulated days: on a thread of its own at the training
         // children's lower priority, so the control loop keeps its CPU.
         let (reply, verdict) = tokio::sync::oneshot::channel();
         std::thread::Builder::new()
             .name("phagent-gate".into())
             .spawn(move || {
                 crate::training::lower_thread_priority();
-                let _ = reply.send(check_costs(&config, control, &candidate, current.as_ref()));
+                let day = match config.check {
+                    CheckPlant::Twin => twin_check_day(&config, &historian, at),
+                    CheckPlant::Model => model_check_day(&config),
+                };
+                let costs = day.and_then(|sim| {
+                    check_costs(&sim, &config, control, &candidate, current.as_ref())
+                });
+                let _ = reply.send(costs);
             })
             .map_err(NightlyError::GateThread)?;
         verdict
@@ -673,9 +692,10 @@ async fn run_child(job: &NightlyJob, args: &[String]) -> Result<(), NightlyError
     }
 }
 
-/// The cost IAE + w·CCE of one simulated check day with `policy` (absent: the PI).
+/// The cost IAE + w·CCE of the check day `sim` with `policy` (absent: the PI).
 pub fn check_cost_of(
-    config: &NightlyConfig,
+    sim: SimConfig,
+    cce_weight: f64,
     control: ControlConfig,
     policy: Option<Arc<LearnedPolicy>>,
 ) -> Result<f64, String> {
@@ -687,16 +707,44 @@ pub fn check_cost_of(
     let mut controller =
         Controller::new(ControlConfig { primary, ..control }).map_err(|e| e.to_string())?;
     controller.set_policy(policy.map(|p| p as Arc<dyn crate::control::policy::Policy>));
-    let sim = crate::study::plants::Plant::nominal()
-        .sim_config(&config.check_scenario, config.check_seed)
-        .map_err(|e| e.to_string())?;
     let out =
         closed_loop::run(sim, &mut controller, PhInput::LastSample).map_err(|e| e.to_string())?;
-    Ok(out.indices.iae_ph_s + config.check_cce_weight * out.indices.cce_l_min)
+    Ok(out.indices.iae_ph_s + cce_weight * out.indices.cce_l_min)
 }
 
-/// The gate's cost estimate: the check day with `candidate` and with `current` (absent: the PI).
+/// The model check day: `nightly.check_scenario` on the nominal model.
+fn model_check_day(config: &NightlyConfig) -> Result<SimConfig, String> {
+    crate::study::plants::Plant::nominal()
+        .sim_config(&config.check_scenario, config.check_seed)
+        .map_err(|e| e.to_string())
+}
+
+/// The twin check day: the twin over the historian's last `nightly.twin_days` before `at`
+/// (opened read-only), audited with its estimate.
+fn twin_check_day(
+    config: &NightlyConfig,
+    historian: &Path,
+    at: DateTime<Utc>,
+) -> Result<SimConfig, String> {
+    let from = at - chrono::Duration::days(i64::from(config.twin_days));
+    let rows = Historian::open_read_only(historian)
+        .and_then(|h| h.ticks(from, at + chrono::Duration::seconds(1)))
+        .map_err(|e| format!("twin: historian {}: {e}", historian.display()))?;
+    let ticks: Vec<TwinTick> = rows.iter().map(TwinTick::of_record).collect();
+    let settings = TwinSettings {
+        params: sim_plant::params::PlantParams::default(),
+        days: config.twin_days,
+        seed: config.check_seed,
+    };
+    let day = twin::check_day(&ticks, &settings).map_err(|e| e.to_string())?;
+    super::audit::nightly_twin(&day, ticks.len());
+    Ok(day.config)
+}
+
+/// The gate's cost estimate: the check day `sim` with `candidate` and with `current` (absent:
+/// the PI).
 fn check_costs(
+    sim: &SimConfig,
     config: &NightlyConfig,
     control: ControlConfig,
     candidate: &PolicyArtifact,
@@ -707,9 +755,10 @@ fn check_costs(
             .map(Arc::new)
             .map_err(|e| e.to_string())
     };
+    let cost = |p| check_cost_of(sim.clone(), config.check_cce_weight, control, p);
     Ok(CostEstimate {
-        candidate: check_cost_of(config, control, Some(policy(candidate)?))?,
-        current: check_cost_of(config, control, current.map(policy).transpose()?)?,
+        candidate: cost(Some(policy(candidate)?))?,
+        current: cost(current.map(policy).transpose()?)?,
     })
 }
 
@@ -777,7 +826,7 @@ fn initial_gate(
     historical: Option<&crate::agent::Dataset>,
 ) -> Result<(LearnedPolicy, String), String> {
     let version = &artifact.manifest.version_id;
-    let costs = || check_costs(config, control, artifact, None);
+    let costs = || check_costs(&model_check_day(config)?, config, control, artifact, None);
     let evidence = match historical {
         Some(recent) => match validate_candidate(artifact, recent, &config.gate, costs) {
             Verdict::Accepted(evidence) => evidence_text(&evidence, false),
