@@ -27,9 +27,7 @@ use crate::agent::{ArtifactError, LearnedPolicy, PolicyArtifact};
 use crate::closed_loop::{self, PhInput};
 use crate::control::{ControlConfig, Controller, Primary};
 use crate::historian::Historian;
-use crate::nightly::{
-    Candidate, CheckPlant, DayBuffer, Night, NightHost, NightOutcome, Promotion,
-};
+use crate::nightly::{Candidate, CheckPlant, DayBuffer, Night, NightHost, NightOutcome, Promotion};
 use crate::policy_store::{PolicyStore, StoreError};
 use crate::training::TrainOverrides;
 use crate::training::TrainingError;

@@ -91,6 +91,9 @@ pub struct SeasonReport {
     pub plant: String,
     /// `pi-ff`'s constants per weather seed (tuned on its first days).
     pub tunings: Vec<(u64, Tuning)>,
+    /// `pi-ff-weekly`'s constants per weather seed: each re-tuning's date (the night after
+    /// which it applied) and constants.
+    pub weekly_tunings: Vec<(u64, Vec<(chrono::NaiveDate, Tuning)>)>,
     /// Every run.
     pub runs: Vec<SeasonRun>,
     /// The paired comparisons.
@@ -113,7 +116,7 @@ pub const METRICS: [(&str, Metric); 3] = [
 ];
 
 /// The rows, in table order.
-pub const ROWS: [&str; 4] = ["pid", "pi-ff", "rl", "rl-ft"];
+pub const ROWS: [&str; 5] = ["pid", "pi-ff", "pi-ff-weekly", "rl", "rl-ft"];
 
 /// Runs the season on `plant`; `progress` gets a line per finished run.
 pub fn run_season(
@@ -123,7 +126,7 @@ pub fn run_season(
     season: &SeasonOptions,
     progress: &(dyn Fn(&str) + Sync),
 ) -> Result<SeasonReport, StudyError> {
-    let mut units: Vec<Result<(Tuning, Vec<SeasonRun>), StudyError>> = Vec::new();
+    let mut units: Vec<Result<Unit, StudyError>> = Vec::new();
     for chunk in season.weather_seeds.chunks(season.jobs.max(1)) {
         let done: Vec<_> = std::thread::scope(|scope| {
             let handles: Vec<_> = chunk
@@ -142,12 +145,13 @@ pub fn run_season(
         });
         units.extend(done);
     }
-    let mut tunings = Vec::new();
+    let (mut tunings, mut weekly_tunings) = (Vec::new(), Vec::new());
     let mut runs = Vec::new();
     for (w, unit) in season.weather_seeds.iter().zip(units) {
-        let (tuning, unit_runs) = unit?;
-        tunings.push((*w, tuning));
-        runs.extend(unit_runs);
+        let unit = unit?;
+        tunings.push((*w, unit.tuning));
+        weekly_tunings.push((*w, unit.weekly_tunings));
+        runs.extend(unit.runs);
     }
     let comparisons = compare(&runs, season);
     let days_above_pi_ff = days_above(&runs, season);
@@ -156,6 +160,7 @@ pub fn run_season(
         options: season.clone(),
         plant: plant.name.clone(),
         tunings,
+        weekly_tunings,
         runs,
         comparisons,
         days_above_pi_ff,
@@ -178,6 +183,83 @@ fn run_classic(
     Ok(closed_loop::run(sim, &mut controller, PhInput::LastSample)?)
 }
 
+/// `pi-ff-weekly`: `pi-ff` from the week-1 constants, re-tuned at the night that closes each
+/// later week by the same procedure on that week (each grid point run from a copy of the plant
+/// as it was a week before, [`closed_loop::LoopState::counterfactual`]); the new constants
+/// drive the next week. Returns the run and the constants of each week (from the night after
+/// which they applied).
+fn run_pi_ff_weekly(
+    study: &StudyOptions,
+    plant: &Plant,
+    season: &SeasonOptions,
+    weather_seed: u64,
+    base: ControlConfig,
+    first: Tuning,
+    days: Option<u32>,
+) -> Result<(closed_loop::RunOutput, Vec<(chrono::NaiveDate, Tuning)>), StudyError> {
+    const WEEK_S: f64 = 7.0 * 86_400.0;
+    let mut sim = plant.sim_config(&season.scenario, weather_seed)?;
+    if let Some(d) = days {
+        sim.days = d.min(sim.days);
+    }
+    let mut controller = Controller::new(Baseline::PiFf.config(&base, &first))?;
+    let mut week_start: Option<closed_loop::LoopState> = None;
+    let mut night = 0u32;
+    let mut tunings = Vec::new();
+    let mut error: Option<StudyError> = None;
+    let output = closed_loop::run_with_nightly(
+        sim,
+        &mut controller,
+        PhInput::LastSample,
+        |controller, ticks, state| {
+            night += 1;
+            if error.is_some() || night % 7 != 0 {
+                return;
+            }
+            if let Some(start) = week_start.replace(state.clone()) {
+                let tuned = tune_on(
+                    study.quick,
+                    study.cce_weight,
+                    &base,
+                    |config| {
+                        let (ticks, totals) =
+                            start.counterfactual(&mut Controller::new(config)?, WEEK_S);
+                        Ok(closed_loop::compute_indices(
+                            &ticks,
+                            start.tick_period_s(),
+                            &totals,
+                        ))
+                    },
+                    |_| {},
+                );
+                let swapped = tuned.and_then(|t| {
+                    // At 23:59 the controller is idle: a fresh one loses no state that acts.
+                    *controller = Controller::new(Baseline::PiFf.config(&base, &t.tuning))?;
+                    Ok(t.tuning)
+                });
+                match swapped {
+                    Ok(t) => {
+                        let date = ticks.last().map(|t| t.time.local_date());
+                        tunings.push((date.unwrap_or_default(), t));
+                    }
+                    Err(e) => error = Some(e),
+                }
+            }
+        },
+    )?;
+    match error {
+        Some(e) => Err(e),
+        None => Ok((output, tunings)),
+    }
+}
+
+/// What one weather seed gives.
+struct Unit {
+    tuning: Tuning,
+    weekly_tunings: Vec<(chrono::NaiveDate, Tuning)>,
+    runs: Vec<SeasonRun>,
+}
+
 /// Steps 1–3 of the module for one weather seed.
 fn season_unit(
     study: &StudyOptions,
@@ -186,7 +268,7 @@ fn season_unit(
     season: &SeasonOptions,
     weather_seed: u64,
     progress: &(dyn Fn(&str) + Sync),
-) -> Result<(Tuning, Vec<SeasonRun>), StudyError> {
+) -> Result<Unit, StudyError> {
     let base = study.base_config();
     let first_days = Some(season.training_days);
     let pi_week = run_classic(plant, season, weather_seed, base, first_days)?;
@@ -221,6 +303,19 @@ fn season_unit(
         classic("pid", base)?,
         classic("pi-ff", Baseline::PiFf.config(&base, &tuning))?,
     ];
+    let (weekly, weekly_tunings) =
+        run_pi_ff_weekly(study, plant, season, weather_seed, base, tuning, None)?;
+    progress(&format!(
+        "season weather seed {weather_seed}: pi-ff-weekly done (re-tuned {} times)",
+        weekly_tunings.len()
+    ));
+    runs.push(SeasonRun {
+        controller: "pi-ff-weekly".to_owned(),
+        weather_seed,
+        train_seed: None,
+        days: weekly.days,
+        nights: Vec::new(),
+    });
     let learned = LearnedOptions {
         pi_tuning: Some(tuning),
         gate_accuracy: true,
@@ -258,7 +353,11 @@ fn season_unit(
             });
         }
     }
-    Ok((tuning, runs))
+    Ok(Unit {
+        tuning,
+        weekly_tunings,
+        runs,
+    })
 }
 
 /// `row[unit][training seed]` of `metric` over the scored days.
@@ -284,8 +383,10 @@ fn compare(runs: &[SeasonRun], season: &SeasonOptions) -> Vec<SeasonComparison> 
     let pairs = [
         ("rl-ft", "rl"),
         ("rl-ft", "pi-ff"),
+        ("rl-ft", "pi-ff-weekly"),
         ("rl-ft", "pid"),
         ("rl", "pi-ff"),
+        ("pi-ff-weekly", "pi-ff"),
         ("pi-ff", "pid"),
     ];
     let mut out = Vec::new();
@@ -379,6 +480,24 @@ impl SeasonReport {
                 cell("iae"),
                 cell("cce"),
                 cell("co2")
+            ));
+        }
+        s.push_str("\n`pi-ff` constants (τ s, k_ff L/min per W/m²): week 1, then each weekly re-tuning of `pi-ff-weekly`:\n\n");
+        for ((w, first), (_, weekly)) in self.tunings.iter().zip(&self.weekly_tunings) {
+            let text = |t: &Tuning| {
+                format!(
+                    "{:.0} / {:.4}",
+                    t.ph_filter_time_constant_s, t.feedforward_l_min_per_w_m2
+                )
+            };
+            let later: Vec<String> = weekly
+                .iter()
+                .map(|(d, t)| format!("{d}: {}", text(t)))
+                .collect();
+            s.push_str(&format!(
+                "- weather seed {w}: {}; {}\n",
+                text(first),
+                later.join(", ")
             ));
         }
         let nights: Vec<&NightRecord> = self.runs.iter().flat_map(|r| &r.nights).collect();
@@ -508,6 +627,48 @@ mod tests {
                 .collect(),
             nights: Vec::new(),
         }
+    }
+
+    #[test]
+    fn the_weekly_pi_ff_is_re_tuned_on_each_closed_week_and_is_pi_ff_until_then() {
+        let study = StudyOptions::new(true, crate::study::protocol::Split::Development);
+        let season = SeasonOptions {
+            scenario: "spring-season".into(),
+            weather_seeds: vec![7],
+            train_seeds: vec![0],
+            training_days: 7,
+            scored_days: 5,
+            jobs: 1,
+        };
+        let plant = Plant::nominal();
+        let base = study.base_config();
+        let first = Tuning {
+            ph_filter_time_constant_s: 300.0,
+            feedforward_l_min_per_w_m2: 0.0,
+        };
+        let (weekly, tunings) = run_pi_ff_weekly(&study, &plant, &season, 7, base, first, Some(15))
+            .unwrap_or_else(|e| panic!("{e}"));
+        let fixed = run_classic(
+            &plant,
+            &season,
+            7,
+            Baseline::PiFf.config(&base, &first),
+            Some(15),
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        // One re-tuning: at the night closing the second week (the first week's night only
+        // keeps the plant's state), on 3 May, the season's 14th day.
+        assert_eq!(tunings.len(), 1, "{tunings:?}");
+        let date = chrono::NaiveDate::from_ymd_opt(2023, 5, 3).unwrap_or_default();
+        assert_eq!(tunings[0].0, date);
+        assert_eq!(weekly.days.len(), 15);
+        // Until then it is pi-ff with the week-1 constants, tick for tick.
+        for (a, b) in weekly.days.iter().zip(&fixed.days).take(14) {
+            assert_eq!(a.indices, b.indices, "{}", a.date);
+        }
+        // 300 s is not on the procedure's grid: the constants change, and with them the 15th day.
+        assert_ne!(tunings[0].1, first);
+        assert_ne!(weekly.days[14].indices, fixed.days[14].indices);
     }
 
     #[test]
