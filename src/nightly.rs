@@ -307,6 +307,16 @@ impl NightOutcome {
     }
 
     /// The reason of a candidate that was not promoted.
+    /// The refusing check's kind ([`GateRejection::kind`]), or `not-promoted`; none when
+    /// accepted.
+    pub fn refusal_kind(&self) -> Option<&'static str> {
+        match self {
+            NightOutcome::Accepted(_) => None,
+            NightOutcome::Rejected(r) => Some(r.kind()),
+            NightOutcome::NotPromoted(_) => Some("not-promoted"),
+        }
+    }
+
     pub fn reason(&self) -> Option<String> {
         match self {
             NightOutcome::Accepted(_) => None,

@@ -174,6 +174,23 @@ pub enum GateRejection {
     },
 }
 
+impl GateRejection {
+    /// Which check refused, as a short stable name (`far-from-applied`, `worse-than-current`,
+    /// …): what reports count by.
+    pub fn kind(&self) -> &'static str {
+        match self {
+            GateRejection::NoObservations { .. } => "no-observations",
+            GateRejection::NonFiniteWeight { .. } => "non-finite-weight",
+            GateRejection::Inference { .. } => "inference",
+            GateRejection::ActionOutOfBounds { .. } => "action-out-of-bounds",
+            GateRejection::FarFromApplied { .. } => "far-from-applied",
+            GateRejection::OutsideSupport { .. } => "outside-support",
+            GateRejection::NonFiniteCost { .. } => "non-finite-cost",
+            GateRejection::WorseThanCurrent { .. } => "worse-than-current",
+        }
+    }
+}
+
 /// What checks 1–4 measured on the recent observations.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct ActionEvidence {

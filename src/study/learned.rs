@@ -323,6 +323,10 @@ pub struct NightRecord {
     pub accepted: bool,
     /// The gate's rejection or the failure, if any.
     pub reason: Option<String>,
+    /// The refusing check's kind (`worse-than-current`, …, `not-promoted`; `no-data` when the
+    /// buffer held nothing usable), absent when accepted.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub refusal: Option<String>,
     /// The simulated check's costs, when it ran.
     pub cost: Option<CostEstimate>,
     /// What the simulator knows of the next day (with [`LearnedOptions::gate_accuracy`]).
@@ -657,6 +661,7 @@ impl Nightly<'_> {
         }
         if let Err(e) = self.buffer.dataset() {
             record.reason = Some(e.to_string());
+            record.refusal = Some("no-data".into());
             return Ok(None);
         }
         let Some(last) = ticks.last() else {
@@ -694,6 +699,7 @@ impl Nightly<'_> {
         record.cost = report.outcome.cost();
         record.accepted = report.outcome.accepted();
         record.reason = report.outcome.reason().map(|r| r.replace(version, &label));
+        record.refusal = report.outcome.refusal_kind().map(str::to_owned);
         if record.accepted {
             controller.set_policy(Some(Arc::new(LearnedPolicy::from_artifact(
                 &report.candidate.artifact,
@@ -791,6 +797,7 @@ impl Nightly<'_> {
             recent_transitions: 0,
             accepted: false,
             reason: None,
+            refusal: None,
             cost: None,
             next_day: None,
         };
@@ -1144,6 +1151,7 @@ mod tests {
             recent_transitions: 1,
             accepted,
             reason: None,
+            refusal: None,
             cost: None,
             next_day: Some(NextDayCosts { candidate, current }),
         };

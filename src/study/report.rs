@@ -378,6 +378,7 @@ mod tests {
             recent_transitions: 10,
             accepted,
             reason: None,
+            refusal: None,
             cost: None,
             next_day: None,
         };

@@ -506,22 +506,14 @@ impl SeasonReport {
             "\nThe gate: {accepted} of {} candidates accepted.\n",
             nights.len()
         ));
-        let mut reasons: Vec<(String, usize)> = Vec::new();
-        for n in &nights {
-            if let Some(r) = &n.reason {
-                let kind = r
-                    .split(": ")
-                    .nth(2)
-                    .map_or(r.as_str(), |k| k.split(' ').next().unwrap_or(k))
-                    .to_string();
-                match reasons.iter_mut().find(|(k, _)| *k == kind) {
-                    Some((_, count)) => *count += 1,
-                    None => reasons.push((kind, 1)),
-                }
-            }
+        let mut kinds: std::collections::BTreeMap<&str, usize> = Default::default();
+        for n in nights.iter().filter(|n| !n.accepted) {
+            *kinds
+                .entry(n.refusal.as_deref().unwrap_or("unknown"))
+                .or_default() += 1;
         }
-        for (kind, count) in reasons {
-            s.push_str(&format!("- refused, reason starting `{kind}`: {count}\n"));
+        for (kind, count) in kinds {
+            s.push_str(&format!("- refused by `{kind}`: {count}\n"));
         }
         s.push_str(&format!("\n{}\n", self.gate_accuracy.text()));
         s.push_str("\nDays (after the training days) with rl-ft's IAE above 1.10 × pi-ff's on the same day:\n\n");
@@ -709,6 +701,79 @@ mod tests {
         assert!(
             above.iter().all(|(_, _, n, of)| (*n, *of) == (1, 3)),
             "{above:?}"
+        );
+    }
+
+    #[test]
+    fn the_report_counts_refusals_by_kind_and_judges_the_gate_by_the_next_day() {
+        let season = SeasonOptions {
+            scenario: "spring-season".into(),
+            weather_seeds: vec![1],
+            train_seeds: vec![0],
+            training_days: 1,
+            scored_days: 2,
+            jobs: 1,
+        };
+        let night = |n, accepted, refusal: Option<&str>, candidate, current| NightRecord {
+            train_seed: 0,
+            weather_seed: 1,
+            night: n,
+            date: None,
+            seed: 0,
+            buffer_days: 1,
+            recent_transitions: 1,
+            accepted,
+            reason: refusal.map(|r| format!("gate: candidate x: {r} text")),
+            refusal: refusal.map(str::to_owned),
+            cost: None,
+            next_day: Some(crate::study::learned::NextDayCosts { candidate, current }),
+        };
+        let mut ft = run("rl-ft", 1, Some(0), &[50.0, 50.0, 50.0]);
+        ft.nights = vec![
+            night(0, true, None, 40.0, 50.0),
+            night(1, false, Some("worse-than-current"), 45.0, 50.0),
+            night(2, false, Some("worse-than-current"), 55.0, 50.0),
+            night(3, false, Some("outside-support"), 60.0, 50.0),
+        ];
+        let runs = vec![
+            run("pid", 1, None, &[100.0, 100.0, 100.0]),
+            run("pi-ff", 1, None, &[50.0, 50.0, 50.0]),
+            run("pi-ff-weekly", 1, None, &[50.0, 48.0, 48.0]),
+            run("rl", 1, Some(0), &[50.0, 50.0, 50.0]),
+            ft,
+        ];
+        let tuning = Tuning {
+            ph_filter_time_constant_s: 60.0,
+            feedforward_l_min_per_w_m2: 0.002,
+        };
+        let date = chrono::NaiveDate::from_ymd_opt(2023, 5, 3).unwrap_or_default();
+        let report = SeasonReport {
+            options: season.clone(),
+            plant: "nominal".into(),
+            tunings: vec![(1, tuning)],
+            weekly_tunings: vec![(1, vec![(date, tuning)])],
+            comparisons: compare(&runs, &season),
+            days_above_pi_ff: days_above(&runs, &season),
+            gate_accuracy: GateAccuracy::of(runs.iter().flat_map(|r| &r.nights)),
+            runs,
+        };
+        let md = report.markdown();
+        assert!(md.contains("| pi-ff-weekly | 48.0 |"), "{md}");
+        assert!(md.contains("| pi-ff-weekly | pi-ff |"), "{md}");
+        assert!(
+            md.contains("- weather seed 1: 60 / 0.0020; 2023-05-03: 60 / 0.0020"),
+            "{md}"
+        );
+        assert!(md.contains("1 of 4 candidates accepted"), "{md}");
+        assert!(
+            md.contains("- refused by `worse-than-current`: 2\n"),
+            "{md}"
+        );
+        assert!(md.contains("- refused by `outside-support`: 1\n"), "{md}");
+        assert!(
+            md.contains("of 1 accepted candidates 0 did worse")
+                && md.contains("of 3 refused candidates 1 would have done better"),
+            "{md}"
         );
     }
 }
