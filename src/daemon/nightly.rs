@@ -323,7 +323,7 @@ async fn job_steps(job: &NightlyJob) -> Result<NightlyOutcome, NightlyError> {
         (NightOutcome::Accepted(evidence), Some(policy)) => NightlyOutcome::Accepted {
             version,
             policy,
-            evidence: evidence_text(&evidence, current.is_some()),
+            evidence: evidence_text(&evidence, current.is_some(), job.config.check),
         },
         (other, _) => NightlyOutcome::Rejected {
             version,
@@ -333,15 +333,16 @@ async fn job_steps(job: &NightlyJob) -> Result<NightlyOutcome, NightlyError> {
 }
 
 /// The gate's evidence as the audit log and the store's history say it.
-fn evidence_text(evidence: &GateEvidence, against_policy: bool) -> String {
+fn evidence_text(evidence: &GateEvidence, against_policy: bool, check: CheckPlant) -> String {
     format!(
-        "{} recent observations, mean deviation {:.3} L/min, outside the data's support {:.3}, check cost {:.1} vs {:.1} ({})",
+        "{} recent observations, mean deviation {:.3} L/min, outside the data's support {:.3}, check cost {:.1} vs {:.1} ({}, {} check day)",
         evidence.observations,
         evidence.mean_deviation_l_min,
         evidence.outside_support_fraction,
         evidence.cost.candidate,
         evidence.cost.current,
-        if against_policy { "current policy" } else { "the PI" }
+        if against_policy { "current policy" } else { "the PI" },
+        check.name()
     )
 }
 
@@ -450,7 +451,11 @@ impl NightHost for DaemonHost<'_> {
         let store = self.job.store.clone();
         let reason = format!(
             "nightly gate: {}",
-            evidence_text(evidence, self.job.installed.is_some())
+            evidence_text(
+                evidence,
+                self.job.installed.is_some(),
+                self.job.config.check
+            )
         );
         let version = candidate.name.clone();
         let expected = self.current_at_start.clone();
@@ -827,7 +832,7 @@ fn initial_gate(
     let costs = || check_costs(&model_check_day(config)?, config, control, artifact, None);
     let evidence = match historical {
         Some(recent) => match validate_candidate(artifact, recent, &config.gate, costs) {
-            Verdict::Accepted(evidence) => evidence_text(&evidence, false),
+            Verdict::Accepted(evidence) => evidence_text(&evidence, false, CheckPlant::Model),
             Verdict::Rejected(rejection) => return Err(rejection.to_string()),
             Verdict::NoEstimate(e) => return Err(format!("gate: check day: {e}")),
         },
