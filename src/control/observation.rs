@@ -69,17 +69,6 @@ pub const OBSERVATION_FIELDS: [&str; OBSERVATION_DIM] = [
     "reference_co2_l_min",
 ];
 
-/// The observation's field of each channel, in [`Channel::ALL`] order (the pH has none).
-const CHANNEL_FIELDS: [&str; Channel::COUNT] = [
-    "-",
-    "irradiance_w_m2",
-    "culture_temperature_c",
-    "dissolved_oxygen_percent",
-    "air_flow_l_min",
-    "dilution_flow_l_min",
-    "co2_flow_l_min",
-];
-
 /// Index of the control error in the observation.
 pub const ERROR_INDEX: usize = 8;
 /// Index of the clipped error integral in the observation.
@@ -146,12 +135,13 @@ impl Observation {
         self.0[REFERENCE_INDEX]
     }
 
-    /// The last good value of a measured channel the observation carries (NaN where none was
-    /// ever seen); `None` for the pH, which it carries as the error only.
+    /// The last good value of a measured channel the observation carries (its field is named
+    /// as the channel; NaN where none was ever seen); `None` for the pH, which it carries as
+    /// the error only.
     pub fn channel(&self, channel: Channel) -> Option<f64> {
         let index = OBSERVATION_FIELDS
             .iter()
-            .position(|f| *f == CHANNEL_FIELDS[channel.index()])?;
+            .position(|f| *f == channel.name())?;
         Some(self.0[index])
     }
 
@@ -374,6 +364,24 @@ mod tests {
             irradiance_filtered_w_m2: 410.0,
             reference_co2_l_min: 4.2,
         }
+    }
+
+    #[test]
+    fn each_measured_channel_is_read_back_by_name_and_the_ph_is_not_carried() {
+        let o = build_observation(&inputs());
+        let got = PerChannel::from_fn(|c| o.channel(c));
+        assert_eq!(
+            got,
+            PerChannel::from([
+                None,
+                Some(420.0),
+                Some(18.5),
+                Some(150.0),
+                Some(200.0),
+                Some(35.0),
+                Some(3.1)
+            ])
+        );
     }
 
     #[test]

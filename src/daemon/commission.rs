@@ -140,16 +140,7 @@ impl FieldCheck {
 
 /// The measurement channel a `[field.nodes]` key reads.
 fn channel_of(key: &str) -> Option<Channel> {
-    let keys = [
-        "ph",
-        "irradiance_w_m2",
-        "culture_temperature_c",
-        "dissolved_oxygen_percent",
-        "air_flow_l_min",
-        "dilution_flow_l_min",
-        "co2_flow_l_min",
-    ];
-    keys.iter().position(|k| *k == key).map(|i| Channel::ALL[i])
+    Channel::ALL.into_iter().find(|c| c.name() == key)
 }
 
 fn checked(config: &DaemonConfig, t: TagInspection, now: DateTime<Utc>) -> CheckedTag {
