@@ -6,6 +6,14 @@
 //! of its own, on a second connection, after every [`ROWS_PER_CHECKPOINT`] records or
 //! [`MAX_CHECKPOINT_INTERVAL`], whichever comes first. A passive checkpoint never blocks the
 //! writer. A failed one is retried at the next; the WAL keeps every commit meanwhile.
+//!
+//! A passive checkpoint copies the WAL back but never starts it over: SQLite does that at the
+//! writer's next commit, and only when no commit came between the checkpoint's end and that
+//! commit. A writer that records faster than a checkpoint completes (a lockstep run, a busy
+//! disk) would grow the WAL by a few pages per tick without end. So once the WAL file is above
+//! [`WAL_LIMIT_BYTES`] the thread runs a truncating checkpoint: it holds the writer off for the
+//! copy (the recorder's commits wait on their busy timeout, off the control loop) and waits at
+//! most [`TRUNCATE_WAIT`] for readers; one that does not succeed is retried at the next round.
 
 use std::path::Path;
 use std::sync::mpsc::{self, RecvTimeoutError, Sender};
@@ -18,6 +26,10 @@ use rusqlite::Connection;
 pub const ROWS_PER_CHECKPOINT: u32 = 200;
 /// Longest time between two checkpoints while records arrive.
 pub const MAX_CHECKPOINT_INTERVAL: Duration = Duration::from_secs(60);
+/// WAL file size above which the checkpoint thread truncates the WAL.
+pub const WAL_LIMIT_BYTES: u64 = 8 * 1024 * 1024;
+/// Longest a truncating checkpoint waits for the writer and the readers.
+pub const TRUNCATE_WAIT: Duration = Duration::from_millis(100);
 
 /// The checkpoint thread; stopped and joined on drop.
 pub struct Checkpointer {
@@ -33,6 +45,7 @@ impl Checkpointer {
         connection
             .busy_timeout(Duration::from_millis(super::BUSY_TIMEOUT_MS))
             .ok()?;
+        let wal = wal_path(path);
         let (sender, receiver) = mpsc::channel::<()>();
         let thread = std::thread::Builder::new()
             .name("historian-checkpoint".to_owned())
@@ -52,6 +65,10 @@ impl Checkpointer {
                     }
                     // Retried at the next round when it fails (busy, I/O): nothing is lost.
                     let _ = connection.query_row("PRAGMA wal_checkpoint(PASSIVE)", [], |_| Ok(()));
+                    let wal_bytes = std::fs::metadata(&wal).map_or(0, |m| m.len());
+                    if wal_bytes > WAL_LIMIT_BYTES {
+                        truncate(&connection);
+                    }
                     pending = 0;
                 }
             })
@@ -69,6 +86,23 @@ impl Checkpointer {
             let _ = sender.send(());
         }
     }
+}
+
+/// The WAL file of the database at `path` (SQLite's naming: the path with `-wal` appended).
+fn wal_path(path: &Path) -> std::path::PathBuf {
+    let mut name = path.as_os_str().to_owned();
+    name.push("-wal");
+    name.into()
+}
+
+/// A truncating checkpoint that waits at most [`TRUNCATE_WAIT`]; best effort (a busy or failed
+/// one leaves the WAL as it was, every commit in it).
+fn truncate(connection: &Connection) {
+    let wait = |d| connection.busy_timeout(d).is_ok();
+    if wait(TRUNCATE_WAIT) {
+        let _ = connection.query_row("PRAGMA wal_checkpoint(TRUNCATE)", [], |_| Ok(()));
+    }
+    let _ = wait(Duration::from_millis(super::BUSY_TIMEOUT_MS));
 }
 
 impl Drop for Checkpointer {

@@ -528,3 +528,32 @@ fn the_historian_and_its_errors_can_move_to_another_thread() {
     send::<HistorianError>();
     send::<TickRecord>();
 }
+
+#[test]
+fn the_wal_stays_bounded_while_ticks_are_recorded_without_pause() {
+    // A writer that never pauses (a lockstep run records a tick every few milliseconds) leaves
+    // a passive checkpoint no moment at which the WAL is wholly copied back: SQLite then never
+    // starts the WAL over, and it grows by a few pages per tick for as long as the writer runs.
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("h.sqlite");
+    let (mut h, _) = open(&path);
+    let wal = dir.path().join("h.sqlite-wal");
+    let rows = 40 * i64::from(super::checkpoint::ROWS_PER_CHECKPOINT);
+    let mut largest = 0;
+    for k in 0..rows {
+        h.record(&tick(k, Mode::Pi)).unwrap();
+        largest = largest.max(std::fs::metadata(&wal).map(|m| m.len()).unwrap_or(0));
+    }
+    // Without the truncating checkpoint: 77 MB here, ≈ 9.7 kB a row. With it the WAL is
+    // truncated once above the limit, and grows meanwhile by what the writer records while a
+    // checkpoint copies.
+    assert!(
+        largest < 4 * super::checkpoint::WAL_LIMIT_BYTES,
+        "the WAL reached {largest} bytes over {rows} rows"
+    );
+    drop(h);
+    assert!(
+        !wal.exists(),
+        "the last close checkpoints and removes the WAL"
+    );
+}
