@@ -13,7 +13,7 @@
 //!   plant clock, one 10 s tick per wall second at ×10, the nightly time a few plant minutes
 //!   after the start), and otherwise;
 //! - `soak`: `phagent run` as a child for N simulated days in lockstep with a nightly job every
-//!   night (fewer gradient steps per epoch so the nights fit), VmRSS sampled once per day;
+//!   night (fewer gradient steps per epoch so the nights fit), VmRSS sampled at noon of each day (no nightly work in flight);
 //! - `finetune`: wall time of `phagent finetune` (default settings, 50 epochs, one thread) on
 //!   one simulated April day of PI transitions, with two April days as the historical data.
 //!
@@ -621,6 +621,9 @@ fn status_kib(pid: u32, key: &str) -> Option<u64> {
     line.split_whitespace().nth(1)?.parse().ok()
 }
 
+/// Seconds from midnight to noon: the soak samples the daemon's memory then.
+const NOON_S: i64 = 43_200;
+
 fn soak(args: &Args, prepared: &Prepared, json_out: &mut Value) -> BenchResult<Vec<Row>> {
     let server_rt = runtime()?;
     let server = server_rt
@@ -668,15 +671,21 @@ fn soak(args: &Args, prepared: &Prepared, json_out: &mut Value) -> BenchResult<V
     // counted in VmRSS once touched, and are shared and reclaimable).
     let mut anon_kib: Vec<u64> = Vec::new();
     let mut last_day = 0;
+    // The historian's WAL at the daily samples: bounded however fast the lockstep run records.
+    let mut wal_max_bytes = 0u64;
     let status = loop {
         if let Some(status) = child.try_wait().map_err(|e| format!("phagent run: {e}"))? {
             break status;
         }
         let elapsed_s =
             server.with_plant(|p| (p.simulation().time().utc - start_utc).num_seconds());
-        let day = elapsed_s.div_euclid(86_400);
+        // Noon of each day (day 1's before the first night): no nightly work is in flight then,
+        // so a sample is the daemon's standing memory, not a job's transient.
+        let day = (elapsed_s - NOON_S).div_euclid(86_400) + 1;
         if day > last_day {
             last_day = day;
+            let wal = dir.join("state").join("historian.sqlite-wal");
+            wal_max_bytes = wal_max_bytes.max(std::fs::metadata(&wal).map_or(0, |m| m.len()));
             if let Some(kib) = status_kib(child.id(), "VmRSS") {
                 samples_kib.push(kib);
                 let anon = status_kib(child.id(), "RssAnon").unwrap_or(0);
@@ -730,17 +739,22 @@ fn soak(args: &Args, prepared: &Prepared, json_out: &mut Value) -> BenchResult<V
         "nights": nights, "accepted": accepted, "failed": failed,
         "vm_rss_kib_per_day": samples_kib,
         "rss_anon_kib_per_day": anon_kib,
+        "historian_wal_max_bytes": wal_max_bytes,
     });
     let anon_growth = match (anon_kib.first(), anon_kib.last()) {
         (Some(&first), Some(&last)) if first > 0 => (last as f64 - first as f64) / first as f64,
         _ => f64::NAN,
+    };
+    let growth_after_first_night = match samples_kib.get(1) {
+        Some(&day2) if samples_kib.len() > 2 => Some((last as f64 - day2 as f64) / day2 as f64),
+        _ => None,
     };
     let mib = |kib: u64| format!("{:.1} MiB", kib as f64 / 1024.0);
     Ok(vec![
         Row {
             part: "soak",
             size: size.clone(),
-            figure: "VmRSS steady state (end of day 1)",
+            figure: "VmRSS at noon of day 1 (before the first night)",
             value: mib(day1),
             goal: "≤ 300 MB",
             met: Some(day1 as f64 * 1024.0 <= 300e6),
@@ -758,26 +772,21 @@ fn soak(args: &Args, prepared: &Prepared, json_out: &mut Value) -> BenchResult<V
             size: size.clone(),
             figure: "VmRSS growth, last day vs day 1",
             value: format!("{:+.2} %", growth * 100.0),
-            goal: "< 5 %",
-            met: Some(growth < 0.05),
+            goal: "< 10 %",
+            met: Some(growth < 0.10),
         },
         Row {
             part: "soak",
             size: size.clone(),
             figure: "VmRSS growth, last day vs day 2 (after the first night)",
-            value: match samples_kib.get(1) {
-                Some(&day2) if samples_kib.len() > 2 => format!(
-                    "{:+.2} %",
-                    (last as f64 - day2 as f64) / day2 as f64 * 100.0
-                ),
-                _ => "–".to_string(),
-            },
-            goal: "",
-            met: None,
+            value: growth_after_first_night
+                .map_or("–".to_string(), |g| format!("{:+.2} %", g * 100.0)),
+            goal: "< 5 %",
+            met: growth_after_first_night.map(|g| g < 0.05),
         },
         Row {
             part: "soak",
-            size,
+            size: size.clone(),
             figure: "RssAnon (heap) growth, last day vs day 1",
             value: format!(
                 "{:+.2} % ({:.1} → {:.1} MiB)",
@@ -787,6 +796,14 @@ fn soak(args: &Args, prepared: &Prepared, json_out: &mut Value) -> BenchResult<V
             ),
             goal: "",
             met: None,
+        },
+        Row {
+            part: "soak",
+            size,
+            figure: "historian WAL, largest at the daily samples",
+            value: format!("{:.1} MiB", wal_max_bytes as f64 / (1024.0 * 1024.0)),
+            goal: "≤ 32 MiB",
+            met: Some(wal_max_bytes <= 32 * 1024 * 1024),
         },
     ])
 }
