@@ -13,7 +13,7 @@
 //!   plant clock, one 10 s tick per wall second at ×10, the nightly time a few plant minutes
 //!   after the start), and otherwise;
 //! - `soak`: `phagent run` as a child for N simulated days in lockstep with a nightly job every
-//!   night (fewer gradient steps per epoch so the nights fit), VmRSS sampled at noon of each day (no nightly work in flight);
+//!   night (fewer gradient steps per epoch so the nights fit), VmRSS sampled at 22:00 of each day (no nightly work in flight);
 //! - `finetune`: wall time of `phagent finetune` (default settings, 50 epochs, one thread) on
 //!   one simulated April day of PI transitions, with two April days as the historical data.
 //!
@@ -621,8 +621,10 @@ fn status_kib(pid: u32, key: &str) -> Option<u64> {
     line.split_whitespace().nth(1)?.parse().ok()
 }
 
-/// Seconds from midnight to noon: the soak samples the daemon's memory then.
-const NOON_S: i64 = 43_200;
+/// Seconds from midnight to 22:00, when the soak samples the daemon's memory: an hour before
+/// the night's job, the last one long finished (a night takes a few plant hours at the soak's
+/// wall period).
+const SAMPLE_AT_S: i64 = 79_200;
 
 fn soak(args: &Args, prepared: &Prepared, json_out: &mut Value) -> BenchResult<Vec<Row>> {
     let server_rt = runtime()?;
@@ -679,9 +681,9 @@ fn soak(args: &Args, prepared: &Prepared, json_out: &mut Value) -> BenchResult<V
         }
         let elapsed_s =
             server.with_plant(|p| (p.simulation().time().utc - start_utc).num_seconds());
-        // Noon of each day (day 1's before the first night): no nightly work is in flight then,
-        // so a sample is the daemon's standing memory, not a job's transient.
-        let day = (elapsed_s - NOON_S).div_euclid(86_400) + 1;
+        // 22:00 of each day (day 1's before the first night): no nightly work is in flight
+        // then, so a sample is the daemon's standing memory, not a job's transient.
+        let day = (elapsed_s - SAMPLE_AT_S).div_euclid(86_400) + 1;
         if day > last_day {
             last_day = day;
             let wal = dir.join("state").join("historian.sqlite-wal");
@@ -754,7 +756,7 @@ fn soak(args: &Args, prepared: &Prepared, json_out: &mut Value) -> BenchResult<V
         Row {
             part: "soak",
             size: size.clone(),
-            figure: "VmRSS at noon of day 1 (before the first night)",
+            figure: "VmRSS at 22:00 of day 1 (before the first night)",
             value: mib(day1),
             goal: "≤ 300 MB",
             met: Some(day1 as f64 * 1024.0 <= 300e6),

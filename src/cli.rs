@@ -456,12 +456,16 @@ fn export_command(db: &Path, from: TimeBound, to: TimeBound, csv: &Path) -> Resu
 pub fn run(cli: Cli) -> Result<(), Error> {
     match cli.command {
         Command::Run { config, max_ticks } => {
+            let bounded = daemon::memory::limit_retention();
             let config = DaemonConfig::from_path(&config)?;
             let log_dir = config
                 .log
                 .audit_file
                 .then_some(config.paths.log_dir.as_path());
             let _guard = daemon::audit::init(&config.log.level, log_dir, true)?;
+            if !bounded {
+                tracing::info!("glibc allocator settings not applied (another C library)");
+            }
             let report = daemon::run_blocking(config, max_ticks)?;
             eprintln!(
                 "phagent: stopped after {} ticks ({} late, {} records dropped)",
@@ -505,6 +509,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                     "--days: value {days} must be at least 1"
                 )));
             }
+            daemon::memory::limit_retention();
             let options = demo::DemoOptions {
                 days,
                 out: out.clone(),

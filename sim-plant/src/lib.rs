@@ -7,6 +7,7 @@
 //!
 //! [`server`] puts the simulation behind an OPC UA server (`sim-plant serve`); it is the only
 //! module that knows tokio or OPC UA.
+#![forbid(unsafe_code)]
 
 pub mod actuators;
 pub mod assimilate;

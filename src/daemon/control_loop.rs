@@ -670,7 +670,8 @@ impl<F: FieldIo> Daemon<F> {
 
     /// The report of the day before the night that just ended (`state_dir/reports`), on a
     /// thread of its own at the training's lower priority: it reads the historian read-only
-    /// and never holds the loop.
+    /// and never holds the loop; then it gives the night's freed memory back
+    /// ([`super::memory::release_free`]).
     fn write_day_report(&mut self, date: chrono::NaiveDate) {
         let state_dir = self.config.paths.state_dir.clone();
         let (setpoint_ph, tick_period_s) = (
@@ -695,6 +696,9 @@ impl<F: FieldIo> Daemon<F> {
                     ),
                     Err(e) => audit::day_report_failed(&date.to_string(), &e.to_string()),
                 }
+                // The report is the night's last work: what its buffers, the gate's and the
+                // export's took goes back to the system.
+                super::memory::release_free();
             });
         match spawned {
             Ok(handle) => self.report_threads.push(handle),

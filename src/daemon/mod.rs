@@ -22,6 +22,7 @@ pub mod config;
 mod control_loop;
 pub mod edges;
 pub mod latency;
+pub mod memory;
 pub mod nightly;
 pub mod recorder;
 pub mod status;

@@ -1,0 +1,77 @@
+//! glibc's allocator set for a process that runs for months.
+//!
+//! Each night the daemon reads the replay buffer back, the twin's records and a day's report,
+//! and runs two check days: tens of MiB of buffers, allocated and freed on short-lived threads.
+//! With glibc's defaults the freed memory stays with the process: every thread that allocates
+//! gets an arena of its own (up to eight per core), the threshold above which a block is mapped
+//! on its own (and unmapped on free) rises to the largest block freed so far, up to 32 MiB, and
+//! an arena's top is returned only above twice that. In the 30-day soak the resident memory at
+//! noon went from 132 MiB on day 1 to 276 MiB on day 30, most of it freed memory kept in arenas;
+//! with the three settings below it stays within 2 MiB of day 3 (`docs/operations.md`).
+//!
+//! What is freed between live blocks stays even so; [`release_free`] gives it back after each
+//! night's report. These two functions are the one place of the crate with `unsafe` code: libc
+//! calls without a memory-safety precondition.
+#![allow(unsafe_code)]
+
+/// Arenas at most: the control loop's and the nightly threads' allocations share them.
+pub const ARENA_MAX: i32 = 2;
+/// Blocks from this size on are mapped on their own and unmapped when freed, bytes (glibc's
+/// initial value, held: glibc no longer raises it).
+pub const MMAP_THRESHOLD_BYTES: i32 = 128 * 1024;
+/// Free memory at an arena's top above this is returned to the system, bytes.
+pub const TRIM_THRESHOLD_BYTES: i32 = 128 * 1024;
+
+/// Sets glibc's allocator to [`ARENA_MAX`], [`MMAP_THRESHOLD_BYTES`] and
+/// [`TRIM_THRESHOLD_BYTES`]; call it first thing, before threads start. Returns whether every
+/// setting took (always false where the C library is not glibc: nothing to set there).
+pub fn limit_retention() -> bool {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        let set = |parameter, value| {
+            // SAFETY: `mallopt` changes allocator parameters under glibc's own locks; it reads
+            // and writes no memory of the caller, and any value is accepted or refused (0).
+            unsafe { libc::mallopt(parameter, value) == 1 }
+        };
+        let arenas = set(libc::M_ARENA_MAX, ARENA_MAX);
+        let mmap = set(libc::M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES);
+        let trim = set(libc::M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES);
+        arenas && mmap && trim
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    {
+        false
+    }
+}
+
+/// Gives the free pages of every arena back to the system now (`malloc_trim`), those between
+/// live blocks too; whether any were. For the end of a night's work, once its buffers are gone.
+pub fn release_free() -> bool {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        // SAFETY: `malloc_trim` returns glibc's own free pages under its locks; it reads and
+        // writes no memory of the caller.
+        unsafe { libc::malloc_trim(0) == 1 }
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    {
+        false
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    #[test]
+    fn glibc_takes_every_setting_and_trims() {
+        assert!(limit_retention(), "mallopt refused a setting");
+        // Small blocks (below the mmap threshold) in one arena, every other one freed: the
+        // holes are free pages inside the arena, which only a trim gives back.
+        let mut blocks: Vec<Vec<u8>> = (0..1024).map(|_| vec![1u8; 16 * 1024]).collect();
+        let kept: Vec<Vec<u8>> = blocks.drain(..).step_by(2).collect();
+        assert!(release_free(), "nothing was trimmed");
+        drop(kept);
+    }
+}
