@@ -13,7 +13,8 @@
 //!   plant clock, one 10 s tick per wall second at ×10, the nightly time a few plant minutes
 //!   after the start), and otherwise;
 //! - `soak`: `phagent run` as a child for N simulated days in lockstep with a nightly job every
-//!   night (fewer gradient steps per epoch so the nights fit), VmRSS sampled at 22:00 of each day (no nightly work in flight);
+//!   night (fewer gradient steps per epoch so the nights fit), VmRSS sampled at 22:00 of each
+//!   day (no nightly work in flight) and the historian's WAL size then;
 //! - `finetune`: wall time of `phagent finetune` (default settings, 50 epochs, one thread) on
 //!   one simulated April day of PI transitions, with two April days as the historical data.
 //!

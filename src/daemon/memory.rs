@@ -5,13 +5,13 @@
 //! With glibc's defaults the freed memory stays with the process: every thread that allocates
 //! gets an arena of its own (up to eight per core), the threshold above which a block is mapped
 //! on its own (and unmapped on free) rises to the largest block freed so far, up to 32 MiB, and
-//! an arena's top is returned only above twice that. In the 30-day soak the resident memory at
-//! noon went from 132 MiB on day 1 to 276 MiB on day 30, most of it freed memory kept in arenas;
-//! with the three settings below it stays within 2 MiB of day 3 (`docs/operations.md`).
+//! an arena's top is returned only above twice that. [`limit_retention`] holds the arenas and
+//! both thresholds; what is freed between live blocks stays even so, and [`release_free`] gives
+//! it back after each night's report. The 30-day soak's figures before and after are in
+//! `docs/operations.md` (Performance).
 //!
-//! What is freed between live blocks stays even so; [`release_free`] gives it back after each
-//! night's report. These two functions are the one place of the crate with `unsafe` code: libc
-//! calls without a memory-safety precondition.
+//! These two functions are the one place of the crate with `unsafe` code: libc calls without a
+//! memory-safety precondition.
 #![allow(unsafe_code)]
 
 /// Arenas at most: the control loop's and the nightly threads' allocations share them.
