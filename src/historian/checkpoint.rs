@@ -45,7 +45,7 @@ impl Checkpointer {
         connection
             .busy_timeout(Duration::from_millis(super::BUSY_TIMEOUT_MS))
             .ok()?;
-        let wal = wal_path(path);
+        let wal = super::schema::with_suffix(path, "-wal");
         let (sender, receiver) = mpsc::channel::<()>();
         let thread = std::thread::Builder::new()
             .name("historian-checkpoint".to_owned())
@@ -86,13 +86,6 @@ impl Checkpointer {
             let _ = sender.send(());
         }
     }
-}
-
-/// The WAL file of the database at `path` (SQLite's naming: the path with `-wal` appended).
-fn wal_path(path: &Path) -> std::path::PathBuf {
-    let mut name = path.as_os_str().to_owned();
-    name.push("-wal");
-    name.into()
 }
 
 /// A truncating checkpoint that waits at most [`TRUNCATE_WAIT`]; best effort (a busy or failed
