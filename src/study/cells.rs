@@ -270,6 +270,9 @@ mod tests {
         d.learned.train.critic_pretraining_steps = 10;
         d.learned.fine_tune_epochs = 1;
         d.learned.fine_tune_steps_per_epoch = 5;
+        // The nominal check day: the twin's estimate would cost most of the test's time and is
+        // the subject of other tests; the merge is the same either way.
+        d.learned.check = crate::nightly::CheckPlant::Model;
         d
     }
 

@@ -1,27 +1,35 @@
-//! `phagent run` as a process against the real sim-plant server in lockstep: three simulated
-//! days with two nightly jobs (train, then fine-tune or train again), the gate's verdicts in
-//! the audit log, one historian row per tick, ten plant seconds apart (no tick lost while the
-//! training child runs), and `phagent status` on the result.
+//! `phagent run` as a process against the real sim-plant server in lockstep: from noon of one
+//! simulated day to the evening of the third, two nightly jobs (train, then fine-tune or train
+//! again), the gate's verdicts in the audit log, one historian row per tick, ten plant seconds
+//! apart (no tick lost while the training child runs), and `phagent status` on the result.
 
 use std::process::Stdio;
 
 use phagent::historian::Historian;
 
-use super::support::{self, audit_events, daemon_config, of_kind, phagent};
+use super::support::{self, audit_events, of_kind, phagent};
 
-const TICKS_PER_DAY: u64 = 8640;
+/// Ticks of one plant hour.
+const TICKS_PER_HOUR: u64 = 360;
 
 #[tokio::test(flavor = "multi_thread", worker_threads = 2)]
-async fn three_days_of_the_daemon_with_two_nightly_jobs_and_a_row_per_tick() {
+async fn two_nights_of_the_daemon_with_their_jobs_and_a_row_per_tick() {
     let server = support::start(support::server_config("november-test", 7, false, true)).await;
+    // From noon of the first day (half a day of operation before the first night) to 23:00 of
+    // the third: both nights, and the second one's 23 plant hours to finish its job in.
+    support::advance_to(&server, 12 * 3600);
     let dir = tempfile::tempdir().unwrap();
-    let config_path = dir.path().join("phagent.toml");
-    std::fs::write(
-        &config_path,
-        daemon_config(dir.path(), &server.endpoint_url(), server.namespace_index()),
-    )
-    .unwrap();
-    let ticks = 3 * TICKS_PER_DAY - 12;
+    // A tick every millisecond of wall time: the loop runs as fast as the two processes can
+    // exchange a tick; a tick that falls behind skips its slot, it does not queue.
+    let config_path = support::write_daemon_config(
+        dir.path(),
+        &server,
+        0.001,
+        "[control]\nprimary = \"agent\"\n\
+         [nightly]\nepochs = 1\nsteps_per_epoch = 20\ntrain_epochs = 1\n\
+         train_steps_per_epoch = 20\ntrain_preset = \"residual\"\ntime_limit_s = 300.0\n",
+    );
+    let ticks = (12 + 24 + 23) * TICKS_PER_HOUR;
     let output = tokio::process::Command::new(phagent())
         .args(["run", "--config"])
         .arg(&config_path)
