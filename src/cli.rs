@@ -717,6 +717,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
                 day,
                 config.control.setpoint_ph,
                 config.control.tick_period_s,
+                config.nightly.night_at_s(),
                 &out,
             )?;
             println!("{}", report.markdown());

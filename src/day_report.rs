@@ -196,39 +196,69 @@ pub struct DayReport {
     pub plots: Vec<PathBuf>,
 }
 
-/// The ticks of the local day `date` and of the day after it (a window around them, then
-/// filtered by the ticks' own offsets).
-pub fn day_ticks(
-    historian: &Historian,
-    date: NaiveDate,
-) -> Result<(Vec<TickRecord>, Vec<TickRecord>), ReportError> {
-    let midnight = date.and_time(chrono::NaiveTime::MIN).and_utc();
-    let rows = historian.ticks(midnight - Duration::days(1), midnight + Duration::days(3))?;
-    let next = date + Duration::days(1);
-    let (day, after): (Vec<_>, Vec<_>) = rows
-        .into_iter()
-        .filter(|r| {
-            let d = local_date(r.time.utc, r.time.utc_offset_s);
-            d == date || d == next
-        })
-        .partition(|r| local_date(r.time.utc, r.time.utc_offset_s) == date);
-    Ok((day, after))
+/// Seconds of the local day from which a night closes the day it starts on.
+const NOON_S: u32 = 12 * 3600;
+
+/// The local date on which the night closing `day` starts, for nights at `night_at_s` seconds
+/// of the local day (`nightly.at_local`): `day` itself for a night from noon on (23:59, the
+/// default), the date after it for a night before noon (one after midnight).
+pub fn night_date(day: NaiveDate, night_at_s: u32) -> NaiveDate {
+    if night_at_s >= NOON_S {
+        day
+    } else {
+        day + Duration::days(1)
+    }
 }
 
-/// The wall time of a day's night: its first tick at or after 23:59 local.
-fn night_start(rows: &[TickRecord]) -> Option<DateTime<Utc>> {
+/// The day closed by the night that started on the local date `night` (the inverse of
+/// [`night_date`]): the day a night's report is about.
+pub fn day_closed_by(night: NaiveDate, night_at_s: u32) -> NaiveDate {
+    if night_at_s >= NOON_S {
+        night
+    } else {
+        night - Duration::days(1)
+    }
+}
+
+/// The ticks of the local day `date` and of the two days after it, in time order (a window
+/// around them, then filtered by the ticks' own offsets): the day, the night that closes it
+/// and the next night, wherever in those days the nights fall.
+pub fn ticks_of_day_and_after(
+    historian: &Historian,
+    date: NaiveDate,
+) -> Result<Vec<TickRecord>, ReportError> {
+    let midnight = date.and_time(chrono::NaiveTime::MIN).and_utc();
+    let rows = historian.ticks(midnight - Duration::days(1), midnight + Duration::days(4))?;
+    let last = date + Duration::days(2);
+    Ok(rows
+        .into_iter()
+        .filter(|r| (date..=last).contains(&r.time.local_date()))
+        .collect())
+}
+
+/// The wall time at which the night starting on the local date `night` began: the first tick
+/// of that date at or after `night_at_s` (when the nightly job falls due).
+fn night_start(rows: &[TickRecord], night: NaiveDate, night_at_s: u32) -> Option<DateTime<Utc>> {
     rows.iter()
-        .find(|r| r.time.local_seconds_of_day() >= closed_loop::NIGHTLY_LOCAL_SECONDS_OF_DAY)
+        .find(|r| {
+            r.time.local_date() == night && r.time.local_seconds_of_day() >= f64::from(night_at_s)
+        })
         .map(|r| r.wall_time)
 }
 
-/// The wall-time window of the night after `day` (`next`: the day after's ticks): from its
-/// start to the next night's (open while there is none).
+/// The wall-time window of the night closing `day` (`rows`: ticks of the day and the two after
+/// it, [`ticks_of_day_and_after`]; nights at `night_at_s`): from its start to the next night's
+/// (open while there is none).
 pub fn night_window(
-    day: &[TickRecord],
-    next: &[TickRecord],
+    rows: &[TickRecord],
+    day: NaiveDate,
+    night_at_s: u32,
 ) -> Option<(DateTime<Utc>, Option<DateTime<Utc>>)> {
-    Some((night_start(day)?, night_start(next)))
+    let night = night_date(day, night_at_s);
+    Some((
+        night_start(rows, night, night_at_s)?,
+        night_start(rows, night + Duration::days(1), night_at_s),
+    ))
 }
 
 /// The report of `date` from `rows` (its ticks) and the store's `history` within `window`
@@ -270,8 +300,8 @@ pub fn build(
         }
     }
     // The night after the day: the store's entries from the wall time of the night's first
-    // tick (23:59 local) to that of the next night's (the policy store keeps wall times; a
-    // night ends before the next one can start).
+    // tick to that of the next night's (the policy store keeps wall times; a night ends before
+    // the next one can start).
     let night: Vec<HistoryEntry> = match window {
         Some((start, end)) => history
             .iter()
@@ -380,18 +410,21 @@ impl DayReport {
 
 /// Writes the report of `date` from the state directory `state_dir` into `out_dir`
 /// (`YYYY-MM-DD.md` and the PNGs in `YYYY-MM-DD/`): the historian opened read-only, the
-/// policy store's history read if there is one.
+/// policy store's history read if there is one; the night that closes the day is the one of
+/// nights at `night_at_s` seconds of the local day ([`night_date`]).
 pub fn write_day_report(
     state_dir: &Path,
     date: NaiveDate,
     setpoint_ph: f64,
     tick_period_s: f64,
+    night_at_s: u32,
     out_dir: &Path,
 ) -> Result<DayReport, ReportError> {
     let historian_path = state_dir.join(crate::daemon::recorder::HISTORIAN_FILE);
     let historian = Historian::open_read_only(&historian_path)?;
-    let (rows, next) = day_ticks(&historian, date)?;
-    let window = night_window(&rows, &next);
+    let mut rows = ticks_of_day_and_after(&historian, date)?;
+    let window = night_window(&rows, date, night_at_s);
+    rows.retain(|r| r.time.local_date() == date);
     let store_dir = state_dir.join(crate::daemon::POLICIES_DIR);
     let history = if store_dir.is_dir() {
         crate::policy_store::PolicyStore::open_existing(&store_dir)?.history_entries()?
@@ -415,4 +448,106 @@ pub fn write_day_report(
     })?;
     crate::output::write_whole(&path, &[&historian_path], report.markdown().as_bytes())?;
     Ok(report)
+}
+
+#[cfg(test)]
+mod tests {
+    use chrono::TimeZone;
+
+    use super::*;
+    use crate::control::{Observation, PerChannel, TickTime};
+
+    /// 16 November 2023, the day the tests report on.
+    fn day() -> NaiveDate {
+        NaiveDate::from_ymd_opt(2023, 11, 16).unwrap_or_default()
+    }
+
+    /// A tick a minute from local midnight of `day()` (UTC+1) for three days, each recorded
+    /// 5 s after its tick time.
+    fn three_days_of_minute_ticks() -> Vec<TickRecord> {
+        let offset_s = 3600;
+        let midnight_utc = Utc
+            .with_ymd_and_hms(2023, 11, 15, 23, 0, 0)
+            .single()
+            .unwrap_or_default();
+        (0..3 * 1440)
+            .map(|k| {
+                let utc = midnight_utc + Duration::minutes(k);
+                TickRecord {
+                    time: TickTime::new(utc, offset_s),
+                    wall_time: utc + Duration::seconds(5),
+                    samples: PerChannel::from_fn(|_| Sample::good(8.0, utc)),
+                    read_error: None,
+                    mode: Mode::Pi,
+                    active: false,
+                    usable: false,
+                    observation: Observation([0.0; crate::control::observation::OBSERVATION_DIM]),
+                    co2_setpoint_l_min: 0.0,
+                    reward: None,
+                    policy_version: None,
+                    reason: None,
+                    faults: Vec::new(),
+                    write_error: None,
+                }
+            })
+            .collect()
+    }
+
+    /// The wall time of the tick at `hh:mm` local, `days` after `day()`.
+    fn wall(days: i64, hh: i64, mm: i64) -> DateTime<Utc> {
+        Utc.with_ymd_and_hms(2023, 11, 15, 23, 0, 5)
+            .single()
+            .unwrap_or_default()
+            + Duration::days(days)
+            + Duration::hours(hh)
+            + Duration::minutes(mm)
+    }
+
+    #[test]
+    fn a_night_from_noon_on_closes_its_own_date_one_before_noon_the_date_before() {
+        let (late, early) = (23 * 3600 + 59 * 60, 2 * 3600);
+        assert_eq!(night_date(day(), late), day());
+        assert_eq!(day_closed_by(day(), late), day());
+        let next = day() + Duration::days(1);
+        assert_eq!(night_date(day(), early), next);
+        assert_eq!(day_closed_by(next, early), day());
+        for at in [0, early, NOON_S - 1, NOON_S, late] {
+            assert_eq!(
+                day_closed_by(night_date(day(), at), at),
+                day(),
+                "night at {at} s"
+            );
+        }
+    }
+
+    #[test]
+    fn the_night_window_follows_the_configured_night_time() {
+        let rows = three_days_of_minute_ticks();
+        assert_eq!(
+            night_window(&rows, day(), 23 * 3600 + 59 * 60),
+            Some((wall(0, 23, 59), Some(wall(1, 23, 59)))),
+            "the default night: 23:59 of the day, to 23:59 of the next"
+        );
+        assert_eq!(
+            night_window(&rows, day(), 2 * 3600),
+            Some((wall(1, 2, 0), Some(wall(2, 2, 0)))),
+            "a night at 02:00 closes the day before it"
+        );
+        assert_eq!(
+            night_window(&rows, day(), 20 * 3600),
+            Some((wall(0, 20, 0), Some(wall(1, 20, 0))))
+        );
+        // No tick of the night's date at its time yet: no night, whatever the day holds.
+        let first_day: Vec<TickRecord> = rows
+            .iter()
+            .filter(|r| r.time.local_date() == day())
+            .cloned()
+            .collect();
+        assert_eq!(night_window(&first_day, day(), 2 * 3600), None);
+        assert_eq!(
+            night_window(&first_day, day(), 23 * 3600 + 59 * 60),
+            Some((wall(0, 23, 59), None)),
+            "the night has begun, the next one has not"
+        );
+    }
 }

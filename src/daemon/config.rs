@@ -190,6 +190,14 @@ impl NightlyConfig {
         parse_hh_mm(&self.at_local)
     }
 
+    /// The job's local time as seconds of the day, of a config that passed its validation
+    /// ([`DaemonConfig::from_path`] refuses a bad `at_local`, so the default's 23:59 never
+    /// stands in for one in a running daemon or a command).
+    pub fn night_at_s(&self) -> u32 {
+        const DEFAULT_NIGHT_AT_S: u32 = 23 * 3600 + 59 * 60;
+        self.at_local_seconds().unwrap_or(DEFAULT_NIGHT_AT_S)
+    }
+
     /// What the nightly cycle runs with.
     pub fn settings(&self) -> crate::nightly::NightlySettings {
         crate::nightly::NightlySettings {

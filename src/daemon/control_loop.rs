@@ -87,7 +87,7 @@ pub(super) struct Daemon<F: FieldIo> {
     installed: Option<(String, Arc<LearnedPolicy>)>,
     nightly_tx: mpsc::Sender<NightlyOutcome>,
     nightly_task: Option<tokio::task::JoinHandle<()>>,
-    /// The local date of the day before the running night's job (its report follows the job).
+    /// The local date of the day the running night's job closes (its report follows the job).
     night_date: Option<chrono::NaiveDate>,
     /// Day reports being written (joined at stop, so a stopping daemon finishes them).
     report_threads: Vec<std::thread::JoinHandle<()>>,
@@ -586,10 +586,12 @@ impl<F: FieldIo> Daemon<F> {
             }
             Some(NightlyDue::Due(date)) => date,
         };
+        // The day this night closes: its report's date (the night's own for one from noon on).
+        let closed_day = crate::day_report::day_closed_by(local_date, n.night_at_s());
         if self.nightly_running() {
             audit::nightly_failed(&plant_time, "the previous night's job is still running");
             // The day still gets its report (without a night of its own).
-            self.write_day_report(local_date);
+            self.write_day_report(closed_day);
             return;
         }
         let (Some(store), Some(exporter)) = (self.store.clone(), self.recorder.exporter()) else {
@@ -637,7 +639,7 @@ impl<F: FieldIo> Daemon<F> {
             historian: state_dir.join(super::recorder::HISTORIAN_FILE),
         };
         self.nightly.mark_ran(local_date);
-        self.night_date = Some(local_date);
+        self.night_date = Some(closed_day);
         let tx = self.nightly_tx.clone();
         self.nightly_task = Some(tokio::spawn(async move {
             let _ = tx.send(nightly::run_job(job).await).await;
@@ -674,9 +676,10 @@ impl<F: FieldIo> Daemon<F> {
     /// ([`super::memory::release_free`]).
     fn write_day_report(&mut self, date: chrono::NaiveDate) {
         let state_dir = self.config.paths.state_dir.clone();
-        let (setpoint_ph, tick_period_s) = (
+        let (setpoint_ph, tick_period_s, night_at_s) = (
             self.config.control.setpoint_ph,
             self.config.control.tick_period_s,
+            self.config.nightly.night_at_s(),
         );
         let spawned = std::thread::Builder::new()
             .name("phagent-report".into())
@@ -688,6 +691,7 @@ impl<F: FieldIo> Daemon<F> {
                     date,
                     setpoint_ph,
                     tick_period_s,
+                    night_at_s,
                     &out,
                 ) {
                     Ok(_) => audit::day_report_written(
