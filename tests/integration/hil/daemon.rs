@@ -19,15 +19,25 @@ async fn two_nights_of_the_daemon_with_their_jobs_and_a_row_per_tick() {
     // the third: both nights, and the second one's 23 plant hours to finish its job in.
     support::advance_to(&server, 12 * 3600);
     let dir = tempfile::tempdir().unwrap();
-    // A tick every millisecond of wall time: the loop runs as fast as the two processes can
-    // exchange a tick; a tick that falls behind skips its slot, it does not queue.
+    // Nights that cost little CPU: the training child runs at nice 10, so on a loaded machine
+    // its wall time grows while the lockstep plant's days (2 ms a tick) do not; the preset's
+    // 1 000 critic-only steps would be most of it.
+    let train_config = dir.path().join("train.toml");
+    std::fs::write(
+        &train_config,
+        "preset = \"residual\"\ncritic_pretraining_steps = 20\n",
+    )
+    .unwrap();
     let config_path = support::write_daemon_config(
         dir.path(),
         &server,
-        0.001,
-        "[control]\nprimary = \"agent\"\n\
-         [nightly]\nepochs = 1\nsteps_per_epoch = 20\ntrain_epochs = 1\n\
-         train_steps_per_epoch = 20\ntrain_preset = \"residual\"\ntime_limit_s = 300.0\n",
+        0.002,
+        &format!(
+            "[control]\nprimary = \"agent\"\n\
+             [nightly]\nepochs = 1\nsteps_per_epoch = 20\ntrain_epochs = 1\n\
+             train_steps_per_epoch = 20\ntrain_config = {:?}\ntime_limit_s = 300.0\n",
+            train_config.display().to_string()
+        ),
     );
     let ticks = (12 + 24 + 23) * TICKS_PER_HOUR;
     let output = tokio::process::Command::new(phagent())
