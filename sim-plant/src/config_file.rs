@@ -91,23 +91,31 @@ impl Settings {
     }
 }
 
-/// The table `key` of `table` (removed from it) as a `T`, validated; `T::default()` when absent.
-/// The error is the message of every problem, with the table name.
+/// The table `key` of `table` (removed from it) over `T::default()`, validated: a key absent
+/// at any depth keeps its default (`[sensors.ph_s1]` with `noise_sd` alone keeps the pH probe's
+/// lag, range and the rest), an unknown one is refused. The error is the message of every
+/// problem, with the table name.
 fn section<T, E>(
     table: &mut toml::Table,
     key: &str,
     validate: impl Fn(&T) -> Result<(), Vec<E>>,
 ) -> Result<T, String>
 where
-    T: serde::de::DeserializeOwned + Default,
+    T: serde::de::DeserializeOwned + serde::Serialize + Default,
     E: std::fmt::Display,
 {
     let Some(value) = table.remove(key) else {
         return Ok(T::default());
     };
-    let section: T = value
-        .try_into()
-        .map_err(|e: toml::de::Error| format!("{key}: {}", e.message()))?;
+    let mut merged = toml::Value::try_from(T::default())
+        .map_err(|e| format!("{key}: the defaults as TOML: {e}"))?;
+    merge_over(&mut merged, value);
+    let section: T = serde_path_to_error::deserialize(merged).map_err(
+        |e: serde_path_to_error::Error<toml::de::Error>| match e.path().to_string().as_str() {
+            "." => format!("{key}: {}", e.inner().message()),
+            path => format!("{key}.{path}: {}", e.inner().message()),
+        },
+    )?;
     validate(&section).map_err(|errors| {
         errors
             .iter()
@@ -116,6 +124,23 @@ where
             .join("; ")
     })?;
     Ok(section)
+}
+
+/// `given` over `base`: tables merge key by key at every depth, any other value replaces.
+fn merge_over(base: &mut toml::Value, given: toml::Value) {
+    match (base, given) {
+        (toml::Value::Table(base), toml::Value::Table(given)) => {
+            for (k, v) in given {
+                match base.get_mut(&k) {
+                    Some(b) => merge_over(b, v),
+                    None => {
+                        base.insert(k, v);
+                    }
+                }
+            }
+        }
+        (base, given) => *base = given,
+    }
 }
 
 #[cfg(test)]
@@ -136,11 +161,44 @@ mod tests {
     }
 
     #[test]
+    fn a_partial_instrument_table_keeps_that_instruments_other_defaults() {
+        let settings = Settings::from_toml_str(
+            "[sensors.ph_s1]\nnoise_sd = 0.02\n[sensors.do_s2]\ngain = 0.9\n",
+            "test.toml",
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        let defaults = SensorConfig::default();
+        let mut expected = defaults;
+        expected.ph_s1.noise_sd = 0.02;
+        expected.do_s2.gain = 0.9;
+        assert_eq!(settings.sensors, expected);
+        assert_eq!(settings.sensors.ph_s1.lag_s, defaults.ph_s1.lag_s);
+        // Unknown keys are still refused at any depth, and values still checked.
+        for (text, needle) in [
+            ("[sensors.ph_s1]\nnoise = 0.02\n", "unknown field `noise`"),
+            ("[sensors.ph_s1]\nlag_s = -3.0\n", "lag_s"),
+            (
+                "[sensors.ph_s1]\nlag_s = \"slow\"\n",
+                "sensors.ph_s1.lag_s: invalid type: string \"slow\"",
+            ),
+        ] {
+            let message = match Settings::from_toml_str(text, "test.toml") {
+                Ok(_) => format!("{text:?} was accepted"),
+                Err(e) => e.to_string(),
+            };
+            assert!(message.contains(needle), "{text:?}: {message}");
+        }
+    }
+
+    #[test]
     fn errors_name_file_key_and_value() {
         let cases = [
             ("[plc]\nheartbeat_timeout_s = -2.0\n", "heartbeat_timeout_s"),
             ("[actuators]\nco2_lag_s = -1.0\n", "co2_lag_s"),
-            ("[sensors]\nph_s9 = 1\n", "sensors: unknown field `ph_s9`"),
+            (
+                "[sensors]\nph_s9 = 1\n",
+                "sensors.ph_s9: unknown field `ph_s9`",
+            ),
             ("[transport]\ncompartments = 0\n", "transport.compartments"),
             ("[nonsense]\nx = 1\n", "nonsense"),
             ("this is not toml", "test.toml"),

@@ -298,7 +298,8 @@ impl SensorSpec {
 }
 
 /// Specs of every instrument (§9 defaults), loadable from TOML: an absent channel keeps its
-/// default; a channel table given must be complete (all [`SensorSpec`] fields).
+/// default, and so does an absent field of a channel table given in a settings file
+/// ([`crate::config_file::Settings`] reads the table over the defaults).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct SensorConfig {
