@@ -17,6 +17,7 @@ pub mod chem;
 pub mod clock;
 pub mod config_file;
 pub mod estimate;
+pub mod exit;
 pub mod gas;
 pub mod identify;
 pub mod model;

@@ -377,10 +377,7 @@ fn main() -> ExitCode {
                 }
             }
             eprintln!("sim-plant: {message}");
-            match error.downcast_ref::<sim_plant::server::ServerError>() {
-                Some(e) => ExitCode::from(e.exit_code()),
-                None => ExitCode::FAILURE,
-            }
+            ExitCode::from(sim_plant::exit::exit_code(&error))
         }
     }
 }

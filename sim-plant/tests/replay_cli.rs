@@ -1,6 +1,6 @@
 //! `sim-plant replay` and `simulate` as a new user runs them with bad input: the built binary,
-//! its one-line messages and exit codes for an output naming an input, impossible values, a
-//! parameter out of its range and too many days.
+//! its one-line messages and exit code 2 (bad input) for an output naming an input, impossible
+//! values, a parameter out of its range and too many days.
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -72,7 +72,7 @@ fn a_trajectory_naming_the_input_is_refused_and_the_input_kept() {
             os("--trajectory"),
             target.as_os_str(),
         ]);
-        assert_eq!(code, Some(1), "{err}");
+        assert_eq!(code, Some(2), "{err}");
         assert!(
             err.contains("same file as input") && err.contains("refused"),
             "{err}"
@@ -94,7 +94,7 @@ fn a_trajectory_naming_the_input_is_refused_and_the_input_kept() {
     assert!(out.contains("left out of scoring 1 min"), "{out}");
     // The default 6 h estimation window leaves nothing of a one-hour file to replay: an error.
     let (code, _, err) = sim_plant(&[os("replay"), os("--csv"), csv.as_os_str()]);
-    assert_eq!(code, Some(1), "{err}");
+    assert_eq!(code, Some(2), "{err}");
     assert!(err.contains("estimation window of 6 h"), "{err}");
     let rows = std::fs::read_to_string(&trajectory).unwrap_or_default();
     assert_eq!(rows.lines().count(), 1 + 60);
@@ -107,7 +107,7 @@ fn impossible_values_stop_the_replay_naming_line_and_column() {
     let dir = scratch("values");
     let csv = night_csv(&dir, "1e300");
     let (code, out, err) = sim_plant(&[os("replay"), os("--csv"), csv.as_os_str()]);
-    assert_eq!(code, Some(1), "{out}");
+    assert_eq!(code, Some(2), "{out}");
     // Minute 30 is on line 32 (the header is line 1).
     assert!(
         err.contains("line 32, column pH: value \"1e300\" is outside the physical range [0, 14]"),
@@ -121,13 +121,13 @@ fn a_parameter_out_of_its_range_and_too_many_days_are_refused() {
     let params = dir.join("fast.toml");
     std::fs::write(&params, "[bio]\nmu_max_s = 1e300\n").unwrap_or_default();
     let (code, _, err) = simulate_june_pi(&[os("--params"), params.as_os_str()]);
-    assert_eq!(code, Some(1), "{err}");
+    assert_eq!(code, Some(2), "{err}");
     assert!(
         err.contains("bio.mu_max_s: value 1e300 must be in [0, 0.0001]"),
         "{err}"
     );
     let (code, _, err) = simulate_june_pi(&[os("--days"), os("400")]);
-    assert_eq!(code, Some(1), "{err}");
+    assert_eq!(code, Some(2), "{err}");
     assert!(
         err.contains("option --days: value 400 must be in 1..=366"),
         "{err}"
@@ -138,7 +138,7 @@ fn a_parameter_out_of_its_range_and_too_many_days_are_refused() {
         os("--csv"),
         params.as_os_str(),
     ]);
-    assert_eq!(code, Some(1), "{err}");
+    assert_eq!(code, Some(2), "{err}");
     assert!(err.contains("same file as input"), "{err}");
     assert_eq!(
         std::fs::read_to_string(&params).unwrap_or_default(),
