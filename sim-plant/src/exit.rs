@@ -83,7 +83,7 @@ mod tests {
     use super::*;
 
     #[test]
-    fn bad_input_is_2_a_failed_run_1_and_serve_keeps_its_codes() {
+    fn bad_input_is_2_and_a_failed_run_or_an_untyped_cause_1() {
         match crate::scenario::Scenario::by_name("mars") {
             Err(e) => assert_eq!(exit_code(&anyhow::Error::from(e)), BAD_INPUT),
             Ok(_) => panic!("scenario mars exists"),
