@@ -362,6 +362,18 @@ pub fn training_dataset_of<'a>(
 
 /// Reads every transition of a v2 file, checking the version line and the header.
 pub fn read_transitions<R: Read>(input: R) -> Result<Vec<TransitionRow>, DatasetError> {
+    let mut out = Vec::new();
+    visit_transitions(input, |row| out.push(row))?;
+    Ok(out)
+}
+
+/// Reads a transition file row by row, checked as [`read_transitions`] checks it, handing each
+/// row to `visit` and keeping none: what counts or filters a file of any length in constant
+/// memory.
+pub fn visit_transitions<R: Read>(
+    input: R,
+    mut visit: impl FnMut(TransitionRow),
+) -> Result<(), DatasetError> {
     let mut input = BufReader::new(input);
     let mut first = String::new();
     input.read_line(&mut first)?;
@@ -379,7 +391,6 @@ pub fn read_transitions<R: Read>(input: R) -> Result<Vec<TransitionRow>, Dataset
         });
     }
     let n = OBSERVATION_DIM;
-    let mut out = Vec::new();
     for record in reader.records() {
         let record = record?;
         // The reader started after the version line: its line 1 is the file's line 2.
@@ -417,9 +428,9 @@ pub fn read_transitions<R: Read>(input: R) -> Result<Vec<TransitionRow>, Dataset
                 return Err(r.err(i, "is not finite in a row marked usable"));
             }
         }
-        out.push(transition);
+        visit(transition);
     }
-    Ok(out)
+    Ok(())
 }
 
 #[cfg(test)]
@@ -522,6 +533,54 @@ mod tests {
             training_dataset(&idle_only),
             Err(DatasetError::NoUsableRows { rows: 1 })
         ));
+    }
+
+    #[test]
+    fn the_counted_transitions_are_those_a_training_run_reads_with_the_same_errors() {
+        use crate::training::{count_training_transitions, read_training_file};
+        let dir = tempfile::tempdir().unwrap_or_else(|e| panic!("{e}"));
+        let file = |name: &str, bytes: &[u8]| {
+            let path = dir.path().join(name);
+            std::fs::write(&path, bytes).unwrap_or_else(|e| panic!("{e}"));
+            path
+        };
+        let ticks = [
+            tick(0, false, Some(5.0)),
+            tick(1, true, Some(6.5)),
+            tick(2, true, None),
+            tick(3, true, Some(9.25)),
+            tick(4, true, Some(3.0)),
+            tick(5, true, Some(1.0)),
+        ];
+        let mixed = file("mixed.csv", &write(&ticks));
+        let read = read_training_file(&mixed).map(|d| d.transitions.len());
+        assert_eq!(read.ok(), Some(3));
+        assert_eq!(count_training_transitions(&mixed).ok(), Some(3));
+        let message =
+            |r: Result<usize, crate::training::TrainingError>| r.err().map(|e| e.to_string());
+        let idle = file("idle.csv", &write(&ticks[..2]));
+        let read = message(read_training_file(&idle).map(|d| d.transitions.len()));
+        assert!(
+            read.as_deref().is_some_and(|m| m.contains("idle.csv")),
+            "{read:?}"
+        );
+        assert_eq!(message(count_training_transitions(&idle)), read);
+        let text = String::from_utf8(write(&ticks)).unwrap_or_default();
+        let corrupt = file(
+            "corrupt.csv",
+            text.replacen(",pid,", ",manual,", 1).as_bytes(),
+        );
+        let read = message(read_training_file(&corrupt).map(|d| d.transitions.len()));
+        assert!(
+            read.as_deref().is_some_and(|m| m.contains("manual")),
+            "{read:?}"
+        );
+        assert_eq!(message(count_training_transitions(&corrupt)), read);
+        let missing = dir.path().join("missing.csv");
+        assert_eq!(
+            message(count_training_transitions(&missing)),
+            message(read_training_file(&missing).map(|d| d.transitions.len()))
+        );
     }
 
     #[test]

@@ -202,6 +202,32 @@ pub fn read_training_file(path: &Path) -> Result<Dataset, TrainingError> {
     })
 }
 
+/// The number of transitions [`read_training_file`] would train on in the file at `path`, with
+/// the same checks and errors, reading one row at a time (the nightly job's historical share is
+/// counted, not loaded).
+pub fn count_training_transitions(path: &Path) -> Result<usize, TrainingError> {
+    let file = File::open(path).map_err(|error| TrainingError::Open {
+        path: path.to_owned(),
+        error,
+    })?;
+    let dataset_error = |error| TrainingError::Dataset {
+        path: path.to_owned(),
+        error,
+    };
+    let (mut rows, mut usable) = (0usize, 0usize);
+    crate::dataset::visit_transitions(std::io::BufReader::new(file), |row| {
+        rows += 1;
+        usable += usize::from(row.usable);
+    })
+    .map_err(dataset_error)?;
+    if usable == 0 {
+        return Err(dataset_error(crate::dataset::DatasetError::NoUsableRows {
+            rows,
+        }));
+    }
+    Ok(usable)
+}
+
 /// Every row of a transition file, usable or not (the nightly buffer's days).
 pub fn read_transition_rows(
     path: &Path,

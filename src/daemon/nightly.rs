@@ -281,10 +281,9 @@ async fn job_steps(job: &NightlyJob) -> Result<NightlyOutcome, NightlyError> {
         job.config.buffer_days,
     );
     let historical_transitions = match &job.historical {
-        Some(path) => crate::training::read_training_file(path)
-            .map_err(NightlyError::Historical)?
-            .transitions
-            .len(),
+        Some(path) => {
+            crate::training::count_training_transitions(path).map_err(NightlyError::Historical)?
+        }
         None => 0,
     };
     let parent = match &job.parent {
