@@ -503,15 +503,21 @@ mod tests {
         assert!(read[2].usable);
     }
 
-    #[test]
-    fn training_dataset_keeps_only_usable_rows_in_the_control_layout() {
-        let ticks = [
+    /// An idle tick, then four active ones, the second without a reward: the transitions 2→3
+    /// and 3→4 are usable.
+    fn ticks_with_a_missing_reward() -> [DatasetTick; 5] {
+        [
             tick(0, false, Some(5.0)),
             tick(1, true, Some(6.5)),
             tick(2, true, None),
             tick(3, true, Some(9.25)),
             tick(4, true, Some(3.0)),
-        ];
+        ]
+    }
+
+    #[test]
+    fn training_dataset_keeps_only_usable_rows_in_the_control_layout() {
+        let ticks = ticks_with_a_missing_reward();
         let read = read_transitions(write(&ticks).as_slice()).unwrap_or_else(|e| panic!("{e}"));
         let usable: Vec<&TransitionRow> = read.iter().filter(|r| r.usable).collect();
         assert_eq!(usable.len(), 2, "rows 2→3 and 3→4 only");
@@ -544,18 +550,11 @@ mod tests {
             std::fs::write(&path, bytes).unwrap_or_else(|e| panic!("{e}"));
             path
         };
-        let ticks = [
-            tick(0, false, Some(5.0)),
-            tick(1, true, Some(6.5)),
-            tick(2, true, None),
-            tick(3, true, Some(9.25)),
-            tick(4, true, Some(3.0)),
-            tick(5, true, Some(1.0)),
-        ];
+        let ticks = ticks_with_a_missing_reward();
         let mixed = file("mixed.csv", &write(&ticks));
         let read = read_training_file(&mixed).map(|d| d.transitions.len());
-        assert_eq!(read.ok(), Some(3));
-        assert_eq!(count_training_transitions(&mixed).ok(), Some(3));
+        assert_eq!(read.ok(), Some(2));
+        assert_eq!(count_training_transitions(&mixed).ok(), Some(2));
         let message =
             |r: Result<usize, crate::training::TrainingError>| r.err().map(|e| e.to_string());
         let idle = file("idle.csv", &write(&ticks[..2]));

@@ -13,7 +13,7 @@ use crate::agent::{
     train, ArtifactError, ConfigError, Dataset, PolicyArtifact, Preset, TrainConfig, TrainError,
     TrainOutcome,
 };
-use crate::dataset::{read_transitions, training_dataset, DatasetError};
+use crate::dataset::{training_dataset, DatasetError};
 
 /// Why a training command failed; each names the file or value concerned.
 #[derive(Debug, thiserror::Error)]
@@ -206,24 +206,16 @@ pub fn read_training_file(path: &Path) -> Result<Dataset, TrainingError> {
 /// the same checks and errors, reading one row at a time (the nightly job's historical share is
 /// counted, not loaded).
 pub fn count_training_transitions(path: &Path) -> Result<usize, TrainingError> {
-    let file = File::open(path).map_err(|error| TrainingError::Open {
-        path: path.to_owned(),
-        error,
-    })?;
-    let dataset_error = |error| TrainingError::Dataset {
-        path: path.to_owned(),
-        error,
-    };
     let (mut rows, mut usable) = (0usize, 0usize);
-    crate::dataset::visit_transitions(std::io::BufReader::new(file), |row| {
+    visit_transition_file(path, |row| {
         rows += 1;
         usable += usize::from(row.usable);
-    })
-    .map_err(dataset_error)?;
+    })?;
     if usable == 0 {
-        return Err(dataset_error(crate::dataset::DatasetError::NoUsableRows {
-            rows,
-        }));
+        return Err(TrainingError::Dataset {
+            path: path.to_owned(),
+            error: crate::dataset::DatasetError::NoUsableRows { rows },
+        });
     }
     Ok(usable)
 }
@@ -232,11 +224,21 @@ pub fn count_training_transitions(path: &Path) -> Result<usize, TrainingError> {
 pub fn read_transition_rows(
     path: &Path,
 ) -> Result<Vec<crate::dataset::TransitionRow>, TrainingError> {
+    let mut rows = Vec::new();
+    visit_transition_file(path, |row| rows.push(row))?;
+    Ok(rows)
+}
+
+/// Every row of the transition file at `path`, one at a time, to `visit`.
+fn visit_transition_file(
+    path: &Path,
+    visit: impl FnMut(crate::dataset::TransitionRow),
+) -> Result<(), TrainingError> {
     let file = File::open(path).map_err(|error| TrainingError::Open {
         path: path.to_owned(),
         error,
     })?;
-    read_transitions(std::io::BufReader::new(file)).map_err(|error| TrainingError::Dataset {
+    crate::dataset::visit_transitions(file, visit).map_err(|error| TrainingError::Dataset {
         path: path.to_owned(),
         error,
     })
