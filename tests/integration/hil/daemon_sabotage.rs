@@ -301,6 +301,9 @@ async fn sighup_refuses_a_broken_file_keeps_control_and_takes_a_good_one() {
     )
     .unwrap();
     signal(pid, "HUP");
+    // The reload names the keys needing a restart first, then says the file is loaded: wait
+    // for the second `config_loaded` (the first is the start's), or the log may be read between.
+    wait_event("config_loaded", 2).await;
     wait_event("config_needs_restart", 1).await;
     let events = audit_events(&log_dir);
     let reloads: Vec<_> = of_kind(&events, "config_loaded")
