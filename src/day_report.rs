@@ -81,7 +81,7 @@ impl IndexInput {
     /// The input of a historian row, `setpoint_ph` the controller's.
     pub fn of_record(r: &TickRecord, setpoint_ph: f64) -> IndexInput {
         IndexInput {
-            date: local_date(r.time.utc, r.time.utc_offset_s),
+            date: r.time.local_date(),
             active: r.active,
             error_ph: setpoint_ph - good(r.sample(Channel::Ph)),
             setpoint_l_min: r.co2_setpoint_l_min,
@@ -136,11 +136,6 @@ pub fn per_day(ticks: &[IndexInput], tick_period_s: f64) -> Vec<DayIndices> {
         });
     }
     days
-}
-
-/// The local date of a tick.
-pub fn local_date(utc: DateTime<Utc>, offset_s: i32) -> NaiveDate {
-    (utc + Duration::seconds(i64::from(offset_s))).date_naive()
 }
 
 /// A sample's value when its quality is good, else NaN.

@@ -17,7 +17,7 @@ use crate::agent::train;
 use crate::closed_loop::{self, PhInput};
 use crate::control::{ControlConfig, Controller};
 use crate::daemon::{self, DaemonConfig, RunOptions, TickSummary};
-use crate::day_report::{local_date, per_day, trace_of_records, DayIndices, IndexInput};
+use crate::day_report::{per_day, trace_of_records, DayIndices, IndexInput};
 use crate::field::NodeIds;
 use crate::historian::Historian;
 use crate::study::learned::LearnedOptions;
@@ -369,7 +369,7 @@ pub async fn run_demo(options: DemoOptions) -> Result<DemoReport, DemoError> {
     let pi: Vec<IndexInput> = pi_ticks
         .iter()
         .map(|t| IndexInput {
-            date: local_date(t.time.utc, t.time.utc_offset_s),
+            date: t.time.local_date(),
             active: t.decision.active,
             error_ph: setpoint - t.measured_ph,
             setpoint_l_min: t.decision.co2_setpoint_l_min,
@@ -403,23 +403,20 @@ fn write_plots(
     pi: &[closed_loop::SimTick],
     setpoint_ph: f64,
 ) -> Result<Vec<PathBuf>, DemoError> {
-    let mut dates: Vec<NaiveDate> = rows
-        .iter()
-        .map(|r| local_date(r.time.utc, r.time.utc_offset_s))
-        .collect();
+    let mut dates: Vec<NaiveDate> = rows.iter().map(|r| r.time.local_date()).collect();
     dates.dedup();
     let mut written = Vec::new();
     for date in dates {
         let day: Vec<&crate::historian::TickRecord> = rows
             .iter()
-            .filter(|r| local_date(r.time.utc, r.time.utc_offset_s) == date)
+            .filter(|r| r.time.local_date() == date)
             .collect();
         let daemon = trace_of_records("daemon", &day, setpoint_ph);
         let pi_trace = ControllerTrace {
             controller: "PI alone".into(),
             points: pi
                 .iter()
-                .filter(|t| local_date(t.time.utc, t.time.utc_offset_s) == date)
+                .filter(|t| t.time.local_date() == date)
                 .map(|t| TracePoint {
                     local_time_h: t.time.local_seconds_of_day() / 3600.0,
                     measured_ph: t.measured_ph,

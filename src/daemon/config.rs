@@ -194,8 +194,8 @@ impl NightlyConfig {
     /// ([`DaemonConfig::from_path`] refuses a bad `at_local`, so the default's 23:59 never
     /// stands in for one in a running daemon or a command).
     pub fn night_at_s(&self) -> u32 {
-        const DEFAULT_NIGHT_AT_S: u32 = 23 * 3600 + 59 * 60;
-        self.at_local_seconds().unwrap_or(DEFAULT_NIGHT_AT_S)
+        self.at_local_seconds()
+            .unwrap_or(crate::closed_loop::NIGHTLY_LOCAL_SECONDS_OF_DAY as u32)
     }
 
     /// What the nightly cycle runs with.
