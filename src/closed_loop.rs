@@ -425,6 +425,8 @@ impl LoopState {
 /// [`run`] with a nightly hook: at the first tick at or after local 23:59 of each day, before
 /// that tick's decision, `nightly` gets the controller (e.g. to swap its policy), the ticks
 /// since the previous call (the day's experience) and the loop's state (for a counterfactual).
+/// A night after which the run does not reach the next local day is not held: nothing it
+/// decided would act on a day the run scores (the run's last night, at the end of its last day).
 pub fn run_with_nightly(
     sim_config: SimConfig,
     controller: &mut Controller,
@@ -452,7 +454,7 @@ pub fn run_with_nightly(
             ));
         }
         let late = now.local_seconds_of_day() >= NIGHTLY_LOCAL_SECONDS_OF_DAY;
-        if late && before_hook {
+        if late && before_hook && reaches_next_day(&state.sim, now) {
             nightly(controller, &ticks[day_start..], &state);
             day_start = ticks.len();
         }
@@ -474,6 +476,13 @@ pub fn run_with_nightly(
         indices,
         days,
     })
+}
+
+/// Whether the run of `sim` goes on past the local midnight after `now`.
+fn reaches_next_day(sim: &Simulation, now: TickTime) -> bool {
+    let to_midnight_s = 86_400.0 - now.local_seconds_of_day();
+    let left_s = (sim.end_time().utc - now.utc).num_milliseconds() as f64 / 1000.0;
+    left_s > to_midnight_s
 }
 
 #[cfg(test)]
@@ -652,13 +661,14 @@ mod tests {
     }
 
     #[test]
-    fn the_nightly_hook_runs_once_a_day_at_23_59_with_that_days_ticks() {
+    fn the_nightly_hook_runs_at_23_59_with_that_days_ticks_but_not_after_the_last_day() {
         let scenario =
             sim_plant::scenario::Scenario::by_name("november-15").unwrap_or_else(|e| panic!("{e}"));
         let params =
             sim_plant::params::PlantParams::preset("default").unwrap_or_else(|e| panic!("{e}"));
         let mut sim_config = SimConfig::new(scenario, params);
         sim_config.seed = 7;
+        sim_config.days = 2;
         let mut controller = Controller::new(crate::control::ControlConfig::default())
             .unwrap_or_else(|e| panic!("{e}"));
         let mut calls = Vec::new();
@@ -675,6 +685,8 @@ mod tests {
             },
         )
         .unwrap_or_else(|e| panic!("{e}"));
+        // Two days, one night: the second day's 23:59 has no day after it in the run.
+        assert_eq!(output.ticks.len(), 2 * 8640);
         assert_eq!(calls.len(), 1, "{calls:?}");
         let (day_ticks, first_utc, last_s) = calls[0];
         assert_eq!(day_ticks, 8640 - 6, "every tick before 23:59:00");
@@ -725,7 +737,11 @@ mod tests {
             output.ticks, without.ticks,
             "the counterfactuals changed the run"
         );
-        assert_eq!(nights.len(), 2, "one call per day");
+        assert_eq!(
+            nights.len(),
+            1,
+            "one night: the second day is the run's last"
+        );
         // From the first night, a copy with the run's own controller does what the run did on
         // the next day (the day after the hook's tick: 8 640 ticks).
         let (first_day, same, other) = nights[0];
@@ -742,8 +758,6 @@ mod tests {
         assert!(same.co2_used_m3 > 0.0 && same.co2_used_m3 < without.indices.co2_used_m3);
         // Another controller from the same state does otherwise.
         assert_ne!(other.cce_l_min, same.cce_l_min);
-        // The last night's window ends with the simulation.
-        assert!(nights[1].1.evaluated_days < 0.01, "{:?}", nights[1].1);
     }
 
     #[test]

@@ -643,6 +643,9 @@ struct Nightly<'a> {
     /// The last night whose next day is under way (gate accuracy): its index in `nights` and
     /// the ticks of the path not taken.
     pending: Option<(usize, Vec<closed_loop::IndexTick>)>,
+    /// Ticks of the run handed to the nights so far (the run's ticks after the last night are
+    /// the next day of the last one).
+    ticks_seen: usize,
     error: Option<StudyError>,
 }
 
@@ -786,6 +789,7 @@ impl Nightly<'_> {
             (c.setpoint_ph, c.tick_period_s)
         };
         self.close_next_day(ticks, setpoint_ph, tick_period_s);
+        self.ticks_seen += ticks.len();
         let before = self.learned.gate_accuracy.then(|| controller.clone());
         let mut record = NightRecord {
             train_seed: self.train_seed,
@@ -863,12 +867,17 @@ impl LearnedRunInput<'_> {
             weather_seed: self.weather_seed,
             nights: Vec::new(),
             pending: None,
+            ticks_seen: 0,
             error: None,
         };
         let output =
             closed_loop::run_with_nightly(sim, &mut controller, PhInput::LastSample, |c, t, s| {
                 nightly.hook(c, t, s)
             })?;
+        // The run's last day follows the last night held (the run holds none after it).
+        let config = controller.config();
+        let last_day = output.ticks.get(nightly.ticks_seen..).unwrap_or_default();
+        nightly.close_next_day(last_day, config.setpoint_ph, config.tick_period_s);
         match nightly.error {
             Some(e) => Err(e),
             None => Ok((output, nightly.nights)),
@@ -1021,7 +1030,9 @@ mod tests {
     #[test]
     fn learned_rows_train_run_and_pass_each_night_through_the_gate() {
         tch::set_num_threads(1);
-        let (options, mut learned) = tiny_options();
+        let (mut options, mut learned) = tiny_options();
+        // Two days: a night between them (the run holds none after its last day).
+        options.evaluation_scenario = "april-training".into();
         // A gate that nothing passes: the night must be recorded as a rejection.
         learned.gate.max_mean_deviation_l_min = 0.0;
         let mut lines = Vec::new();
@@ -1046,7 +1057,11 @@ mod tests {
         );
         assert_eq!((rl.runs.len(), ft.runs.len()), (1, 1));
         assert!(rl.nights.is_empty());
-        assert_eq!(ft.nights.len(), 1, "one night in a one-day test");
+        assert_eq!(
+            ft.nights.len(),
+            1,
+            "one night in a two-day test (none after the last day)"
+        );
         let night = &ft.nights[0];
         assert!(!night.accepted && night.recent_transitions > 0, "{night:?}");
         let reason = night.reason.clone().unwrap_or_default();
@@ -1083,7 +1098,7 @@ mod tests {
     }
 
     #[test]
-    fn with_gate_accuracy_every_night_but_the_last_knows_both_paths_next_day() {
+    fn with_gate_accuracy_every_night_knows_both_paths_next_day() {
         tch::set_num_threads(1);
         let (options, mut learned) = tiny_options();
         learned.gate_accuracy = true;
@@ -1113,12 +1128,10 @@ mod tests {
             .run(sim.clone(), false)
             .unwrap_or_else(|e| panic!("{e}"));
         let (_, nights) = input.run(sim, true).unwrap_or_else(|e| panic!("{e}"));
-        assert_eq!(nights.len(), 3);
-        assert!(
-            nights[2].next_day.is_none(),
-            "the last night has no next day"
-        );
-        for night in &nights[..2] {
+        // Three days, two nights (none after the last day); the second night's next day is
+        // the run's last.
+        assert_eq!(nights.len(), 2);
+        for night in &nights {
             let next = night.next_day.unwrap_or_else(|| panic!("{night:?}"));
             assert!(next.candidate > 0.0 && next.current > 0.0, "{next:?}");
         }
