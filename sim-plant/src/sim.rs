@@ -8,7 +8,10 @@
 //! Warm-up: [`Simulation::new`] starts `warm_up_days` before the scenario start (00:00 local) and
 //! runs those days at once with the PLC's local PI driving the CO2 valve (normal plant
 //! operation), then switches the CO2 mode to `config.plc.co2_mode` and zeroes the [`Totals`].
-//! After `new`, `time()` is the scenario start and nothing of the warm-up is in any total.
+//! After `new`, `time()` is the scenario start and nothing of the warm-up is in any total. The
+//! warmed-up plants of the last few configs are kept: a config built again (a study compares
+//! every controller on the same plant, scenario and seed) gets a copy instead of a second
+//! warm-up.
 //!
 //! Season drift: a scenario with a [`SeasonDrift`] changes the plant as its days pass, inside the
 //! step, whoever drives it: at each local midnight (and at construction) the culture's activity
@@ -23,6 +26,9 @@
 //! sample; sensors: one noise draw per noisy instrument per second, from its own stream; events:
 //! three per local day), so the same seed gives every controller the same weather, sensor noise
 //! and harvest events. The drift draws nothing; a scenario without drift takes none of its code.
+
+use std::collections::VecDeque;
+use std::sync::Mutex;
 
 use crate::actuators::{ActuatorConfig, AirValve, Co2Flows, Co2Valve, Pump};
 use crate::clock::PlantTime;
@@ -247,10 +253,50 @@ pub struct Simulation {
     drift: Option<DriftRun>,
 }
 
+/// Plants at the end of their warm-up, by the full text of the config that built them: a study
+/// builds the same plant (plant, scenario, seed) for every controller it compares, and each
+/// build would run the same warm-up day again. At most [`WARM_STARTS_KEPT`], the oldest
+/// dropped first.
+static WARM_STARTS: Mutex<VecDeque<(String, Simulation)>> = Mutex::new(VecDeque::new());
+
+/// Warmed-up plants [`Simulation::new`] keeps.
+pub const WARM_STARTS_KEPT: usize = 32;
+
 impl Simulation {
     /// Builds the plant at 00:00 local `warm_up_days` before the scenario start, runs the
     /// warm-up, and returns it at the scenario start with zeroed totals.
+    ///
+    /// The warm-up is a function of the config alone (its random streams come from the seed),
+    /// so a config built before (the same `Debug` text: every field, floats to the last digit)
+    /// gets a copy of that plant instead of a second warm-up; a copy is the same plant in the
+    /// same state ([`Simulation`] is `Clone`, random streams included). Configs with measured
+    /// weather or no warm-up are built every time.
     pub fn new(config: SimConfig) -> Result<Simulation, SimError> {
+        if config.warm_up_days == 0 || config.measured_weather.is_some() {
+            return Simulation::build(config);
+        }
+        let key = format!("{config:?}");
+        let kept = |warm: &VecDeque<(String, Simulation)>| {
+            warm.iter().find(|(k, _)| *k == key).map(|(_, s)| s.clone())
+        };
+        // A poisoned lock only means another thread panicked while holding it; the plants in
+        // it are whole (each is inserted in one push).
+        if let Some(simulation) = kept(&WARM_STARTS.lock().unwrap_or_else(|e| e.into_inner())) {
+            return Ok(simulation);
+        }
+        let simulation = Simulation::build(config)?;
+        let mut warm = WARM_STARTS.lock().unwrap_or_else(|e| e.into_inner());
+        if kept(&warm).is_none() {
+            if warm.len() >= WARM_STARTS_KEPT {
+                warm.pop_front();
+            }
+            warm.push_back((key, simulation.clone()));
+        }
+        Ok(simulation)
+    }
+
+    /// [`Simulation::new`] without the kept warm-ups.
+    fn build(config: SimConfig) -> Result<Simulation, SimError> {
         if config.days == 0 {
             return Err(SimError::Length {
                 name: "days",

@@ -205,6 +205,42 @@ fn fingerprint(sim: &mut Simulation, seconds: u32) -> u64 {
 }
 
 #[test]
+fn a_config_built_again_is_a_copy_of_its_warmed_up_plant_not_a_second_warm_up() {
+    let mut c = config(Co2Mode::Local, 9_871);
+    c.warm_up_days = 1;
+    let key = format!("{c:?}");
+    let mut fresh = Simulation::build(c.clone()).expect("valid config");
+    let expected = fingerprint(&mut fresh, 1800);
+    let mut first = Simulation::new(c.clone()).expect("valid config");
+    assert!(
+        WARM_STARTS
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .iter()
+            .any(|(k, _)| *k == key),
+        "the warmed-up plant is kept"
+    );
+    assert_eq!(fingerprint(&mut first, 1800), expected);
+    // Built again after the first copy ran on: the kept plant is untouched by it.
+    let mut second = Simulation::new(c.clone()).expect("valid config");
+    assert_eq!(second.time(), second.start_time());
+    assert_eq!(*second.totals(), Totals::default());
+    assert_eq!(fingerprint(&mut second, 1800), expected);
+    // Any other field is another plant.
+    let mut other_seed = c.clone();
+    other_seed.seed += 1;
+    let mut other = Simulation::new(other_seed).expect("valid config");
+    assert_ne!(fingerprint(&mut other, 1800), expected);
+    let mut other_days = c;
+    other_days.days = 2;
+    let longer = Simulation::new(other_days).expect("valid config");
+    assert_eq!(
+        longer.end_time().seconds_since(&longer.start_time()),
+        2.0 * 86_400.0
+    );
+}
+
+#[test]
 fn scenarios_without_drift_run_as_before() {
     // Recorded before the season drift existed: a scenario without drift must give these
     // readings and commands exactly (mornings of june-week and november-test, each with its
