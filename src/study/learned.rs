@@ -768,7 +768,7 @@ impl Nightly<'_> {
             untaken.set_policy(Some(Arc::new(LearnedPolicy::from_artifact(candidate)?)));
         }
         let (ticks, _) = state.counterfactual(&mut untaken, 86_400.0);
-        // The last night of a run has no next day to judge by.
+        // A night whose next day the run does not finish has none to judge by.
         if ticks.len() as f64 * state.tick_period_s() > 0.99 * 86_400.0 {
             self.pending = Some((self.nights.len(), ticks));
         }
