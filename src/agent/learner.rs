@@ -12,9 +12,12 @@
 //!   reference's action instead of the dataset's.
 //!
 //! Invariants: targets start as copies of the online networks; optimisers start fresh; the
-//! only random draw (smoothing noise) comes from the seeded smoothing stream.
+//! only random draw (smoothing noise) comes from the seeded smoothing stream. The actor's
+//! tensors live in one buffer, all critics' in another, each target group in a buffer of the
+//! same layout (`agent::optimiser`): an Adam step and a soft update are a few ops per group,
+//! with libtorch's per-tensor arithmetic.
 
-use tch::nn::{self, OptimizerConfig, VarStore};
+use tch::nn::VarStore;
 use tch::{Device, Kind, Reduction, Tensor};
 
 use crate::agent::config::{Algorithm, TrainConfig};
@@ -23,6 +26,7 @@ use crate::agent::networks::{
     observation_tensor, ActorNet, Architecture, CriticNet, NetworkError, Source, TensorNormaliser,
 };
 use crate::agent::normalise::ObservationNormaliser;
+use crate::agent::optimiser::{soft_update, FlatAdam, FlatLayout};
 use crate::agent::replay::Batch;
 use crate::agent::rng::{Stream, TrainingRng};
 use crate::agent::weights::NamedWeights;
@@ -49,8 +53,11 @@ pub(crate) struct Learner {
     critics: Vec<CriticNet>,
     target_actor: ActorNet,
     target_critics: Vec<CriticNet>,
-    actor_optimiser: nn::Optimizer,
-    critic_optimiser: nn::Optimizer,
+    actor_optimiser: FlatAdam,
+    critic_optimiser: FlatAdam,
+    /// The target actor's and the target critics' buffers (the layouts of the optimisers').
+    target_actor_buffer: Tensor,
+    target_critics_buffer: Tensor,
     noise: TrainingRng,
     critic_steps: usize,
     /// Factor on the BC MSE (1 / action variance, or 1).
@@ -96,10 +103,17 @@ impl Learner {
                 &Source::Constant,
             )?);
         }
-        let actor_optimiser =
-            nn::Adam::default().build(&actor_store, config.actor_learning_rate)?;
+        let actor_optimiser = FlatAdam::new("actor", &actor.tensors(), config.actor_learning_rate)?;
+        let critic_tensors: Vec<&Tensor> = critics.iter().flat_map(|c| c.tensors()).collect();
         let critic_optimiser =
-            nn::Adam::default().build(&critic_store, config.critic_learning_rate)?;
+            FlatAdam::new("critics", &critic_tensors, config.critic_learning_rate)?;
+        let target_actor_tensors = target_actor.tensors();
+        let target_actor_buffer = FlatLayout::of_tensors(&target_actor_tensors)
+            .bind("target actor", &target_actor_tensors)?;
+        let target_critic_tensors: Vec<&Tensor> =
+            target_critics.iter().flat_map(|c| c.tensors()).collect();
+        let target_critics_buffer = FlatLayout::of_tensors(&target_critic_tensors)
+            .bind("target critics", &target_critic_tensors)?;
         Ok(Self {
             config: config.clone(),
             architecture,
@@ -113,6 +127,8 @@ impl Learner {
             target_critics,
             actor_optimiser,
             critic_optimiser,
+            target_actor_buffer,
+            target_critics_buffer,
             noise: TrainingRng::new(config.seed, Stream::SmoothingNoise),
             critic_steps: 0,
             bc_scale: 1.0,
@@ -178,7 +194,7 @@ impl Learner {
         for q in &q_values[1..] {
             critic_loss += q.mse_loss(&target, Reduction::Mean);
         }
-        self.critic_optimiser.backward_step(&critic_loss);
+        self.critic_optimiser.backward_step(&critic_loss)?;
         self.critic_steps += 1;
         let stats_critic = scalar(&critic_loss)? / self.critics.len() as f64;
         let mean_q = scalar(&q_values[0].detach().mean(Kind::Float))?;
@@ -226,32 +242,26 @@ impl Learner {
             }
         };
         let actor_loss = q_term + (self.config.bc_weight * self.bc_scale) * &bc;
-        self.actor_optimiser.backward_step(&actor_loss);
+        self.actor_optimiser.backward_step(&actor_loss)?;
         for tensor in self.critics[0].tensors() {
             let _ = tensor.set_requires_grad(true);
         }
-        self.soft_update_targets();
+        self.soft_update_targets()?;
         Ok((scalar(&actor_loss)?, scalar(&bc)?))
     }
 
-    fn soft_update_targets(&mut self) {
+    fn soft_update_targets(&mut self) -> Result<(), NetworkError> {
         let tau = self.config.target_update_tau;
-        tch::no_grad(|| {
-            let pairs = self
-                .target_actor
-                .tensors()
-                .into_iter()
-                .zip(self.actor.tensors())
-                .chain(
-                    self.target_critics
-                        .iter()
-                        .zip(&self.critics)
-                        .flat_map(|(t, o)| t.tensors().into_iter().zip(o.tensors())),
-                );
-            for (target, online) in pairs {
-                let _ = target.shallow_clone().lerp_(online, tau);
-            }
-        });
+        soft_update(
+            &self.target_actor_buffer,
+            self.actor_optimiser.parameters(),
+            tau,
+        )?;
+        soft_update(
+            &self.target_critics_buffer,
+            self.critic_optimiser.parameters(),
+            tau,
+        )
     }
 
     /// With `bc_relative_to_action_variance`, divides the BC MSE by the variance of

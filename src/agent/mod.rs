@@ -42,6 +42,7 @@ pub mod learned_policy;
 mod learner;
 pub mod networks;
 pub mod normalise;
+mod optimiser;
 pub mod replay;
 mod rng;
 pub mod trainer;

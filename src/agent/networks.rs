@@ -85,6 +85,14 @@ pub enum NetworkError {
     /// The actor's head does not fit the observation.
     #[error("networks: {0}")]
     Head(#[from] crate::agent::head::HeadError),
+    /// A group of tensors could not be put into one buffer.
+    #[error("networks: {what}: {detail}")]
+    FlatBuffer {
+        /// The group (actor, critics, targets).
+        what: String,
+        /// What went wrong, naming the tensor by its index in the group.
+        detail: String,
+    },
     /// Observations whose length is not a multiple of the observation size.
     #[error("networks: {values} observation values are not a whole number of {observation_size}-value observations")]
     ObservationValues {
