@@ -74,6 +74,8 @@ fn format_ms(value: Option<f64>) -> String {
 }
 
 fn main() -> anyhow::Result<()> {
+    // The allocator as `phagent study`, `train` and `finetune` set it.
+    phagent::daemon::memory::favour_reuse();
     tch::set_num_threads(1);
     let mut args = std::env::args().skip(1);
     let steps: usize = args.next().map(|s| s.parse()).transpose()?.unwrap_or(1000);

@@ -536,6 +536,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             );
         }
         Command::Study { controllers, args } => {
+            daemon::memory::favour_reuse();
             let run = args.run(&controllers, |line| eprintln!("{line}"))?;
             print!("{}", run.tables);
             for path in run.plots {
@@ -622,6 +623,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             train_config,
             overrides,
         } => {
+            daemon::memory::favour_reuse();
             training::as_daemon_child();
             let preset = training::parse_preset(&preset)?;
             let outcome = training::train_command(
@@ -641,6 +643,7 @@ pub fn run(cli: Cli) -> Result<(), Error> {
             train_config,
             overrides,
         } => {
+            daemon::memory::favour_reuse();
             training::as_daemon_child();
             let outcome = training::finetune_command(
                 &policy,

@@ -1,4 +1,4 @@
-//! glibc's allocator set for a process that runs for months.
+//! glibc's allocator set for a process that runs for months, and for one that trains and exits.
 //!
 //! Each night the daemon reads the replay buffer back, the twin's records and a day's report,
 //! and runs two check days: tens of MiB of buffers, allocated and freed on short-lived threads.
@@ -8,9 +8,10 @@
 //! an arena's top is returned only above twice that. [`limit_retention`] holds the arenas and
 //! both thresholds; what is freed between live blocks stays even so, and [`release_free`] gives
 //! it back after each night's report. The 30-day soak's figures before and after are in
-//! `docs/operations.md` (Performance).
+//! `docs/operations.md` (Performance). A process that trains and exits wants the opposite:
+//! [`favour_reuse`] keeps what it frees.
 //!
-//! These two functions are the one place of the crate with `unsafe` code: libc calls without a
+//! These functions are the one place of the crate with `unsafe` code: libc calls without a
 //! memory-safety precondition.
 #![allow(unsafe_code)]
 
@@ -37,6 +38,37 @@ pub fn limit_retention() -> bool {
         let mmap = set(libc::M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES);
         let trim = set(libc::M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES);
         arenas && mmap && trim
+    }
+    #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
+    {
+        false
+    }
+}
+
+/// Blocks below this size come from an arena, never from a mapping of their own, in a process
+/// that trains (glibc's largest threshold on 64-bit).
+pub const TRAINING_MMAP_THRESHOLD_BYTES: i32 = 32 * 1024 * 1024;
+/// Free memory at an arena's top is kept up to this in a process that trains, bytes.
+pub const TRAINING_TRIM_THRESHOLD_BYTES: i32 = 256 * 1024 * 1024;
+
+/// Sets glibc's allocator for a process that trains and exits (`study`, `train`, `finetune`):
+/// a gradient step allocates and frees the same blocks of up to a few hundred kB every step,
+/// and with glibc's defaults (a mapping threshold that rises only when a mapped block is freed,
+/// an arena top returned above twice it) the freed ones were given back and faulted in again
+/// at the next step: 539 290 minor page faults in `examples/train_step_bench 800` against 23 585
+/// with these settings. Freed memory then stays with the process until it exits, at most its
+/// peak. Call it first thing, before threads start; returns whether both settings took.
+pub fn favour_reuse() -> bool {
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    {
+        let set = |parameter, value| {
+            // SAFETY: as in `limit_retention`: `mallopt` reads and writes no memory of the
+            // caller.
+            unsafe { libc::mallopt(parameter, value) == 1 }
+        };
+        let mmap = set(libc::M_MMAP_THRESHOLD, TRAINING_MMAP_THRESHOLD_BYTES);
+        let trim = set(libc::M_TRIM_THRESHOLD, TRAINING_TRIM_THRESHOLD_BYTES);
+        mmap && trim
     }
     #[cfg(not(all(target_os = "linux", target_env = "gnu")))]
     {
@@ -73,5 +105,13 @@ mod tests {
         let kept: Vec<Vec<u8>> = blocks.drain(..).step_by(2).collect();
         assert!(release_free(), "nothing was trimmed");
         drop(kept);
+    }
+
+    #[cfg(all(target_os = "linux", target_env = "gnu"))]
+    #[test]
+    fn glibc_takes_the_training_settings() {
+        assert!(favour_reuse(), "mallopt refused a setting");
+        // Restore the daemon's, which the other test of this process expects.
+        assert!(limit_retention());
     }
 }
