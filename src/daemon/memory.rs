@@ -23,17 +23,20 @@ pub const MMAP_THRESHOLD_BYTES: i32 = 128 * 1024;
 /// Free memory at an arena's top above this is returned to the system, bytes.
 pub const TRIM_THRESHOLD_BYTES: i32 = 128 * 1024;
 
+/// `mallopt(parameter, value)`: whether glibc took the setting.
+#[cfg(all(target_os = "linux", target_env = "gnu"))]
+fn set(parameter: libc::c_int, value: libc::c_int) -> bool {
+    // SAFETY: `mallopt` changes allocator parameters under glibc's own locks; it reads and
+    // writes no memory of the caller, and any value is accepted or refused (0).
+    unsafe { libc::mallopt(parameter, value) == 1 }
+}
+
 /// Sets glibc's allocator to [`ARENA_MAX`], [`MMAP_THRESHOLD_BYTES`] and
 /// [`TRIM_THRESHOLD_BYTES`]; call it first thing, before threads start. Returns whether every
 /// setting took (always false where the C library is not glibc: nothing to set there).
 pub fn limit_retention() -> bool {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     {
-        let set = |parameter, value| {
-            // SAFETY: `mallopt` changes allocator parameters under glibc's own locks; it reads
-            // and writes no memory of the caller, and any value is accepted or refused (0).
-            unsafe { libc::mallopt(parameter, value) == 1 }
-        };
         let arenas = set(libc::M_ARENA_MAX, ARENA_MAX);
         let mmap = set(libc::M_MMAP_THRESHOLD, MMAP_THRESHOLD_BYTES);
         let trim = set(libc::M_TRIM_THRESHOLD, TRIM_THRESHOLD_BYTES);
@@ -55,17 +58,12 @@ pub const TRAINING_TRIM_THRESHOLD_BYTES: i32 = 256 * 1024 * 1024;
 /// a gradient step allocates and frees the same blocks of up to a few hundred kB every step,
 /// and with glibc's defaults (a mapping threshold that rises only when a mapped block is freed,
 /// an arena top returned above twice it) the freed ones were given back and faulted in again
-/// at the next step: 539 290 minor page faults in `examples/train_step_bench 800` against 23 585
+/// at the next step: 539 290 minor page faults in `examples/train_step_bench 800` against 23 814
 /// with these settings. Freed memory then stays with the process until it exits, at most its
 /// peak. Call it first thing, before threads start; returns whether both settings took.
 pub fn favour_reuse() -> bool {
     #[cfg(all(target_os = "linux", target_env = "gnu"))]
     {
-        let set = |parameter, value| {
-            // SAFETY: as in `limit_retention`: `mallopt` reads and writes no memory of the
-            // caller.
-            unsafe { libc::mallopt(parameter, value) == 1 }
-        };
         let mmap = set(libc::M_MMAP_THRESHOLD, TRAINING_MMAP_THRESHOLD_BYTES);
         let trim = set(libc::M_TRIM_THRESHOLD, TRAINING_TRIM_THRESHOLD_BYTES);
         mmap && trim
