@@ -26,7 +26,7 @@ use crate::agent::networks::{
     observation_tensor, ActorNet, Architecture, CriticNet, NetworkError, Source, TensorNormaliser,
 };
 use crate::agent::normalise::ObservationNormaliser;
-use crate::agent::optimiser::{soft_update, FlatAdam, FlatLayout};
+use crate::agent::optimiser::{bind_in_buffer, soft_update, FlatAdam};
 use crate::agent::replay::Batch;
 use crate::agent::rng::{Stream, TrainingRng};
 use crate::agent::weights::NamedWeights;
@@ -108,12 +108,10 @@ impl Learner {
         let critic_optimiser =
             FlatAdam::new("critics", &critic_tensors, config.critic_learning_rate)?;
         let target_actor_tensors = target_actor.tensors();
-        let target_actor_buffer = FlatLayout::of_tensors(&target_actor_tensors)
-            .bind("target actor", &target_actor_tensors)?;
+        let target_actor_buffer = bind_in_buffer("target actor", &target_actor_tensors)?;
         let target_critic_tensors: Vec<&Tensor> =
             target_critics.iter().flat_map(|c| c.tensors()).collect();
-        let target_critics_buffer = FlatLayout::of_tensors(&target_critic_tensors)
-            .bind("target critics", &target_critic_tensors)?;
+        let target_critics_buffer = bind_in_buffer("target critics", &target_critic_tensors)?;
         Ok(Self {
             config: config.clone(),
             architecture,

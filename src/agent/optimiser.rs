@@ -113,6 +113,11 @@ impl FlatLayout {
     }
 }
 
+/// A buffer holding `tensors` in their own layout, each tensor's data then a view of it.
+pub(crate) fn bind_in_buffer(what: &str, tensors: &[&Tensor]) -> Result<Tensor, NetworkError> {
+    FlatLayout::of_tensors(tensors).bind(what, tensors)
+}
+
 /// Adam over one group of leaf tensors kept in a flat buffer.
 pub(crate) struct FlatAdam {
     parameters: Tensor,
@@ -287,9 +292,8 @@ mod tests {
             let mut libtorch = nn::Adam::default().build(&store, 3e-4).unwrap();
             let mut ours = FlatAdam::new("test", &flat.iter().collect::<Vec<_>>(), 3e-4).unwrap();
             let targets: Vec<Tensor> = flat.iter().map(|p| p.detach().copy()).collect();
-            let target_buffer = FlatLayout::of_tensors(&targets.iter().collect::<Vec<_>>())
-                .bind("targets", &targets.iter().collect::<Vec<_>>())
-                .unwrap();
+            let target_buffer =
+                bind_in_buffer("targets", &targets.iter().collect::<Vec<_>>()).unwrap();
             let reference_targets: Vec<Tensor> = targets.iter().map(|t| t.copy()).collect();
             for step in 0..300 {
                 // A loss whose gradient changes every step and has exact zeros.
