@@ -11,35 +11,46 @@
 //!
 //! The twin is the full model ([`Raceway`], ≈ 110 states: DIC, alkalinity and O₂ in every
 //! compartment) run with the measured inputs. The filter's state is a few scalars that the data
-//! can inform: always a uniform correction of the DIC (mol m⁻³), the alkalinity A (eq m⁻³) and a
-//! uniform correction of the dissolved O₂ (mol m⁻³); by default also the photosynthetic activity
-//! φ (a factor on μ_max); optionally ([`TwinStates`]) a DIC and an O₂ source the model lacks
+//! can inform: always the culture's mean pH L (a uniform shift of every cell's pH, the DIC
+//! following by the charge balance), the alkalinity A (eq m⁻³; shifted at a fixed pH, so the
+//! DIC moves with it) and a uniform correction of the dissolved O₂ (mol m⁻³); by default also
+//! the photosynthetic activity φ (a factor on μ_max); optionally ([`TwinStates`]) a DIC and an O₂ source the model lacks
 //! (mol m⁻³ h⁻¹, carried into the forecasts) and a CO₂ gain (a factor on the measured CO₂ flow).
 //! Every [`TwinOptions::update_period_s`] (default 60 s) with a pH reading:
 //!
 //! 1. predict: the covariance P is carried by F, the Jacobian of the reduced state over the
 //!    interval, obtained by running one perturbed copy of the twin alongside it per estimated
 //!    scalar, plus the process noise Q·Δt;
-//! 2. update: H, the sensitivity of pH and DO at S2 to the DIC, A and O₂ corrections at this
-//!    instant (perturbed copies, no run needed; the other scalars act only through F), and a
-//!    sequential scalar Kalman update (Joseph form) with the mean measured − twin pH, then DO,
-//!    over the interval's records (one record at the default period and 1-min data);
-//! 3. the correction is applied to the twin: DIC, A and O₂ shifted in every cell, μ_max scaled.
+//! 2. update: H, the sensitivity of pH and DO at S2 to L, A and the O₂ correction at this
+//!    instant (perturbed copies, no run needed: ≈ 1, 0 and 0 for the pH; the other scalars act
+//!    only through F), and a sequential scalar Kalman update (Joseph form) with the mean
+//!    measured − twin pH, then DO, over the interval's records (one record at the default
+//!    period and 1-min data);
+//! 3. the correction is applied to the twin: every cell's pH, A (at a fixed pH) and O₂ shifted,
+//!    μ_max scaled.
 //!
-//! The finite-difference steps are small (1e-3 mol m⁻³ for the DIC and A): pH depends on
-//! log CO₂(aq), and CO₂(aq) is only 0.01–0.2 mol m⁻³; steps of 0.05 gave a biased H and an
-//! overconfident, stuck estimate of A on a model plant.
+//! Why the mean pH and not the DIC as the carbon coordinate: a pH reading is the logarithm of
+//! CO₂(aq), ≈ DIC − A near pH 8 (0.01–0.2 mol m⁻³ out of ≈ 10), so in (DIC, A) coordinates it is
+//! a strongly curved function of two nearly collinear scalars, and the first-order update turned
+//! zero-mean noise on the readings into a drift of A (on the model's own plant, white noise of
+//! 0.003 pH on 1-min readings took A from 10.4 to 12.0 in a day, 0.01 pH to 19; now 10.2 for
+//! both, 10.2 without noise: `examples/twin_on_model_plant.rs`). In (L, A) the
+//! reading is linear in L and independent of A at the instant; A is learnt from how the pH
+//! moves (F), where the buffer acts. The DIC random walk of [`TwinNoise`] is carried into L by
+//! the pH's sensitivity to the DIC at the current state. The finite-difference steps are small
+//! (1e-3 pH and eq m⁻³; a DIC step of 1e-3 mol m⁻³ for that sensitivity): steps of 0.05 mol m⁻³
+//! gave a biased H and an overconfident, stuck estimate of A on a model plant.
 //!
 //! Why this and not the alternatives: a full-state EKF or UKF would need 110-dimensional
 //! Jacobians or 220 sigma-point runs per update (far over the 5 s per day budget); a
 //! moving-horizon re-estimation with `estimate_state`-style 1-D searches re-runs hours of model
 //! per cost evaluation (≈ 20 s per day at a window of 6 h re-estimated hourly) and estimates one
 //! parameter at a time. The reduced EKF costs one model run per estimated scalar plus one per
-//! simulated interval (five with the default states), is deterministic, handles the
-//! near-collinearity of DIC and A in a single pH reading through the covariance (the CO₂ steps,
-//! the light and the air separate them over time), and gives an uncertainty with each estimate.
-//! A pH probe offset is not estimated: a constant offset and a DIC correction look the same to pH
-//! at any instant, and the dynamics separate them only weakly.
+//! simulated interval (five with the default states), is deterministic, reads each pH in a
+//! coordinate it is linear in (the CO₂ steps, the light and the air then tell A over time), and
+//! gives an uncertainty with each estimate. A pH probe offset is not estimated: a constant
+//! offset and a correction of the mean pH look the same to a reading at any instant, and the
+//! dynamics separate them only weakly.
 //!
 //! Prediction: every [`TwinOptions::forecast_period_s`] (default 600 s) after an update with pH
 //! and DO, a copy of the twin runs ahead with the measured inputs and no measurements, and its pH
@@ -63,8 +74,8 @@ use crate::params::PlantParams;
 /// The default forecast horizons, min.
 pub const DEFAULT_HORIZONS_MIN: [u32; 2] = [30, 60];
 
-/// Reduced state: DIC correction, alkalinity, O₂ correction, activity, DIC and O₂ flux
-/// corrections, CO₂ gain.
+/// Reduced state: the culture's mean pH, alkalinity (at a fixed pH), O₂ correction, activity,
+/// DIC and O₂ flux corrections, CO₂ gain.
 const DIM: usize = 7;
 const C: usize = 0;
 const A: usize = 1;
@@ -74,9 +85,13 @@ const BC: usize = 4;
 const BO: usize = 5;
 const G: usize = 6;
 
-/// Finite-difference steps of the four scalars: small against CO₂(aq) (0.01–0.2 mol m⁻³ at
-/// pH 7.5–8.7), to which pH responds logarithmically.
+/// Finite-difference steps of the scalars (pH, eq m⁻³, mol m⁻³, –, mol m⁻³ h⁻¹, mol m⁻³ h⁻¹,
+/// –).
 const PERTURBATION: [f64; DIM] = [1e-3, 1e-3, 1e-4, 1e-3, 1e-3, 1e-4, 1e-3];
+
+/// The DIC step by which the pH's sensitivity to carbon is taken, mol m⁻³: small against
+/// CO₂(aq) (0.01–0.2 mol m⁻³ at pH 7.5–8.7), to which pH responds logarithmically.
+const DIC_STEP_MOL_M3: f64 = 1e-3;
 
 /// Bounds kept on the alkalinity, eq m⁻³, and the activity.
 const ALKALINITY_BOUNDS_EQ_M3: (f64, f64) = (1.0, 100.0);
@@ -116,7 +131,10 @@ pub enum AssimilateError {
 /// φ 0.1 per √h; the flux corrections of DIC and O₂ a random walk of 0.05 mol m⁻³ h⁻¹ per √h
 /// from a prior of 0 ± 0.15 mol m⁻³ h⁻¹ (≈ 20 % of the noon photosynthetic flux of
 /// ≈ 0.7 mol m⁻³ h⁻¹: the model's flux errors that persist over hours); the prior A = the
-/// parameter set's A₀ ± 3 eq m⁻³, φ = 1 ± 0.2.
+/// parameter set's A₀ ± 3 eq m⁻³, φ = 1 ± 0.2, the culture's mean pH = the first reading
+/// ± 0.02 (a reading's noise and the pH's spread along the channel). The filter's carbon
+/// coordinate is the mean pH (module doc); the DIC random walk is carried into it by the pH's
+/// sensitivity to the DIC at the current state.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct TwinNoise {
     /// pH measurement, pH.
@@ -131,8 +149,8 @@ pub struct TwinNoise {
     pub oxygen_sd_per_sqrt_h: f64,
     /// Activity random walk, per √h.
     pub activity_sd_per_sqrt_h: f64,
-    /// Prior of the DIC (after the first pH at the prior A), mol m⁻³.
-    pub dic_prior_sd: f64,
+    /// Prior of the culture's mean pH around the first reading, pH.
+    pub ph_prior_sd: f64,
     /// Prior of A, eq m⁻³.
     pub alkalinity_prior_sd: f64,
     /// Prior of the O₂ (after the first DO), mol m⁻³.
@@ -158,7 +176,7 @@ impl Default for TwinNoise {
             alkalinity_sd_per_sqrt_day: 0.5,
             oxygen_sd_per_sqrt_h: 0.02,
             activity_sd_per_sqrt_h: 0.1,
-            dic_prior_sd: 2.0,
+            ph_prior_sd: 0.02,
             alkalinity_prior_sd: 3.0,
             oxygen_prior_sd: 0.05,
             activity_prior_sd: 0.2,
@@ -289,7 +307,7 @@ impl TwinOptions {
                 0.0,
                 10.0,
             ),
-            ("noise.dic_prior_sd", n.dic_prior_sd, 0.0, 100.0),
+            ("noise.ph_prior_sd", n.ph_prior_sd, 0.0, 2.0),
             (
                 "noise.alkalinity_prior_sd",
                 n.alkalinity_prior_sd,
@@ -452,7 +470,7 @@ pub struct TwinSummary {
 }
 
 /// Method string of [`TwinSummary::method`].
-pub const METHOD: &str = "extended Kalman filter on DIC, alkalinity, O2 and the optional scalars of 'states' over the full model, Jacobians by finite differences";
+pub const METHOD: &str = "extended Kalman filter on the culture's mean pH, alkalinity (at a fixed pH), O2 and the optional scalars of 'states' over the full model, Jacobians by finite differences";
 
 /// The running twin: the model at the current estimate and the filter's covariance.
 #[derive(Clone, Debug)]
@@ -571,18 +589,28 @@ impl Twin {
         Ok(())
     }
 
-    /// Prior variances of the DIC and O₂ corrections.
+    /// Prior variances of the mean pH and the O₂ correction.
     fn reset_fast_states(&mut self) {
         let n = &self.options.noise;
-        self.covariance[C][C] = n.dic_prior_sd.powi(2);
+        self.covariance[C][C] = n.ph_prior_sd.powi(2);
         self.covariance[O][O] = n.oxygen_prior_sd.powi(2);
     }
 
+    /// The process noise over `dt_s`; the DIC random walk carried into the mean pH by the pH's
+    /// sensitivity to the DIC now.
     fn process_noise(&self, dt_s: f64) -> [f64; DIM] {
         let n = &self.options.noise;
         let (h, d) = (dt_s / 3600.0, dt_s / 86400.0);
+        let mut shifted = self.model.raceway.clone();
+        shifted.shift_composition(DIC_STEP_MOL_M3, 0.0, 0.0);
+        let ph_per_dic = (shifted.mean_ph() - self.model.raceway.mean_ph()) / DIC_STEP_MOL_M3;
+        let ph_per_dic = if ph_per_dic.is_finite() {
+            ph_per_dic
+        } else {
+            0.0
+        };
         let q = [
-            n.dic_sd_per_sqrt_h.powi(2) * h,
+            (ph_per_dic * n.dic_sd_per_sqrt_h).powi(2) * h,
             n.alkalinity_sd_per_sqrt_day.powi(2) * d,
             n.oxygen_sd_per_sqrt_h.powi(2) * h,
             n.activity_sd_per_sqrt_h.powi(2) * h,
@@ -594,12 +622,13 @@ impl Twin {
         std::array::from_fn(|i| if active[i] { q[i] } else { 0.0 })
     }
 
-    /// Mean DIC, mean A, mean O₂ of `model`, φ, and the flux corrections in mol m⁻³ h⁻¹.
+    /// Mean pH, mean A, mean O₂ of `model`, φ, the flux corrections in mol m⁻³ h⁻¹, the CO₂
+    /// gain.
     fn coordinates(&self, model: &DrivenModel) -> [f64; DIM] {
         let r = &model.raceway;
         let v = r.volume_m3();
         [
-            r.carbon_inventory_mol() / v,
+            r.mean_ph(),
             r.charge_inventory_eq() / v,
             r.oxygen_inventory_mol() / v,
             r.params().bio.mu_max_s / self.params.bio.mu_max_s.max(f64::MIN_POSITIVE),
@@ -666,7 +695,8 @@ impl Twin {
         for (i, row) in p.iter_mut().enumerate() {
             row[i] += q[i];
         }
-        // H at this instant: pH and DO at S2 of copies shifted in C, A, O (φ acts only through F).
+        // H at this instant: pH and DO at S2 of copies shifted in the mean pH, A at a fixed pH
+        // and O (≈ 1, 0 and 0 for the pH; φ acts only through F).
         let ph0 = self.model.raceway.ph(Site::S2);
         let do0 = self.model.raceway.dissolved_oxygen_percent(Site::S2);
         let mut h_ph = [0.0; DIM];
@@ -729,7 +759,7 @@ impl Twin {
         let alkalinity_shift = (now[A] + correction[A]).clamp(lo, hi) - now[A];
         self.model
             .raceway
-            .shift_composition(correction[C], alkalinity_shift, correction[O]);
+            .shift_at_ph(correction[C], alkalinity_shift, correction[O]);
         let (lo, hi) = ACTIVITY_BOUNDS;
         self.activity = (self.activity + correction[F]).clamp(lo, hi);
         self.model
@@ -745,12 +775,25 @@ impl Twin {
     fn estimate(&self) -> TwinEstimate {
         let c = self.coordinates(&self.model);
         let sd = |i: usize| self.covariance[i][i].max(0.0).sqrt();
+        // The DIC is a function of the mean pH and A: its variance through their covariance.
+        let r = &self.model.raceway;
+        let dic = r.carbon_inventory_mol() / r.volume_m3();
+        let dic_per = |i: usize| {
+            let mut copy = self.model.clone();
+            apply(&mut copy, i, PERTURBATION[i], &self.params);
+            let r = &copy.raceway;
+            (r.carbon_inventory_mol() / r.volume_m3() - dic) / PERTURBATION[i]
+        };
+        let g = [dic_per(C), dic_per(A)];
+        let p = &self.covariance;
+        let dic_variance =
+            g[0] * g[0] * p[C][C] + 2.0 * g[0] * g[1] * p[C][A] + g[1] * g[1] * p[A][A];
         TwinEstimate {
             time_s: self.model.time_s,
             alkalinity_eq_m3: c[A],
             alkalinity_sd_eq_m3: sd(A),
-            dic_mol_m3: c[C],
-            dic_sd_mol_m3: sd(C),
+            dic_mol_m3: dic,
+            dic_sd_mol_m3: dic_variance.max(0.0).sqrt(),
             activity: self.activity,
             activity_sd: sd(F),
             dic_flux_mol_m3_h: c[BC],
@@ -788,8 +831,8 @@ fn start_model(
 fn apply(model: &mut DrivenModel, i: usize, delta: f64, params: &PlantParams) {
     let raceway = &mut model.raceway;
     match i {
-        C => raceway.shift_composition(delta, 0.0, 0.0),
-        A => raceway.shift_composition(0.0, delta, 0.0),
+        C => raceway.shift_at_ph(delta, 0.0, 0.0),
+        A => raceway.shift_at_ph(0.0, delta, 0.0),
         O => raceway.shift_composition(0.0, 0.0, delta),
         F => {
             let activity =
@@ -1120,6 +1163,49 @@ mod tests {
             let h60 = result.prediction["60"];
             assert!(h60.samples > 250, "{h60:?}");
             assert!(h60.ph_rmse < 0.2 * h60.persistence_ph_rmse, "{h60:?}");
+        }
+    }
+
+    #[test]
+    fn white_noise_on_the_ph_readings_does_not_move_the_alkalinity() {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, StandardNormal};
+        // The model's own plant at the twin's prior (A 11, activity 1): only the readings'
+        // noise differs between the runs. Zero-mean noise must not push the estimate one way
+        // (with the DIC as the carbon coordinate, 0.01 pH took A from 10.4 to 19 in a day).
+        let defaults = PlantParams::default();
+        let clean = simulated(&defaults, &inputs(24));
+        let options = TwinOptions::from_params(&defaults);
+        let run = |records: &[PlantRecord]| {
+            assimilate(records, &defaults, &ActuatorConfig::default(), &options)
+                .unwrap()
+                .twin
+                .final_estimate
+        };
+        let reference = run(&clean);
+        assert!(
+            (reference.alkalinity_eq_m3 - 11.0).abs() < 0.3,
+            "{reference:?}"
+        );
+        for sd in [0.003, 0.01] {
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(17);
+            let noisy: Vec<PlantRecord> = clean
+                .iter()
+                .map(|r| {
+                    let e: f64 = StandardNormal.sample(&mut rng);
+                    PlantRecord {
+                        ph: r.ph.map(|ph| ph + sd * e),
+                        ..*r
+                    }
+                })
+                .collect();
+            let e = run(&noisy);
+            assert!(
+                (e.alkalinity_eq_m3 - reference.alkalinity_eq_m3).abs() < 0.5,
+                "pH noise {sd}: A {} against {} without noise",
+                e.alkalinity_eq_m3,
+                reference.alkalinity_eq_m3
+            );
         }
     }
 

@@ -590,6 +590,60 @@ impl Raceway {
         self.refresh_sites();
     }
 
+    /// Shifts every cell's pH by `ph_shift` and its alkalinity by `alkalinity_eq_m3` (the DIC
+    /// follows by the charge balance: at a fixed pH, a change of A moves the DIC with it), and
+    /// its O₂ by `oxygen_mol_m3`; each DIC kept above 1e-6 mol m⁻³, each O₂ at or above 0;
+    /// [H⁺] is solved afresh. The correction a state estimator applies in the coordinates in
+    /// which a pH reading is linear. Non-finite shifts count as 0.
+    pub fn shift_at_ph(&mut self, ph_shift: f64, alkalinity_eq_m3: f64, oxygen_mol_m3: f64) {
+        let finite = |v: f64| if v.is_finite() { v } else { 0.0 };
+        let (d_ph, d_alk, d_oxy) = (
+            finite(ph_shift),
+            finite(alkalinity_eq_m3),
+            finite(oxygen_mol_m3),
+        );
+        if !self.h_current {
+            self.solve_state();
+        }
+        for k in 0..=self.setup.n {
+            let v = self.cell_volume_m3(k);
+            let ph = 3.0 - self.ln_h[k] / std::f64::consts::LN_10;
+            let (dic, alk, oxy) = (
+                self.setup.ix(DIC, k),
+                self.setup.ix(ALK, k),
+                self.setup.ix(OXY, k),
+            );
+            let a = self.y[alk] / v;
+            // The difference of two inverses: the solver's tolerance on [H⁺] cancels.
+            let dic_shift = chem::dic_from_ph(ph + d_ph, a + d_alk, &self.consts)
+                - chem::dic_from_ph(ph, a, &self.consts);
+            let dic_shift = if dic_shift.is_finite() {
+                dic_shift
+            } else {
+                0.0
+            };
+            self.y[dic] = (self.y[dic] / v + dic_shift).max(1e-6) * v;
+            self.y[alk] = (a + d_alk) * v;
+            self.y[oxy] = (self.y[oxy] / v + d_oxy).max(0.0) * v;
+        }
+        self.refresh_sites();
+    }
+
+    /// Volume-weighted mean pH of the culture (channel cells and sump).
+    pub fn mean_ph(&self) -> f64 {
+        let sum: f64 = (0..=self.setup.n)
+            .map(|k| {
+                let ln_h = if self.h_current {
+                    self.ln_h[k]
+                } else {
+                    self.solve_cell(k).ln_h
+                };
+                self.cell_volume_m3(k) * (3.0 - ln_h / std::f64::consts::LN_10)
+            })
+            .sum();
+        sum / self.volume_m3()
+    }
+
     /// Sets the biomass concentration X to `biomass_g_m3` (ignored unless finite and ≥ 0).
     pub fn set_biomass_g_m3(&mut self, biomass_g_m3: f64) {
         if biomass_g_m3.is_finite() && biomass_g_m3 >= 0.0 {

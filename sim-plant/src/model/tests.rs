@@ -538,3 +538,74 @@ fn speed_approximations_have_a_bounded_effect() {
         assert!(carbon < 1e-3, "carbon {carbon}");
     }
 }
+
+#[test]
+fn a_shift_at_a_fixed_ph_moves_the_ph_and_the_alkalinity_it_names_and_nothing_else() {
+    let mut m = model(&PlantParams::default(), 25.0);
+    let inputs = ModelInputs {
+        co2_flow_l_min: 6.0,
+        air_flow_l_min: 200.0,
+        ..ModelInputs::default()
+    };
+    // A pH profile along the channel (the CO₂ slug), so the shift is not of a uniform culture.
+    run(&mut m, 300, &june_noon(), &inputs);
+    let cells = |m: &Raceway| {
+        (0..=m.compartments())
+            .map(|k| m.cell(k).expect("cell"))
+            .collect::<Vec<_>>()
+    };
+    let before = cells(&m);
+    let spread = before
+        .iter()
+        .map(|c| c.ph)
+        .fold(f64::NEG_INFINITY, f64::max)
+        - before.iter().map(|c| c.ph).fold(f64::INFINITY, f64::min);
+    assert!(spread > 0.01, "no pH profile to shift: spread {spread}");
+    let mean = m.mean_ph();
+
+    let mut ph_up = m.clone();
+    ph_up.shift_at_ph(0.05, 0.0, 0.0);
+    for (k, (b, a)) in before.iter().zip(cells(&ph_up)).enumerate() {
+        assert!(
+            (a.ph - b.ph - 0.05).abs() < 1e-9,
+            "cell {k}: {} → {}",
+            b.ph,
+            a.ph
+        );
+        assert!(
+            (a.alkalinity_eq_m3 - b.alkalinity_eq_m3).abs() < 1e-12,
+            "cell {k}"
+        );
+        assert!(
+            a.dic_mol_m3 < b.dic_mol_m3,
+            "cell {k}: less carbon for a higher pH"
+        );
+    }
+    assert!((ph_up.mean_ph() - mean - 0.05).abs() < 1e-9);
+    assert!((ph_up.ph(Site::S2) - m.ph(Site::S2) - 0.05).abs() < 1e-9);
+
+    let mut buffered = m.clone();
+    buffered.shift_at_ph(0.0, 1.0, 0.01);
+    for (k, (b, a)) in before.iter().zip(cells(&buffered)).enumerate() {
+        assert!((a.ph - b.ph).abs() < 1e-9, "cell {k}: {} → {}", b.ph, a.ph);
+        assert!(
+            (a.alkalinity_eq_m3 - b.alkalinity_eq_m3 - 1.0).abs() < 1e-9,
+            "cell {k}"
+        );
+        // Near pH 8 the added charge is nearly all bicarbonate: the DIC rises by about as much.
+        let d_dic = a.dic_mol_m3 - b.dic_mol_m3;
+        assert!((0.8..1.05).contains(&d_dic), "cell {k}: DIC +{d_dic}");
+        assert!(
+            (a.oxygen_mol_m3 - b.oxygen_mol_m3 - 0.01).abs() < 1e-12,
+            "cell {k}"
+        );
+    }
+
+    // Non-finite shifts change nothing.
+    let mut same = m.clone();
+    same.shift_at_ph(f64::NAN, f64::INFINITY, f64::NAN);
+    for (k, (b, a)) in before.iter().zip(cells(&same)).enumerate() {
+        assert!((a.dic_mol_m3 - b.dic_mol_m3).abs() < 1e-12, "cell {k}");
+        assert!((a.ph - b.ph).abs() < 1e-12, "cell {k}");
+    }
+}
