@@ -1172,7 +1172,8 @@ mod tests {
         use rand_distr::{Distribution, StandardNormal};
         // The model's own plant at the twin's prior (A 11, activity 1): only the readings'
         // noise differs between the runs. Zero-mean noise must not push the estimate one way
-        // (with the DIC as the carbon coordinate, 0.01 pH took A from 10.4 to 19 in a day).
+        // (the filter with the DIC as its carbon coordinate fails this: 14.7 against 10.7 at
+        // 0.01 pH).
         let defaults = PlantParams::default();
         let clean = simulated(&defaults, &inputs(24));
         let options = TwinOptions::from_params(&defaults);
