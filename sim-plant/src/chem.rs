@@ -241,6 +241,11 @@ pub fn ph_from_h(h_mol_m3: f64) -> f64 {
     3.0 - h_mol_m3.log10()
 }
 
+/// pH from ln [H⁺] (mol m⁻³), the variable the charge-balance solve works in.
+pub fn ph_from_ln_h(ln_h: f64) -> f64 {
+    3.0 - ln_h / std::f64::consts::LN_10
+}
+
 /// [H⁺] in mol m⁻³ from pH.
 pub fn h_from_ph(ph: f64) -> f64 {
     10f64.powf(3.0 - ph)

@@ -204,6 +204,15 @@ pub struct Raceway {
     fluxes: CumulativeFluxes,
 }
 
+/// `v`, or 0 when it is not finite (a state estimator's shift that must change nothing).
+fn finite_or_zero(v: f64) -> f64 {
+    if v.is_finite() {
+        v
+    } else {
+        0.0
+    }
+}
+
 /// Equilibrium constants of the parameter set at `t_c`.
 fn constants_at(p: &PlantParams, t_c: f64) -> Constants {
     Constants::at(
@@ -456,12 +465,12 @@ impl Raceway {
 
     /// True pH at a sensor site.
     pub fn ph(&self, site: Site) -> f64 {
-        3.0 - self.site_ln_h[self.site_cell(site).0] / std::f64::consts::LN_10
+        chem::ph_from_ln_h(self.site_ln_h[self.site_cell(site).0])
     }
 
     /// True pH in the sump.
     pub fn sump_ph(&self) -> f64 {
-        3.0 - self.site_ln_h[2] / std::f64::consts::LN_10
+        chem::ph_from_ln_h(self.site_ln_h[2])
     }
 
     /// True dissolved O₂ at a sensor site, % of air saturation at T_w (spec §4.6).
@@ -574,11 +583,10 @@ impl Raceway {
         alkalinity_eq_m3: f64,
         oxygen_mol_m3: f64,
     ) {
-        let finite = |v: f64| if v.is_finite() { v } else { 0.0 };
         let shifts = [
-            (DIC, finite(dic_mol_m3), 1e-6),
-            (ALK, finite(alkalinity_eq_m3), f64::NEG_INFINITY),
-            (OXY, finite(oxygen_mol_m3), 0.0),
+            (DIC, finite_or_zero(dic_mol_m3), 1e-6),
+            (ALK, finite_or_zero(alkalinity_eq_m3), f64::NEG_INFINITY),
+            (OXY, finite_or_zero(oxygen_mol_m3), 0.0),
         ];
         for k in 0..=self.setup.n {
             let v = self.cell_volume_m3(k);
@@ -596,18 +604,17 @@ impl Raceway {
     /// [H⁺] is solved afresh. The correction a state estimator applies in the coordinates in
     /// which a pH reading is linear. Non-finite shifts count as 0.
     pub fn shift_at_ph(&mut self, ph_shift: f64, alkalinity_eq_m3: f64, oxygen_mol_m3: f64) {
-        let finite = |v: f64| if v.is_finite() { v } else { 0.0 };
         let (d_ph, d_alk, d_oxy) = (
-            finite(ph_shift),
-            finite(alkalinity_eq_m3),
-            finite(oxygen_mol_m3),
+            finite_or_zero(ph_shift),
+            finite_or_zero(alkalinity_eq_m3),
+            finite_or_zero(oxygen_mol_m3),
         );
         if !self.h_current {
             self.solve_state();
         }
         for k in 0..=self.setup.n {
             let v = self.cell_volume_m3(k);
-            let ph = 3.0 - self.ln_h[k] / std::f64::consts::LN_10;
+            let ph = chem::ph_from_ln_h(self.ln_h[k]);
             let (dic, alk, oxy) = (
                 self.setup.ix(DIC, k),
                 self.setup.ix(ALK, k),
@@ -615,13 +622,10 @@ impl Raceway {
             );
             let a = self.y[alk] / v;
             // The difference of two inverses: the solver's tolerance on [H⁺] cancels.
-            let dic_shift = chem::dic_from_ph(ph + d_ph, a + d_alk, &self.consts)
-                - chem::dic_from_ph(ph, a, &self.consts);
-            let dic_shift = if dic_shift.is_finite() {
-                dic_shift
-            } else {
-                0.0
-            };
+            let dic_shift = finite_or_zero(
+                chem::dic_from_ph(ph + d_ph, a + d_alk, &self.consts)
+                    - chem::dic_from_ph(ph, a, &self.consts),
+            );
             self.y[dic] = (self.y[dic] / v + dic_shift).max(1e-6) * v;
             self.y[alk] = (a + d_alk) * v;
             self.y[oxy] = (self.y[oxy] / v + d_oxy).max(0.0) * v;
@@ -638,7 +642,7 @@ impl Raceway {
                 } else {
                     self.solve_cell(k).ln_h
                 };
-                self.cell_volume_m3(k) * (3.0 - ln_h / std::f64::consts::LN_10)
+                self.cell_volume_m3(k) * chem::ph_from_ln_h(ln_h)
             })
             .sum();
         sum / self.volume_m3()
