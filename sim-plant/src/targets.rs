@@ -8,8 +8,9 @@
 //!   the first two peaks of −dΔ/dt; sustained = slope of Δ between 13 and 33 min. Per L/min.
 //! - Air (item 3): the same twins, the step twin opens the air valve (200 L/min default);
 //!   sustained slope of Δ between 13 and 33 min, per 100 L/min.
-//! - DO (item 4): PI + DO PLC until true G first reaches 700 W/m², then air forced off; mean
-//!   slope of the true DO at S2 over the next 30 min.
+//! - DO (item 4): the data's experiment (spec §5.4): PI + DO PLC, the air valve held open at
+//!   500 L/min (which holds the DO near 160 %) for the hour before true G first reaches
+//!   700 W/m², then forced off; mean slope of the true DO at S2 over the next 30 min.
 //! - CO2 demand (item 5): the PI run: mean delivered CO2 11–15 h local, CO2 over the day.
 //! - Night (item 6): PI with 200 L/min air at night over two days; true pH drift at S2 and mean
 //!   DO between 23:00 and 05:00 local.
@@ -204,17 +205,40 @@ fn air_target(settings: &Settings) -> Result<Target, RunError> {
     ))
 }
 
-fn do_target(settings: &Settings) -> Result<Target, RunError> {
-    let mut sim = simulation(settings, 1, None)?;
-    while sim.weather().global_irradiance_w_m2 < 700.0 && !sim.is_finished() {
-        sim.step();
+/// Air flow that holds the DO near 160 % at midday before the switch (spec §5.4: "500 L/min
+/// holds ≈ 160 %"), L/min.
+const DO_HOLD_AIR_L_MIN: f64 = 500.0;
+/// How long that flow runs before the air goes off, s.
+const DO_HOLD_S: u32 = 3600;
+
+/// The data's air-off experiment (spec §5.4: "160 → 220 % in 30 min" after 375–500 L/min):
+/// the air valve held open at [`DO_HOLD_AIR_L_MIN`] for the hour before true G first reaches
+/// 700 W/m², then closed. Returns the true DO at S2 when the air goes off and its mean slope
+/// over the next 30 min, %/min.
+fn air_off_experiment(settings: &Settings) -> Result<(f64, f64), RunError> {
+    let mut probe = simulation(settings, 1, None)?;
+    let mut to_700_s: u32 = 0;
+    while probe.weather().global_irradiance_w_m2 < 700.0 && !probe.is_finished() {
+        probe.step();
+        to_700_s += 1;
     }
+    let mut held = settings.clone();
+    held.actuators.air_on_flow_l_min = DO_HOLD_AIR_L_MIN;
+    let mut sim = simulation(&held, 1, None)?;
+    sim.advance(to_700_s.saturating_sub(DO_HOLD_S));
+    sim.set_air_override(Some(true));
+    sim.advance(to_700_s.min(DO_HOLD_S));
     sim.set_air_override(Some(false));
     let start = sim.truth().dissolved_oxygen_percent(Site::S2);
     sim.advance(30 * 60);
     let slope = (sim.truth().dissolved_oxygen_percent(Site::S2) - start) / 30.0;
+    Ok((start, slope))
+}
+
+fn do_target(settings: &Settings) -> Result<Target, RunError> {
+    let (_, slope) = air_off_experiment(settings)?;
     Ok(target(
-        "4. DO rise with air off at G = 700 W/m2",
+        "4. DO rise, air off at G = 700 after 500 L/min",
         slope,
         "%/min",
         1.5,
@@ -341,5 +365,17 @@ mod tests {
     fn slope_per_minute() {
         let delta: Vec<f64> = (0..200).map(|t| -0.001 * t as f64 / 60.0).collect();
         assert!((slope_per_min(&delta, 10, 130) + 0.001).abs() < 1e-12);
+    }
+
+    /// The air-off target starts where the data's experiments did: 500 L/min has pulled the DO
+    /// down from the DO PLC's 180–200 % to near 160 %, and with the air off it rises.
+    #[test]
+    fn the_air_off_experiment_starts_from_the_do_that_500_l_min_holds() {
+        let (start, slope) = air_off_experiment(&Settings::default()).unwrap();
+        assert!(
+            (150.0..180.0).contains(&start),
+            "DO at the switch {start} %"
+        );
+        assert!(slope > 0.5, "DO slope {slope} %/min");
     }
 }
