@@ -87,7 +87,8 @@ pub struct Fopdt {
 }
 
 /// One switch of the air off in daylight (spec §13a-4): the DO slope over the next
-/// [`DO_RISE_MIN`] minutes, measured and modelled from the same state.
+/// [`DO_RISE_MIN`] minutes, and over [`DO_RISE_LONG_MIN`] where the air stays off that long,
+/// measured and modelled from the same state.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
 pub struct DoRise {
     /// Minute of the file at which the air went off.
@@ -98,10 +99,17 @@ pub struct DoRise {
     pub data_percent_min: f64,
     /// The model's, started from the measured pH and DO at the switch, % min⁻¹.
     pub model_percent_min: f64,
+    /// Measured DO slope over [`DO_RISE_LONG_MIN`] minutes, % min⁻¹, where the air stays off
+    /// that long.
+    pub data_long_percent_min: Option<f64>,
+    /// The model's over the same minutes, from the same state.
+    pub model_long_percent_min: Option<f64>,
 }
 
 /// Minutes of air off over which the DO rise is measured.
 pub const DO_RISE_MIN: usize = 10;
+/// The longer window of the DO rise: the half hour of spec §5.4 ("160 → 220 % in 30 min").
+pub const DO_RISE_LONG_MIN: usize = 30;
 
 /// The 11–15 h CO₂ use of a day (spec §13a-5).
 #[derive(Clone, Copy, Debug, PartialEq, Serialize)]
@@ -439,17 +447,30 @@ pub fn identify(
             {
                 continue;
             }
-            let slope = |first: f64, last: f64| (last - first) / DO_RISE_MIN as f64;
-            let data_do: Vec<f64> = after
+            // The model runs over the longer window where the air stays off for its minutes
+            // (the record at its end may show the air back on: the staircases switch it back
+            // on after 30 min, and data and model see the same last minute); its first minutes
+            // do not depend on how far it runs.
+            let long = records.get(k..=k + DO_RISE_LONG_MIN).filter(|rows| {
+                rows[..DO_RISE_LONG_MIN]
+                    .iter()
+                    .all(|r| r.air_flow_l_min < 5.0)
+            });
+            let run = long.unwrap_or(after);
+            let data_do: Vec<f64> = run
                 .iter()
                 .map(|r| r.do_percent.unwrap_or(f64::NAN))
                 .collect();
-            let model_do = model_do(after, params, actuators, start.depth_m, start.biomass_g_m3)?;
+            let model_do = model_do(run, params, actuators, start.depth_m, start.biomass_g_m3)?;
+            let slope = |v: &[f64], minutes: usize| (v[minutes] - v[0]) / minutes as f64;
+            let long_slope = |v: &[f64]| long.map(|_| slope(v, DO_RISE_LONG_MIN));
             do_rises.push(DoRise {
                 minute: after[0].time_s / 60.0,
                 irradiance_w_m2: after[0].global_irradiance_w_m2,
-                data_percent_min: slope(data_do[0], data_do[DO_RISE_MIN]),
-                model_percent_min: slope(model_do[0], model_do[DO_RISE_MIN]),
+                data_percent_min: slope(&data_do, DO_RISE_MIN),
+                model_percent_min: slope(&model_do, DO_RISE_MIN),
+                data_long_percent_min: long_slope(&data_do),
+                model_long_percent_min: long_slope(&model_do),
             });
         }
         let minute_of_day = |r: &PlantRecord| r.time_s / 60.0 - f64::from(day) * 1440.0;
@@ -524,11 +545,18 @@ pub fn write_text(result: &IdentifyResult, out: &mut dyn std::io::Write) -> std:
     }
     for d in &result.per_day {
         for e in &d.do_rises {
-            writeln!(
+            write!(
                 out,
                 "day {} minute {:.0}: air off at G {:.0} W/m2, DO rise over {} min: data {:+.2} %/min, model {:+.2} %/min",
                 d.day, e.minute, e.irradiance_w_m2, DO_RISE_MIN, e.data_percent_min, e.model_percent_min
             )?;
+            if let (Some(data), Some(model)) = (e.data_long_percent_min, e.model_long_percent_min) {
+                write!(
+                    out,
+                    "; over {DO_RISE_LONG_MIN} min: data {data:+.2} %/min, model {model:+.2} %/min"
+                )?;
+            }
+            writeln!(out)?;
         }
         if let Some(m) = &d.midday_co2 {
             writeln!(
@@ -587,6 +615,67 @@ mod tests {
             }
         }
         ph
+    }
+
+    /// Air at 500 L/min from 11:00, off 12:00–12:30 and 14:00–14:15 (on again between and
+    /// after), the DO rising 2 %/min while off; G 800 W/m².
+    fn air_off_day() -> String {
+        let air = |minute: u32| match minute {
+            720..750 | 840..855 => 0.0,
+            660.. => 500.0,
+            _ => 200.0,
+        };
+        let mut text = format!("{HEADER}\n");
+        let mut dissolved_oxygen = 160.0;
+        for minute in 0..1440u32 {
+            text.push_str(&format!(
+                "0,{minute},800,0,{},{},0,0,50,25,-90,1,0.5,{:.5},{dissolved_oxygen:.2},0.150,25\n",
+                air(minute),
+                co2(minute),
+                fopdt_ph(minute, -0.12, 25.0, 4.0)
+            ));
+            dissolved_oxygen = if air(minute) < 5.0 {
+                dissolved_oxygen + 2.0
+            } else {
+                160.0
+            };
+        }
+        text
+    }
+
+    #[test]
+    fn the_do_rise_is_measured_over_30_min_where_the_air_stays_off_that_long() {
+        let data = Arc::new(
+            ReplayData::from_reader(
+                air_off_day().as_bytes(),
+                NaiveDate::from_ymd_opt(2023, 7, 15).unwrap(),
+            )
+            .unwrap(),
+        );
+        let result = identify(
+            data,
+            "test".to_string(),
+            &PlantParams::default(),
+            &ActuatorConfig::default(),
+            &IdentifyOptions::default(),
+        )
+        .unwrap();
+        let rises = &result.per_day[0].do_rises;
+        assert_eq!(rises.len(), 2, "{rises:?}");
+        let (half_hour, quarter) = (&rises[0], &rises[1]);
+        assert_eq!((half_hour.minute, quarter.minute), (720.0, 840.0));
+        assert!(
+            (half_hour.data_percent_min - 2.0).abs() < 1e-9,
+            "{half_hour:?}"
+        );
+        let long = half_hour.data_long_percent_min.unwrap();
+        assert!((long - 2.0).abs() < 1e-9, "{half_hour:?}");
+        let model_long = half_hour.model_long_percent_min.unwrap();
+        assert!(model_long.is_finite() && model_long > 0.0, "{half_hour:?}");
+        // 15 min off: the 10-min rise only.
+        assert!((quarter.data_percent_min - 2.0).abs() < 1e-9, "{quarter:?}");
+        assert_eq!(quarter.data_long_percent_min, None);
+        assert_eq!(quarter.model_long_percent_min, None);
     }
 
     #[test]
