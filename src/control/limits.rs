@@ -2,7 +2,8 @@
 //!
 //! Invariant: [`ActionLimits::apply`] returns a finite value in `[min_l_min, max_l_min]` for
 //! any input, NaN and infinities included, provided the limits themselves are valid
-//! ([`ActionLimits::problems`] is empty).
+//! ([`ActionLimits::problems`] is empty: finite, `0 ≤ min ≤ max`; the top is the plant's
+//! mass-flow controller, 10 L/min by default).
 
 use serde::{Deserialize, Serialize};
 
@@ -40,6 +41,13 @@ impl ActionLimits {
             out.push(format!(
                 "limits: range [{:?}, {:?}] L/min must be finite and non-decreasing",
                 self.min_l_min, self.max_l_min
+            ));
+        }
+        // A flow setpoint below 0 means nothing to a mass-flow controller.
+        if self.min_l_min < 0.0 {
+            out.push(format!(
+                "limits.min_l_min: value {:?} must be at least 0 L/min",
+                self.min_l_min
             ));
         }
         if let Some(r) = self.max_rate_l_min_per_s {
@@ -133,5 +141,13 @@ mod tests {
         };
         assert_eq!(l.problems().len(), 2);
         assert!(ActionLimits::default().problems().is_empty());
+        let negative = ActionLimits {
+            min_l_min: -5.0,
+            ..ActionLimits::default()
+        };
+        assert_eq!(
+            negative.problems(),
+            vec!["limits.min_l_min: value -5.0 must be at least 0 L/min".to_string()]
+        );
     }
 }
