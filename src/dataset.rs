@@ -13,12 +13,12 @@
 //! | `mode` | `idle`, `agent`, `pid` or `fallback` at tick k |
 //! | `active` | 1 when the controller was active at tick k |
 //! | `usable` | 1 when the row may be used for training: ticks k and k+1 active, tick k nominal (no fallback), both observations finite, reward present |
-//! | `o.<field>` × 12 | observation at tick k (layout of `control::observation`) |
+//! | `o.<field>` × 13 | observation at tick k (layout of `control::observation`) |
 //! | `action_co2_l_min` | CO2 flow applied from tick k, L/min |
 //! | `reward` | reward of tick k+1, `−ln(e² + 1e−6)` (`NaN` when tick k+1's pH was invalid) |
 //! | `next_time_utc` | tick k+1 |
 //! | `next_active` | 1 when active at tick k+1 |
-//! | `next_o.<field>` × 12 | observation at tick k+1 |
+//! | `next_o.<field>` × 13 | observation at tick k+1 |
 //!
 //! Numbers are written with Rust's shortest round-trip formatting (`NaN` for missing), so a
 //! write–read cycle is exact. The action is the setpoint the controller wrote (simulation) or,

@@ -21,9 +21,10 @@
 //! Readers that must never alter the file (the `export` command, while the daemon writes)
 //! open it with [`Historian::open_read_only`].
 //!
-//! Invariants: one row per tick time (a second record of the same tick time is refused and the
-//! first kept); rows are read back in tick-time order; a record reads back equal to what was
-//! written (NaN as NaN).
+//! Invariants: one row per recorded tick, keyed by a sequence number (`seq`, since schema
+//! migration 3; the tick time is indexed but not unique), so a tick time that repeats or goes
+//! back (a plant clock jump) is a row of its own; rows are read back in the order they were
+//! recorded; a record reads back equal to what was written (NaN as NaN).
 
 mod checkpoint;
 mod error;
@@ -301,7 +302,7 @@ impl Historian {
         Ok(count)
     }
 
-    /// The ticks of [from, to) by tick time, oldest first.
+    /// The ticks whose tick time lies in [from, to), in the order they were recorded.
     pub fn ticks(
         &self,
         from: DateTime<Utc>,
@@ -324,7 +325,7 @@ impl Historian {
         Ok(u64::try_from(n).unwrap_or(0))
     }
 
-    /// The tick with the latest tick time.
+    /// The tick recorded last (which is the latest tick time unless the clock went back).
     pub fn last_tick(&self) -> Result<Option<TickRecord>, HistorianError> {
         let sql = format!("{} ORDER BY seq DESC LIMIT 1", self.select_sql);
         let mut statement = self

@@ -13,6 +13,12 @@
 //! `finetune` commands (transition files → policy artifacts); [`historian`] records every tick
 //! in SQLite and exports transitions and CSV; [`policy_store`] keeps every policy version with
 //! the current pointer, promotion, rollback and the fallback past a corrupt version;
+//! [`nightly`] is the nightly cycle (the last days' transitions → fine-tune → gate → promote or
+//! reject) shared by the daemon and the study's `rl-ft` row; [`twin`] builds the gate's check
+//! day on the plant's twin from the recorded ticks; [`day_report`] writes the report of one
+//! plant day (`phagent report --day D`, and the daemon's after each night) from the historian
+//! and the policy store; [`demo`] is `phagent demo`, the paper's pipeline end to end over OPC UA
+//! on an in-process `sim-plant`;
 //! [`output`] writes the commands' output files, never over one of their inputs; [`cli`] is
 //! the command line and [`error`] the one error type its commands end with.
 

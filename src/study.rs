@@ -1,21 +1,3 @@
-//! The simulation study: the classic baselines on held-out November days, and their tuning on
-//! April training days.
-//!
-//! Controllers (all through the one [`Controller::step`], same activation rule and limits):
-//! - `pid`: the paper's nominal PI on the raw measured pH;
-//! - `pi-filt`: the same PI on the pH through a first-order filter of time constant τ;
-//! - `pi-ff`: `pi-filt` plus a static irradiance feedforward `u_ff = k_ff · I`.
-//!
-//! Tuning ([`tune_baselines`]) uses the training scenario only (`april-training`, never the
-//! test days): first a grid over τ with `k_ff = 0`, minimising `J = IAE + w·CCE`; then, at the
-//! best τ, a grid over `k_ff`. The `--quick` grids are coarser. With common random numbers
-//! (one seed for all candidates) the comparison between candidates is paired.
-//!
-//! The learned rows `rl` and `rl-ft` are in [`learned`].
-//!
-//! Evaluation ([`evaluate`]) runs each controller on the test scenario (`november-test`) for
-//! every weather seed and averages the indices (`closed_loop`). Same seeds → same numbers.
-
 //! The simulation study: the classic baselines and the learned rows, on a plant ensemble,
 //! under the evaluation protocol of [`protocol`] (`docs/evaluation.md`).
 //!

@@ -1,7 +1,9 @@
-//! Times the plant model alone: one simulated clear June day at 1 s steps (N = 40 by default),
-//! with a simple PI on the S2 pH and DO-driven air, as the whole simulation would drive it.
+//! Times the plant model alone: simulated clear June days at 1 s steps, with a simple PI on the
+//! S2 pH and DO-driven air, as the whole simulation would drive it.
 //!
-//! `cargo run --release -p sim-plant --example model_day [-- <days> [<compartments>]]`
+//! `cargo run --release -p sim-plant --example model_day [-- <days> [<compartments>]]`: the
+//! optional first argument is the number of days (3 by default), the optional second the number
+//! of compartments N (by default `PlantParams::default()`'s, 34).
 
 use std::time::Instant;
 

@@ -4,7 +4,8 @@
 //! it against the table the migrations build, so the record and the schema cannot drift apart.
 //!
 //! Encoding: the tick time and the wall time are INTEGER nanoseconds since the Unix epoch
-//! (UTC; the tick time is the primary key), sample source times RFC 3339 text with nanoseconds
+//! (UTC; the primary key is the sequence number `seq`, which SQLite assigns on insert, and the
+//! tick time is indexed but not unique), sample source times RFC 3339 text with nanoseconds
 //! (a device may send any date, e.g. OPC UA's null time of 1601, which nanosecond integers
 //! cannot hold), NaN as NULL (SQLite has no NaN; it reads back as NaN), infinities as REAL
 //! infinities, flags as 0/1, the mode and the qualities by name, the faults as a JSON array of
@@ -22,7 +23,8 @@ use crate::dataset::DatasetTick;
 /// Everything the historian keeps of one tick.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TickRecord {
-    /// Tick time (plant clock or system clock) and the plant's UTC offset; unique per row.
+    /// Tick time (plant clock or system clock) and the plant's UTC offset; not unique: a tick
+    /// time may repeat or go back (a plant clock jump).
     pub time: TickTime,
     /// System clock when the tick was recorded.
     pub wall_time: DateTime<Utc>,

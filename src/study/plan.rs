@@ -43,8 +43,9 @@ pub struct StudyPlan {
     /// every variant).
     #[arg(long = "plant-variant")]
     pub plant_variants: Vec<String>,
-    /// `rl-paper` trains with the paper's own budget (4 000 epochs × 500 steps, about 2 h per
-    /// policy on one core) instead of the study's.
+    /// `rl-paper` trains with the paper's own budget (4 000 epochs × 500 steps = 2 000 000
+    /// steps, at 4.5–7.5 ms per step about 2.5–4 h per policy on one core) instead of the
+    /// study's.
     #[arg(long)]
     pub paper_budget: bool,
     /// Cells (plants) run at once, each in its own process; default the machine's cores.
@@ -164,8 +165,9 @@ pub struct StudyPlan {
     #[arg(long)]
     pub plots: Option<PathBuf>,
     /// Run the drifting season NAME (a sim-plant scenario, e.g. `spring-season`) instead of
-    /// the split: rows pid, pi-ff (tuned on its first days), rl and rl-ft (trained on the PI's
-    /// first days; rl-ft through the nightly cycle every night); weather seeds default
+    /// the split: rows pid, pi-ff (tuned on its first days), pi-ff-weekly (pi-ff re-tuned on
+    /// each later week), rl and rl-ft (trained on the PI's first days; rl-ft through the nightly
+    /// cycle every night); weather seeds default
     /// 101,102,103, training seeds 0,1,2; one thread per weather seed up to `--jobs`.
     #[arg(long)]
     pub season: Option<String>,

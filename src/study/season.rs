@@ -6,7 +6,8 @@
 //! 1. the first `training_days` days of the season under the nominal PI (`pid`): its
 //!    transitions are the learned rows' training data, as at a new site;
 //! 2. `pi-ff`'s constants are tuned on those days (the study's procedure, [`tune_on`]);
-//! 3. rows over the whole season: `pid`, `pi-ff`, `rl` (one policy per training seed, trained
+//! 3. rows over the whole season: `pid`, `pi-ff`, `pi-ff-weekly` (`pi-ff` re-tuned at the night that
+//!    closes each later week, on that week), `rl` (one policy per training seed, trained
 //!    on step 1's data, frozen), `rl-ft` (the same policies through the nightly cycle every
 //!    night, [`crate::nightly`], with the study's nightly settings and gate);
 //! 4. the score is the mean daily index over the last `scored_days` days, paired per
