@@ -617,6 +617,25 @@ mod tests {
         ph
     }
 
+    /// `identify` of the file `text` (one day of 15 July 2023) with `options`.
+    fn identify_text(
+        text: &str,
+        options: &IdentifyOptions,
+    ) -> Result<IdentifyResult, ReplayRunError> {
+        let data = ReplayData::from_reader(
+            text.as_bytes(),
+            NaiveDate::from_ymd_opt(2023, 7, 15).unwrap(),
+        )
+        .unwrap();
+        identify(
+            Arc::new(data),
+            "test".to_string(),
+            &PlantParams::default(),
+            &ActuatorConfig::default(),
+            options,
+        )
+    }
+
     /// Air at 500 L/min from 11:00, off 12:00–12:30 and 14:00–14:15 (on again between and
     /// after), the DO rising 2 %/min while off; G 800 W/m².
     fn air_off_day() -> String {
@@ -645,21 +664,7 @@ mod tests {
 
     #[test]
     fn the_do_rise_is_measured_over_30_min_where_the_air_stays_off_that_long() {
-        let data = Arc::new(
-            ReplayData::from_reader(
-                air_off_day().as_bytes(),
-                NaiveDate::from_ymd_opt(2023, 7, 15).unwrap(),
-            )
-            .unwrap(),
-        );
-        let result = identify(
-            data,
-            "test".to_string(),
-            &PlantParams::default(),
-            &ActuatorConfig::default(),
-            &IdentifyOptions::default(),
-        )
-        .unwrap();
+        let result = identify_text(&air_off_day(), &IdentifyOptions::default()).unwrap();
         let rises = &result.per_day[0].do_rises;
         assert_eq!(rises.len(), 2, "{rises:?}");
         let (half_hour, quarter) = (&rises[0], &rises[1]);
@@ -689,21 +694,7 @@ mod tests {
                 fopdt_ph(minute, gain, tau_min, dead_min)
             ));
         }
-        let data = Arc::new(
-            ReplayData::from_reader(
-                text.as_bytes(),
-                NaiveDate::from_ymd_opt(2023, 7, 15).unwrap(),
-            )
-            .unwrap(),
-        );
-        let result = identify(
-            data,
-            "test".to_string(),
-            &PlantParams::default(),
-            &ActuatorConfig::default(),
-            &IdentifyOptions::default(),
-        )
-        .unwrap();
+        let result = identify_text(&text, &IdentifyOptions::default()).unwrap();
         assert_eq!(result.per_day.len(), 1);
         let d = &result.per_day[0].data;
         assert!((d.gain_ph_per_l_min - gain).abs() < 0.01, "{d:?}");
@@ -720,17 +711,8 @@ mod tests {
         );
         assert_eq!(result.per_day[0].co2_steps, 23);
         // A window that is not a window is an error naming the options.
-        let err = identify(
-            Arc::new(
-                ReplayData::from_reader(
-                    text.as_bytes(),
-                    NaiveDate::from_ymd_opt(2023, 7, 15).unwrap(),
-                )
-                .unwrap(),
-            ),
-            "test".to_string(),
-            &PlantParams::default(),
-            &ActuatorConfig::default(),
+        let err = identify_text(
+            &text,
             &IdentifyOptions {
                 from_h: 18.0,
                 to_h: 8.0,
