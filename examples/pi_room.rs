@@ -4,13 +4,14 @@
 //! noise, no quantum, no lag: what better filtering could win at most). Each against pi-ff,
 //! paired over the split's weather seeds with the study's bootstrap (`study::stats::paired`).
 //!
-//! `cargo run --release --example pi_room` (development split only: `october-development`,
-//! seeds 1–5; the tuning on `april-training`, seed 7, as the study does it).
+//! `cargo run --release --example pi_room [SEEDS]` (development split only: `october-development`,
+//! seeds 1–5 or the comma-separated SEEDS, which the protocol checks are development seeds; the
+//! tuning on `april-training`, seed 7, as the study does it).
 
 use phagent::closed_loop::{self, Indices, PhInput};
 use phagent::control::{ControlConfig, Controller};
 use phagent::study::plants::Plant;
-use phagent::study::protocol::Split;
+use phagent::study::protocol::{self, Split};
 use phagent::study::stats::paired;
 use phagent::study::{tune_baselines, Baseline, StudyOptions};
 
@@ -35,7 +36,16 @@ fn run(
 }
 
 fn main() -> anyhow::Result<()> {
-    let options = StudyOptions::new(false, Split::Development);
+    let mut options = StudyOptions::new(false, Split::Development);
+    if let Some(seeds) = std::env::args().nth(1) {
+        options.weather_seeds = seeds
+            .split(',')
+            .map(|s| s.trim().parse())
+            .collect::<Result<_, _>>()?;
+    }
+    for &seed in &options.weather_seeds {
+        protocol::require_development("pi_room", &options.evaluation_scenario, seed)?;
+    }
     let plant = Plant::nominal();
     let tuning = tune_baselines(&options, &plant, |_| {})?.tuning;
     let pi_ff = Baseline::PiFf.config(&options.base_config(), &tuning);
