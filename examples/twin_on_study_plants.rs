@@ -23,13 +23,7 @@ fn main() -> anyhow::Result<()> {
         .transpose()?
         .unwrap_or(phagent::twin::DEFAULT_TWIN_DAYS);
     let pi = ControlConfig::default();
-    let pi_ff = Baseline::PiFf.config(
-        &pi,
-        &Tuning {
-            ph_filter_time_constant_s: 90.0,
-            feedforward_l_min_per_w_m2: 0.004,
-        },
-    );
+    let pi_ff = Baseline::PiFf.config(&pi, &Tuning::new(90.0, 0.004));
     let settings = TwinSettings {
         params: PlantParams::default(),
         days,

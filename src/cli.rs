@@ -122,21 +122,22 @@ pub enum Command {
         #[arg(long, default_value_t = 0.01)]
         wall_period_s: f64,
     },
-    /// The evaluation study: per plant, tune pi-filt and pi-ff and train the learned rows on
+    /// The evaluation study: per plant, tune pi-filt, pi-ff and pi-tuned and train the learned rows on
     /// the April development days, then run every row on the split's days (the November test
     /// days by default); prints per-plant and pooled tables with paired 95 % intervals.
     Study {
-        /// Comma-separated controllers: pid, pi-filt, pi-ff, rl, rl-ft, rl-paper, rl-td3bc.
+        /// Comma-separated controllers: pid, pi-filt, pi-ff, pi-tuned, rl, rl-ft, rl-paper,
+        /// rl-td3bc.
         #[arg(
             long,
             value_delimiter = ',',
-            default_value = "pid,pi-filt,pi-ff,rl,rl-ft,rl-paper,rl-td3bc"
+            default_value = "pid,pi-filt,pi-ff,pi-tuned,rl,rl-ft,rl-paper,rl-td3bc"
         )]
         controllers: Vec<String>,
         #[command(flatten)]
         args: StudyPlan,
     },
-    /// Only the tuning of pi-filt and pi-ff on the training days (grid and choice).
+    /// Only the tuning of pi-filt, pi-ff and pi-tuned on the training days (grid and choice).
     Tune {
         #[command(flatten)]
         args: StudyPlan,
@@ -371,9 +372,11 @@ fn print_outcome(outcome: &TrainOutcome, out: &Path) {
 
 fn print_point(p: &GridPoint) {
     eprintln!(
-        "tuning: tau {:>5.1} s, k_ff {:.4}: IAE {:.1}, CCE {:.1}, J {:.1}",
+        "tuning: tau {:>5.1} s, k_ff {:.4}, Kp {:.1}, Ti {:.0} s: IAE {:.1}, CCE {:.1}, J {:.1}",
         p.ph_filter_time_constant_s,
         p.feedforward_l_min_per_w_m2,
+        p.pi_gains.kp_l_min_per_ph,
+        p.pi_gains.ti_s,
         p.indices.iae_ph_s,
         p.indices.cce_l_min,
         p.objective
@@ -545,8 +548,14 @@ pub fn run(cli: Cli) -> Result<(), Error> {
         }
         Command::Tune { args } => {
             let report = args.tune(print_point)?;
+            let gains = report.tuning.pi_gains.map_or_else(String::new, |g| {
+                format!(
+                    "; pi-tuned: kp_l_min_per_ph = {}, ti_s = {}",
+                    g.kp_l_min_per_ph, g.ti_s
+                )
+            });
             println!(
-                "chosen: ph_filter_time_constant_s = {}, feedforward_l_min_per_w_m2 = {}{}",
+                "chosen: ph_filter_time_constant_s = {}, feedforward_l_min_per_w_m2 = {}{gains}{}",
                 report.tuning.ph_filter_time_constant_s,
                 report.tuning.feedforward_l_min_per_w_m2,
                 if report.at_grid_edge {

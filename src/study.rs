@@ -5,12 +5,16 @@
 //! - `pid`: the paper's nominal PI on the raw measured pH;
 //! - `pi-filt`: the same PI on the pH through a first-order filter of time constant τ;
 //! - `pi-ff`: `pi-filt` plus a static irradiance feedforward `u_ff = k_ff · I`;
+//! - `pi-tuned`: `pi-ff` with the PI's own gains (integral time, then proportional gain) tuned
+//!   too: the PI a process engineer would leave after retuning it on the site's training days;
 //! - the learned rows `rl`, `rl-ft`, `rl-paper`, `rl-td3bc` of [`learned`].
 //!
 //! Tuning ([`tune_baselines`]) uses the development split's training scenario
 //! (`april-training`) of the plant being studied: first a grid over τ with `k_ff = 0`,
-//! minimising `J = IAE + w·CCE`; then, at the best τ, a grid over `k_ff`. The `--quick` grids
-//! are coarser. With common random numbers (one seed for all candidates) the comparison between
+//! minimising `J = IAE + w·CCE`; then, at the best τ, a grid over `k_ff`; for `pi-tuned`,
+//! then, at the best τ and `k_ff`, a grid of factors on the plant PI's integral time `Ti`, and at
+//! the best `Ti` a grid of factors on its gain `Kp`. `pi-ff` keeps the plant's gains (the
+//! learned rows' PI is `pi-ff`'s). The `--quick` grids are coarser. With common random numbers (one seed for all candidates) the comparison between
 //! candidates is paired.
 //!
 //! Evaluation ([`evaluate`]) runs each controller on the split's evaluation scenario for every
@@ -31,7 +35,7 @@ pub mod stats;
 use serde::{Deserialize, Serialize};
 
 use crate::closed_loop::{self, ClosedLoopError, Indices, PhInput};
-use crate::control::{ActivationConfig, ControlConfig, ControlError, Controller};
+use crate::control::{ActivationConfig, ControlConfig, ControlError, Controller, PiGains};
 use crate::dataset::{DatasetError, DatasetTick, TransitionWriter};
 use crate::study::plants::Plant;
 use crate::study::protocol::{ProtocolError, Split};
@@ -59,7 +63,9 @@ pub enum StudyError {
     #[error(transparent)]
     Protocol(#[from] ProtocolError),
     /// An unknown controller name.
-    #[error("controller {0}: unknown (known: pid, pi-filt, pi-ff, rl, rl-ft, rl-paper, rl-td3bc)")]
+    #[error(
+        "controller {0}: unknown (known: pid, pi-filt, pi-ff, pi-tuned, rl, rl-ft, rl-paper, rl-td3bc)"
+    )]
     UnknownController(String),
     /// Cell results that do not make one study.
     #[error("study cells: {0}")]
@@ -112,15 +118,18 @@ pub enum Baseline {
     PiFilt,
     /// The filtered PI with irradiance feedforward.
     PiFf,
+    /// `PiFf` with the PI's gains tuned too.
+    PiTuned,
 }
 
 impl Baseline {
-    /// Parses `pid`, `pi-filt` or `pi-ff`.
+    /// Parses `pid`, `pi-filt`, `pi-ff` or `pi-tuned`.
     pub fn parse(name: &str) -> Result<Baseline, StudyError> {
         match name {
             "pid" => Ok(Baseline::Pid),
             "pi-filt" => Ok(Baseline::PiFilt),
             "pi-ff" => Ok(Baseline::PiFf),
+            "pi-tuned" => Ok(Baseline::PiTuned),
             other => Err(StudyError::UnknownController(other.to_owned())),
         }
     }
@@ -131,6 +140,7 @@ impl Baseline {
             Baseline::Pid => "pid",
             Baseline::PiFilt => "pi-filt",
             Baseline::PiFf => "pi-ff",
+            Baseline::PiTuned => "pi-tuned",
         }
     }
 
@@ -140,22 +150,40 @@ impl Baseline {
         match self {
             Baseline::Pid => {}
             Baseline::PiFilt => c.pi.ph_filter_time_constant_s = tuning.ph_filter_time_constant_s,
-            Baseline::PiFf => {
+            Baseline::PiFf | Baseline::PiTuned => {
                 c.pi.ph_filter_time_constant_s = tuning.ph_filter_time_constant_s;
                 c.pi.feedforward_l_min_per_w_m2 = tuning.feedforward_l_min_per_w_m2;
             }
+        }
+        if let (Baseline::PiTuned, Some(gains)) = (self, tuning.pi_gains) {
+            c.pi.gains = gains;
         }
         c
     }
 }
 
-/// The tuned constants of `pi-filt` and `pi-ff`.
+/// The tuned constants of `pi-filt`, `pi-ff` and `pi-tuned`.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Tuning {
     /// Filter time constant, s.
     pub ph_filter_time_constant_s: f64,
     /// Feedforward gain, L/min per W/m².
     pub feedforward_l_min_per_w_m2: f64,
+    /// `pi-tuned`'s PI gains, when they were tuned (absent: the plant's own, as in results
+    /// written before `pi-tuned` existed).
+    #[serde(default)]
+    pub pi_gains: Option<PiGains>,
+}
+
+impl Tuning {
+    /// A filter and a feedforward, the gains not tuned.
+    pub fn new(ph_filter_time_constant_s: f64, feedforward_l_min_per_w_m2: f64) -> Tuning {
+        Tuning {
+            ph_filter_time_constant_s,
+            feedforward_l_min_per_w_m2,
+            pi_gains: None,
+        }
+    }
 }
 
 /// How a study is run.
@@ -263,6 +291,9 @@ pub struct GridPoint {
     pub ph_filter_time_constant_s: f64,
     /// Feedforward gain, L/min per W/m².
     pub feedforward_l_min_per_w_m2: f64,
+    /// The PI's gains (the plant's, except on `pi-tuned`'s grids).
+    #[serde(default)]
+    pub pi_gains: PiGains,
     /// Indices on the training days.
     pub indices: Indices,
     /// `IAE + w·CCE`.
@@ -274,7 +305,8 @@ pub struct GridPoint {
 pub struct TuningReport {
     /// The chosen constants.
     pub tuning: Tuning,
-    /// Every evaluated point, τ grid first, then the feedforward grid.
+    /// Every evaluated point, τ grid first, then the feedforward grid, then (when the gains
+    /// were tuned) the integral-time and the gain grids.
     pub grid: Vec<GridPoint>,
     /// Whether a chosen value is the largest of its grid (the grid may be too narrow).
     pub at_grid_edge: bool,
@@ -286,6 +318,24 @@ pub fn filter_grid_s(quick: bool) -> Vec<f64> {
         vec![0.0, 30.0, 60.0, 90.0]
     } else {
         vec![0.0, 15.0, 30.0, 45.0, 60.0, 90.0, 120.0, 180.0]
+    }
+}
+
+/// The grid of factors on the plant PI's integral time `Ti` (`pi-tuned`).
+pub fn integral_time_factors(quick: bool) -> Vec<f64> {
+    if quick {
+        vec![0.35, 0.5, 0.7, 1.0]
+    } else {
+        vec![0.25, 0.35, 0.5, 0.7, 1.0, 1.4]
+    }
+}
+
+/// The grid of factors on the plant PI's gain `Kp` (`pi-tuned`).
+pub fn gain_factors(quick: bool) -> Vec<f64> {
+    if quick {
+        vec![0.75, 1.0, 1.5]
+    } else {
+        vec![0.5, 0.75, 1.0, 1.25, 1.5, 2.0]
     }
 }
 
@@ -305,8 +355,8 @@ fn best(points: &[GridPoint]) -> Option<GridPoint> {
         .min_by(|a, b| a.objective.total_cmp(&b.objective))
 }
 
-/// Tunes `pi-filt` and `pi-ff` on the training scenario of `plant` (procedure in the module
-/// docs); `progress` is told of each evaluated point.
+/// Tunes `pi-filt`, `pi-ff` and `pi-tuned` on the training scenario of `plant` (procedure in
+/// the module docs); `progress` is told of each evaluated point.
 pub fn tune_baselines(
     options: &StudyOptions,
     plant: &Plant,
@@ -316,6 +366,7 @@ pub fn tune_baselines(
     tune_on(
         options.quick,
         options.cce_weight,
+        TuneGains::Yes,
         &options.base_config(),
         |config| {
             run_one(
@@ -329,58 +380,133 @@ pub fn tune_baselines(
     )
 }
 
+/// Whether [`tune_on`] tunes `pi-tuned`'s gains after `pi-ff`'s filter and feedforward.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum TuneGains {
+    /// The filter and the feedforward only (the gains stay the plant's).
+    No,
+    /// Then the integral time, then the gain.
+    Yes,
+}
+
 /// The tuning procedure of [`tune_baselines`] on any run: `run` gives the indices of a
-/// `pi-ff` config on the tuning days (the study's April days, a season's first week).
+/// controller config on the tuning days (the study's April days, a season's first week).
 pub fn tune_on(
     quick: bool,
     cce_weight: f64,
+    gains: TuneGains,
     base: &ControlConfig,
     mut run: impl FnMut(ControlConfig) -> Result<Indices, StudyError>,
     mut progress: impl FnMut(&GridPoint),
 ) -> Result<TuningReport, StudyError> {
-    let mut evaluate = |tau: f64, k: f64| -> Result<GridPoint, StudyError> {
+    let plant_gains = base.pi.gains;
+    let mut evaluate = |tau: f64, k: f64, pi_gains: PiGains| -> Result<GridPoint, StudyError> {
         let tuning = Tuning {
-            ph_filter_time_constant_s: tau,
-            feedforward_l_min_per_w_m2: k,
+            pi_gains: Some(pi_gains),
+            ..Tuning::new(tau, k)
         };
-        let indices = run(Baseline::PiFf.config(base, &tuning))?;
+        let indices = run(Baseline::PiTuned.config(base, &tuning))?;
         let point = GridPoint {
             ph_filter_time_constant_s: tau,
             feedforward_l_min_per_w_m2: k,
+            pi_gains,
             indices,
             objective: indices.iae_ph_s + cce_weight * indices.cce_l_min,
         };
         progress(&point);
         Ok(point)
     };
-    let mut grid = Vec::new();
-    for tau in filter_grid_s(quick) {
-        grid.push(evaluate(tau, 0.0)?);
-    }
-    let tau = best(&grid).map_or(0.0, |p| p.ph_filter_time_constant_s);
-    let mut ff_points = Vec::new();
-    for k in feedforward_grid(quick) {
-        // k = 0 at the best τ is already in the τ grid.
-        match grid
-            .iter()
-            .find(|p| p.ph_filter_time_constant_s == tau && p.feedforward_l_min_per_w_m2 == k)
-        {
-            Some(p) => ff_points.push(*p),
-            None => ff_points.push(evaluate(tau, k)?),
+    let mut grid: Vec<GridPoint> = Vec::new();
+    // A point already evaluated is not run again (each stage's grid holds the previous stage's
+    // best point).
+    let mut point = |grid: &[GridPoint], tau: f64, k: f64, g: PiGains| match grid.iter().find(|p| {
+        p.ph_filter_time_constant_s == tau && p.feedforward_l_min_per_w_m2 == k && p.pi_gains == g
+    }) {
+        Some(p) => Ok((*p, false)),
+        None => evaluate(tau, k, g).map(|p| (p, true)),
+    };
+    let mut stage = |grid: &mut Vec<GridPoint>,
+                     candidates: Vec<(f64, f64, PiGains)>|
+     -> Result<GridPoint, StudyError> {
+        let mut points = Vec::new();
+        for (tau, k, g) in candidates {
+            let (p, new) = point(grid, tau, k, g)?;
+            if new {
+                grid.push(p);
+            }
+            points.push(p);
         }
-    }
-    let k = best(&ff_points).map_or(0.0, |p| p.feedforward_l_min_per_w_m2);
-    grid.extend(
-        ff_points
+        best(&points).ok_or_else(|| StudyError::Cells("a tuning grid is empty".into()))
+    };
+    let chosen = stage(
+        &mut grid,
+        filter_grid_s(quick)
             .into_iter()
-            .filter(|p| p.feedforward_l_min_per_w_m2 != 0.0),
-    );
+            .map(|tau| (tau, 0.0, plant_gains))
+            .collect(),
+    )?;
+    let tau = chosen.ph_filter_time_constant_s;
+    let chosen = stage(
+        &mut grid,
+        feedforward_grid(quick)
+            .into_iter()
+            .map(|k| (tau, k, plant_gains))
+            .collect(),
+    )?;
+    let k = chosen.feedforward_l_min_per_w_m2;
     let last = |g: Vec<f64>| g.last().copied().unwrap_or(0.0);
-    let at_grid_edge = tau == last(filter_grid_s(quick)) || k == last(feedforward_grid(quick));
+    let mut at_grid_edge = tau == last(filter_grid_s(quick)) || k == last(feedforward_grid(quick));
+    let pi_gains = match gains {
+        TuneGains::No => None,
+        TuneGains::Yes => {
+            let ti_factors = integral_time_factors(quick);
+            let chosen = stage(
+                &mut grid,
+                ti_factors
+                    .iter()
+                    .map(|f| {
+                        let g = PiGains {
+                            ti_s: plant_gains.ti_s * f,
+                            ..plant_gains
+                        };
+                        (tau, k, g)
+                    })
+                    .collect(),
+            )?;
+            let ti_s = chosen.pi_gains.ti_s;
+            let kp_factors = gain_factors(quick);
+            let chosen = stage(
+                &mut grid,
+                kp_factors
+                    .iter()
+                    .map(|f| {
+                        let g = PiGains {
+                            kp_l_min_per_ph: plant_gains.kp_l_min_per_ph * f,
+                            ti_s,
+                        };
+                        (tau, k, g)
+                    })
+                    .collect(),
+            )?;
+            let at_end = |factors: &[f64], value: f64, plant: f64| {
+                [factors.first(), factors.last()]
+                    .into_iter()
+                    .flatten()
+                    .any(|f| value == plant * f)
+            };
+            at_grid_edge |= at_end(&ti_factors, ti_s, plant_gains.ti_s)
+                || at_end(
+                    &kp_factors,
+                    chosen.pi_gains.kp_l_min_per_ph,
+                    plant_gains.kp_l_min_per_ph,
+                );
+            Some(chosen.pi_gains)
+        }
+    };
     Ok(TuningReport {
         tuning: Tuning {
-            ph_filter_time_constant_s: tau,
-            feedforward_l_min_per_w_m2: k,
+            pi_gains,
+            ..Tuning::new(tau, k)
         },
         grid,
         at_grid_edge,
@@ -396,6 +522,9 @@ pub struct ControllerResult {
     pub ph_filter_time_constant_s: f64,
     /// Its feedforward gain, L/min per W/m².
     pub feedforward_l_min_per_w_m2: f64,
+    /// Its PI gains.
+    #[serde(default)]
+    pub pi_gains: PiGains,
     /// Indices per weather seed, in the order of the options' seeds.
     pub per_seed: Vec<Indices>,
     /// Mean over the seeds.
@@ -445,6 +574,7 @@ pub fn evaluate(
                 controller: b.name().to_owned(),
                 ph_filter_time_constant_s: config.pi.ph_filter_time_constant_s,
                 feedforward_l_min_per_w_m2: config.pi.feedforward_l_min_per_w_m2,
+                pi_gains: config.pi.gains,
                 mean: mean_indices(&per_seed),
                 per_seed,
             })
@@ -466,8 +596,8 @@ pub fn baseline_first_day_traces(
     let mut traces = Vec::new();
     for r in results {
         let tuning = Tuning {
-            ph_filter_time_constant_s: r.ph_filter_time_constant_s,
-            feedforward_l_min_per_w_m2: r.feedforward_l_min_per_w_m2,
+            pi_gains: Some(r.pi_gains),
+            ..Tuning::new(r.ph_filter_time_constant_s, r.feedforward_l_min_per_w_m2)
         };
         let config = Baseline::parse(&r.controller)?.config(&base, &tuning);
         let mut controller = Controller::new(config)?;
@@ -491,12 +621,16 @@ mod tests {
 
     #[test]
     fn baselines_parse_and_configure() {
+        let gains = PiGains {
+            kp_l_min_per_ph: -40.0,
+            ti_s: 600.0,
+        };
         let tuning = Tuning {
-            ph_filter_time_constant_s: 45.0,
-            feedforward_l_min_per_w_m2: 0.003,
+            pi_gains: Some(gains),
+            ..Tuning::new(45.0, 0.003)
         };
         let base = StudyOptions::new(true, Split::Test).base_config();
-        let configs: Vec<(f64, f64)> = ["pid", "pi-filt", "pi-ff"]
+        let configs: Vec<(f64, f64)> = ["pid", "pi-filt", "pi-ff", "pi-tuned"]
             .iter()
             .map(|n| Baseline::parse(n).map(|b| b.config(&base, &tuning)))
             .map(|c| {
@@ -509,10 +643,111 @@ mod tests {
             })
             .collect::<Result<_, _>>()
             .unwrap_or_default();
-        assert_eq!(configs, vec![(0.0, 0.0), (45.0, 0.0), (45.0, 0.003)]);
+        assert_eq!(
+            configs,
+            vec![(0.0, 0.0), (45.0, 0.0), (45.0, 0.003), (45.0, 0.003)]
+        );
+        // Only pi-tuned takes the tuned gains; pi-ff (the learned rows' PI) keeps the plant's.
+        let gains_of = |b: Baseline| b.config(&base, &tuning).pi.gains;
+        assert_eq!(gains_of(Baseline::PiFf), base.pi.gains);
+        assert_eq!(gains_of(Baseline::PiTuned), gains);
+        let untuned = Tuning::new(45.0, 0.003);
+        assert_eq!(
+            Baseline::PiTuned.config(&base, &untuned).pi.gains,
+            base.pi.gains
+        );
         assert!(
             matches!(Baseline::parse("mpc"), Err(StudyError::UnknownController(n)) if n == "mpc")
         );
+    }
+
+    /// A synthetic objective with its minimum at τ 30 s, k_ff 0.004, Ti × 0.5, Kp × 1.25 (each
+    /// coordinate separable, so the staged grids find it), CCE 0.
+    fn bowl(c: ControlConfig) -> Indices {
+        let plant = PiGains::default();
+        let iae = (c.pi.ph_filter_time_constant_s - 30.0).powi(2)
+            + 1e6 * (c.pi.feedforward_l_min_per_w_m2 - 0.004).powi(2)
+            + 100.0 * (c.pi.gains.ti_s / plant.ti_s - 0.5).powi(2)
+            + 100.0 * (c.pi.gains.kp_l_min_per_ph / plant.kp_l_min_per_ph - 1.25).powi(2);
+        Indices {
+            iae_ph_s: iae,
+            ..Indices::default()
+        }
+    }
+
+    #[test]
+    fn the_gains_are_tuned_after_the_filter_and_the_feedforward_each_point_run_once() {
+        let base = StudyOptions::new(false, Split::Development).base_config();
+        let mut runs = Vec::new();
+        let report = tune_on(
+            false,
+            1.0,
+            TuneGains::Yes,
+            &base,
+            |c| {
+                runs.push(c);
+                Ok(bowl(c))
+            },
+            |_| {},
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        let t = report.tuning;
+        assert_eq!(
+            (t.ph_filter_time_constant_s, t.feedforward_l_min_per_w_m2),
+            (30.0, 0.004)
+        );
+        let g = t.pi_gains.unwrap_or_default();
+        assert_eq!((g.ti_s, g.kp_l_min_per_ph), (600.0, -40.0));
+        assert!(!report.at_grid_edge);
+        // The grids less the points each stage shares with the one before.
+        let expected = filter_grid_s(false).len() + feedforward_grid(false).len() - 1
+            + integral_time_factors(false).len()
+            - 1
+            + gain_factors(false).len()
+            - 1;
+        assert_eq!((runs.len(), report.grid.len()), (expected, expected));
+        // Without the gains: the same filter and feedforward, the plant's gains, fewer runs.
+        let mut n = 0;
+        let filter_only = tune_on(
+            false,
+            1.0,
+            TuneGains::No,
+            &base,
+            |c| {
+                n += 1;
+                Ok(bowl(c))
+            },
+            |_| {},
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        assert_eq!(filter_only.tuning, Tuning::new(30.0, 0.004));
+        assert_eq!(
+            n,
+            filter_grid_s(false).len() + feedforward_grid(false).len() - 1
+        );
+    }
+
+    #[test]
+    fn a_gain_at_the_end_of_its_grid_is_flagged() {
+        let base = StudyOptions::new(true, Split::Development).base_config();
+        // The objective falls with Kp: the largest factor wins and is flagged.
+        let report = tune_on(
+            true,
+            1.0,
+            TuneGains::Yes,
+            &base,
+            |c| {
+                Ok(Indices {
+                    iae_ph_s: 1000.0 + c.pi.gains.kp_l_min_per_ph,
+                    ..Indices::default()
+                })
+            },
+            |_| {},
+        )
+        .unwrap_or_else(|e| panic!("{e}"));
+        let g = report.tuning.pi_gains.unwrap_or_default();
+        assert_eq!(g.kp_l_min_per_ph, -32.0 * 1.5);
+        assert!(report.at_grid_edge);
     }
 
     #[test]

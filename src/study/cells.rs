@@ -131,10 +131,12 @@ impl StudyDesign {
         let tuning = if needs_tuning {
             let report = study::tune_baselines(&self.options, plant, |p| {
                 progress(&format!(
-                    "plant {}: tuning τ {:.0} s, k_ff {:.4}: IAE {:.1}, CCE {:.1}, J {:.1}",
+                    "plant {}: tuning τ {:.0} s, k_ff {:.4}, Kp {:.1}, Ti {:.0} s: IAE {:.1}, CCE {:.1}, J {:.1}",
                     plant.name,
                     p.ph_filter_time_constant_s,
                     p.feedforward_l_min_per_w_m2,
+                    p.pi_gains.kp_l_min_per_ph,
+                    p.pi_gains.ti_s,
                     p.indices.iae_ph_s,
                     p.indices.cce_l_min,
                     p.objective
@@ -150,13 +152,9 @@ impl StudyDesign {
         } else {
             None
         };
-        let constants = tuning.as_ref().map_or(
-            study::Tuning {
-                ph_filter_time_constant_s: 0.0,
-                feedforward_l_min_per_w_m2: 0.0,
-            },
-            |t| t.tuning,
-        );
+        let constants = tuning
+            .as_ref()
+            .map_or(study::Tuning::new(0.0, 0.0), |t| t.tuning);
         let baseline_results = study::evaluate(&self.options, plant, &baselines, &constants)?;
         let learned_options = LearnedOptions {
             pi_tuning: tuning.as_ref().map(|t| t.tuning),

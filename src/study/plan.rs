@@ -352,7 +352,7 @@ pub struct StudyRun {
 }
 
 impl StudyPlan {
-    /// Runs the study of `controllers` (`pid`, `pi-filt`, `pi-ff`, `rl`, `rl-ft`, `rl-paper`,
+    /// Runs the study of `controllers` (`pid`, `pi-filt`, `pi-ff`, `pi-tuned`, `rl`, `rl-ft`, `rl-paper`,
     /// `rl-td3bc`), or the part of it the options name: `--plan` alone writes the design,
     /// `--cell K` runs one cell of it, `--merge DIR` builds the report from cell files; else
     /// every cell runs (`--jobs` at once, this process running the first) and the report is

@@ -1,6 +1,7 @@
 //! The study's report: per plant and pooled over the plants, every row's means (active hours,
 //! the per-controller and the common-mask IAE, CCE, CO2 per day, productivity) and its paired
-//! differences against `pid` and `pi-ff` with 95 % intervals ([`stats`]).
+//! differences against `pid`, `pi-ff` and (when it ran) `pi-tuned` with 95 % intervals
+//! ([`stats`]).
 //!
 //! Pairing: a row's run on (plant, weather seed, training seed) against the baseline's run on
 //! the same (plant, weather seed): the same weather, noise and harvests (common random
@@ -45,6 +46,9 @@ pub struct RowSummary {
     pub vs_pid: Option<Comparison>,
     /// Paired against `pi-ff` (absent when `pi-ff` did not run).
     pub vs_pi_ff: Option<Comparison>,
+    /// Paired against `pi-tuned` (absent when `pi-tuned` did not run).
+    #[serde(default)]
+    pub vs_pi_tuned: Option<Comparison>,
     /// Paired against `rl` (the other learned rows, e.g. what fine-tuning adds to `rl-ft`).
     pub vs_rl: Option<Comparison>,
     /// Nights whose candidate the gate accepted, and nights (`rl-ft`).
@@ -183,6 +187,7 @@ fn table(name: &str, design: &StudyDesign, cells: &[&CellResult]) -> Table {
                 mean,
                 vs_pid: against("pid"),
                 vs_pi_ff: against("pi-ff"),
+                vs_pi_tuned: against("pi-tuned"),
                 vs_rl: if learned_rows().any(|l| l.controller == *c) {
                     against("rl")
                 } else {
@@ -225,18 +230,34 @@ fn ci_cell(c: Option<&PairedDifference>) -> String {
     c.map_or("–".to_owned(), PairedDifference::text)
 }
 
-/// One table in Markdown.
+/// One table in Markdown (the `pi-tuned` columns only when `pi-tuned` ran).
 pub fn markdown(table: &Table) -> String {
+    let tuned = table.rows.iter().any(|r| r.vs_pi_tuned.is_some());
+    let (tuned_head, tuned_rule) = if tuned {
+        (" IAE vs pi-tuned | CCE vs pi-tuned |", "---|---|")
+    } else {
+        ("", "")
+    };
     let mut s = format!(
-        "**{}**\n\n| controller | runs | active (h/day) | IAE (pH·s) | IAE common mask (pH·s) | CCE (L/min) | CO2 (m³/day) | productivity (g/m²/day) | IAE vs pid | CCE vs pid | IAE vs pi-ff | IAE common vs pi-ff | CCE vs pi-ff | productivity vs pi-ff |\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|\n",
+        "**{}**\n\n| controller | runs | active (h/day) | IAE (pH·s) | IAE common mask (pH·s) | CCE (L/min) | CO2 (m³/day) | productivity (g/m²/day) | IAE vs pid | CCE vs pid | IAE vs pi-ff | IAE common vs pi-ff | CCE vs pi-ff | productivity vs pi-ff |{tuned_head}\n|---|---|---|---|---|---|---|---|---|---|---|---|---|---|{tuned_rule}\n",
         table.plant
     );
     for r in &table.rows {
         let m = &r.mean;
         let pid = r.vs_pid.as_ref();
         let ff = r.vs_pi_ff.as_ref();
+        let tuned_cells = if tuned {
+            let t = r.vs_pi_tuned.as_ref();
+            format!(
+                " {} | {} |",
+                ci_cell(t.map(|c| &c.iae_ph_s)),
+                ci_cell(t.map(|c| &c.cce_l_min))
+            )
+        } else {
+            String::new()
+        };
         s.push_str(&format!(
-            "| {} | {} | {:.2} | {:.1} | {:.1} | {:.1} | {:.3} | {:.2} | {} | {} | {} | {} | {} | {} |\n",
+            "| {} | {} | {:.2} | {:.1} | {:.1} | {:.1} | {:.3} | {:.2} | {} | {} | {} | {} | {} | {} |{tuned_cells}\n",
             r.controller,
             r.runs,
             r.active_hours_per_day,
@@ -342,6 +363,7 @@ mod tests {
             controller: name.into(),
             ph_filter_time_constant_s: 0.0,
             feedforward_l_min_per_w_m2: 0.0,
+            pi_gains: Default::default(),
             mean: mean_indices(&per_seed),
             per_seed,
         }

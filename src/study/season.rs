@@ -28,7 +28,7 @@ use crate::study::learned::{
 };
 use crate::study::plants::Plant;
 use crate::study::stats::{paired, PairedDifference};
-use crate::study::{tune_on, Baseline, StudyError, StudyOptions, Tuning};
+use crate::study::{tune_on, Baseline, StudyError, StudyOptions, TuneGains, Tuning};
 
 /// How a season is run.
 #[derive(Clone, Debug, PartialEq, Serialize)]
@@ -221,6 +221,7 @@ fn run_pi_ff_weekly(
                 let tuned = tune_on(
                     study.quick,
                     study.cce_weight,
+                    TuneGains::No,
                     &base,
                     |config| {
                         let (ticks, totals) =
@@ -277,6 +278,7 @@ fn season_unit(
     let tuning = tune_on(
         study.quick,
         study.cce_weight,
+        TuneGains::No,
         &base,
         |config| Ok(run_classic(plant, season, weather_seed, config, first_days)?.indices),
         |_| {},
@@ -635,10 +637,7 @@ mod tests {
         };
         let plant = Plant::nominal();
         let base = study.base_config();
-        let first = Tuning {
-            ph_filter_time_constant_s: 300.0,
-            feedforward_l_min_per_w_m2: 0.0,
-        };
+        let first = Tuning::new(300.0, 0.0);
         let (weekly, tunings) = run_pi_ff_weekly(&study, &plant, &season, 7, base, first, Some(15))
             .unwrap_or_else(|e| panic!("{e}"));
         let fixed = run_classic(
@@ -743,10 +742,7 @@ mod tests {
             run("rl", 1, Some(0), &[50.0, 50.0, 50.0]),
             ft,
         ];
-        let tuning = Tuning {
-            ph_filter_time_constant_s: 60.0,
-            feedforward_l_min_per_w_m2: 0.002,
-        };
+        let tuning = Tuning::new(60.0, 0.002);
         let date = chrono::NaiveDate::from_ymd_opt(2023, 5, 3).unwrap_or_default();
         let report = SeasonReport {
             options: season.clone(),
