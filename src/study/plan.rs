@@ -165,7 +165,8 @@ pub struct StudyPlan {
     #[arg(long)]
     pub plots: Option<PathBuf>,
     /// Run the drifting season NAME (a sim-plant scenario, e.g. `spring-season`) instead of
-    /// the split: rows pid, pi-ff (tuned on its first days), pi-ff-weekly (pi-ff re-tuned on
+    /// the split: rows pid, pi-ff (tuned on its first days), pi-tuned (its gains tuned too on
+    /// those days), pi-ff-weekly (pi-ff re-tuned on
     /// each later week), rl and rl-ft (trained on the PI's first days; rl-ft through the nightly
     /// cycle every night); weather seeds default
     /// 101,102,103, training seeds 0,1,2; one thread per weather seed up to `--jobs`.

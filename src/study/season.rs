@@ -5,8 +5,9 @@
 //! Protocol, per weather seed (a unit; units run in threads of their own):
 //! 1. the first `training_days` days of the season under the nominal PI (`pid`): its
 //!    transitions are the learned rows' training data, as at a new site;
-//! 2. `pi-ff`'s constants are tuned on those days (the study's procedure, [`tune_on`]);
-//! 3. rows over the whole season: `pid`, `pi-ff`, `pi-ff-weekly` (`pi-ff` re-tuned at the night that
+//! 2. `pi-ff`'s constants, and `pi-tuned`'s gains after them, are tuned on those days (the
+//!    study's procedure, [`tune_on`]);
+//! 3. rows over the whole season: `pid`, `pi-ff`, `pi-tuned`, `pi-ff-weekly` (`pi-ff` re-tuned at the night that
 //!    closes each later week, on that week), `rl` (one policy per training seed, trained
 //!    on step 1's data, frozen), `rl-ft` (the same policies through the nightly cycle every
 //!    night, [`crate::nightly`], with the study's nightly settings and gate);
@@ -117,7 +118,7 @@ pub const METRICS: [(&str, Metric); 3] = [
 ];
 
 /// The rows, in table order.
-pub const ROWS: [&str; 5] = ["pid", "pi-ff", "pi-ff-weekly", "rl", "rl-ft"];
+pub const ROWS: [&str; 6] = ["pid", "pi-ff", "pi-tuned", "pi-ff-weekly", "rl", "rl-ft"];
 
 /// Runs the season on `plant`; `progress` gets a line per finished run.
 pub fn run_season(
@@ -278,18 +279,21 @@ fn season_unit(
     let tuning = tune_on(
         study.quick,
         study.cce_weight,
-        TuneGains::No,
+        TuneGains::Yes,
         &base,
         |config| Ok(run_classic(plant, season, weather_seed, config, first_days)?.indices),
         |_| {},
     )?
     .tuning;
+    let gains = tuning.pi_gains.unwrap_or(base.pi.gains);
     progress(&format!(
-        "season {} weather seed {weather_seed}: {} training transitions, pi-ff tuned (τ {:.0} s, k_ff {:.4})",
+        "season {} weather seed {weather_seed}: {} training transitions, pi-ff tuned (τ {:.0} s, k_ff {:.4}), pi-tuned Kp {:.1}, Ti {:.0} s",
         season.scenario,
         dataset.transitions.len(),
         tuning.ph_filter_time_constant_s,
-        tuning.feedforward_l_min_per_w_m2
+        tuning.feedforward_l_min_per_w_m2,
+        gains.kp_l_min_per_ph,
+        gains.ti_s
     ));
     let classic = |name: &str, config| -> Result<SeasonRun, StudyError> {
         let output = run_classic(plant, season, weather_seed, config, None)?;
@@ -305,6 +309,7 @@ fn season_unit(
     let mut runs = vec![
         classic("pid", base)?,
         classic("pi-ff", Baseline::PiFf.config(&base, &tuning))?,
+        classic("pi-tuned", Baseline::PiTuned.config(&base, &tuning))?,
     ];
     let (weekly, weekly_tunings) =
         run_pi_ff_weekly(study, plant, season, weather_seed, base, tuning, None)?;
@@ -387,9 +392,11 @@ fn compare(runs: &[SeasonRun], season: &SeasonOptions) -> Vec<SeasonComparison> 
         ("rl-ft", "rl"),
         ("rl-ft", "pi-ff"),
         ("rl-ft", "pi-ff-weekly"),
+        ("rl-ft", "pi-tuned"),
         ("rl-ft", "pid"),
         ("rl", "pi-ff"),
         ("pi-ff-weekly", "pi-ff"),
+        ("pi-tuned", "pi-ff"),
         ("pi-ff", "pid"),
     ];
     let mut out = Vec::new();
@@ -433,6 +440,12 @@ fn days_above(runs: &[SeasonRun], season: &SeasonOptions) -> Vec<(u64, u64, usiz
 }
 
 impl SeasonReport {
+    /// The rows of [`ROWS`] that ran (a report written before `pi-tuned` existed has none of it).
+    pub fn rows(&self) -> impl Iterator<Item = &'static str> + '_ {
+        ROWS.into_iter()
+            .filter(|row| self.runs.iter().any(|r| r.controller == *row))
+    }
+
     /// The mean of `metric` over the scored days of every run of `row`.
     pub fn row_mean(&self, row: &str, metric: fn(&Indices) -> f64) -> f64 {
         let values: Vec<f64> = self
@@ -454,7 +467,7 @@ impl SeasonReport {
         s.push_str(
             "| row | IAE (pH·s/day) | CCE (L/min/day) | CO2 (m³/day) |\n|---|---|---|---|\n",
         );
-        for row in ROWS {
+        for row in self.rows() {
             s.push_str(&format!(
                 "| {row} | {:.1} | {:.1} | {:.3} |\n",
                 self.row_mean(row, METRICS[0].1),
@@ -464,8 +477,10 @@ impl SeasonReport {
         }
         s.push_str("\nPaired differences (row − baseline), 95 % bootstrap interval over weather × training seeds:\n\n| row | vs | IAE | CCE | CO2 |\n|---|---|---|---|---|\n");
         let mut seen = Vec::new();
+        let ran: Vec<&str> = self.rows().collect();
         for c in &self.comparisons {
-            if seen.contains(&(c.row.clone(), c.baseline.clone())) {
+            let both_ran = ran.contains(&c.row.as_str()) && ran.contains(&c.baseline.as_str());
+            if !both_ran || seen.contains(&(c.row.clone(), c.baseline.clone())) {
                 continue;
             }
             seen.push((c.row.clone(), c.baseline.clone()));
@@ -485,11 +500,14 @@ impl SeasonReport {
                 cell("co2")
             ));
         }
-        s.push_str("\n`pi-ff` constants (τ s, k_ff L/min per W/m²): week 1, then each weekly re-tuning of `pi-ff-weekly`:\n\n");
+        s.push_str("\n`pi-ff` constants (τ s, k_ff L/min per W/m²): week 1 (with `pi-tuned`'s gains, Kp L/min per pH / Ti s, when tuned), then each weekly re-tuning of `pi-ff-weekly`:\n\n");
         for ((w, first), (_, weekly)) in self.tunings.iter().zip(&self.weekly_tunings) {
             let text = |t: &Tuning| {
+                let gains = t.pi_gains.map_or_else(String::new, |g| {
+                    format!(" (pi-tuned {:.1} / {:.0})", g.kp_l_min_per_ph, g.ti_s)
+                });
                 format!(
-                    "{:.0} / {:.4}",
+                    "{:.0} / {:.4}{gains}",
                     t.ph_filter_time_constant_s, t.feedforward_l_min_per_w_m2
                 )
             };
@@ -554,8 +572,8 @@ impl SeasonReport {
             ("daily CCE", "CCE (L/min)"),
             ("daily CO2", "CO2 (m³/day)"),
         ]) {
-            let lines: Vec<DailySeries> = ROWS
-                .iter()
+            let lines: Vec<DailySeries> = self
+                .rows()
                 .map(|row| DailySeries {
                     label: (*row).to_string(),
                     values: mean_daily(row, *f),
@@ -755,6 +773,8 @@ mod tests {
             runs,
         };
         let md = report.markdown();
+        // A row that did not run (pi-tuned here) has no line in the table.
+        assert!(!md.contains("| pi-tuned |"), "{md}");
         assert!(md.contains("| pi-ff-weekly | 48.0 |"), "{md}");
         assert!(md.contains("| pi-ff-weekly | pi-ff |"), "{md}");
         assert!(
@@ -772,5 +792,49 @@ mod tests {
                 && md.contains("of 3 refused candidates 1 would have done better"),
             "{md}"
         );
+    }
+
+    #[test]
+    fn a_pi_tuned_run_gets_its_row_its_comparisons_and_its_gains() {
+        let season = SeasonOptions {
+            scenario: "spring-season".into(),
+            weather_seeds: vec![1],
+            train_seeds: vec![0],
+            training_days: 1,
+            scored_days: 2,
+            jobs: 1,
+        };
+        let runs = vec![
+            run("pid", 1, None, &[100.0, 100.0, 100.0]),
+            run("pi-ff", 1, None, &[50.0, 50.0, 50.0]),
+            run("pi-tuned", 1, None, &[50.0, 40.0, 40.0]),
+            run("rl-ft", 1, Some(0), &[50.0, 45.0, 45.0]),
+        ];
+        let tuning = Tuning {
+            pi_gains: Some(crate::control::PiGains {
+                kp_l_min_per_ph: -40.0,
+                ti_s: 420.0,
+            }),
+            ..Tuning::new(60.0, 0.004)
+        };
+        let report = SeasonReport {
+            options: season.clone(),
+            plant: "nominal".into(),
+            tunings: vec![(1, tuning)],
+            weekly_tunings: vec![(1, Vec::new())],
+            comparisons: compare(&runs, &season),
+            days_above_pi_ff: days_above(&runs, &season),
+            gate_accuracy: GateAccuracy::of(runs.iter().flat_map(|r| &r.nights)),
+            runs,
+        };
+        let md = report.markdown();
+        assert!(md.contains("| pi-tuned | 40.0 |"), "{md}");
+        assert!(md.contains("| pi-tuned | pi-ff |"), "{md}");
+        assert!(md.contains("| rl-ft | pi-tuned |"), "{md}");
+        assert!(
+            md.contains("- weather seed 1: 60 / 0.0040 (pi-tuned -40.0 / 420);"),
+            "{md}"
+        );
+        assert!(!md.contains("| pi-ff-weekly | "), "{md}");
     }
 }
