@@ -12,10 +12,10 @@
 //! Tuning ([`tune_baselines`]) uses the development split's training scenario
 //! (`april-training`) of the plant being studied: first a grid over τ with `k_ff = 0`,
 //! minimising `J = IAE + w·CCE`; then, at the best τ, a grid over `k_ff`; for `pi-tuned`,
-//! then, at the best τ and `k_ff`, a grid of factors on the plant PI's integral time `Ti`, and at
-//! the best `Ti` a grid of factors on its gain `Kp`. `pi-ff` keeps the plant's gains (the
-//! learned rows' PI is `pi-ff`'s). The `--quick` grids are coarser. With common random numbers (one seed for all candidates) the comparison between
-//! candidates is paired.
+//! then, at the best τ and `k_ff`, a grid of factors on the plant PI's integral time `Ti`, and
+//! at the best `Ti` a grid of factors on its gain `Kp`. `pi-ff` keeps the plant's gains (the
+//! learned rows' PI is `pi-ff`'s). The `--quick` grids are coarser. With common random numbers
+//! (one seed for all candidates) the comparison between candidates is paired.
 //!
 //! Evaluation ([`evaluate`]) runs each controller on the split's evaluation scenario for every
 //! weather seed. A study is a [`cells::StudyDesign`]: one cell per plant, each independent
@@ -308,7 +308,8 @@ pub struct TuningReport {
     /// Every evaluated point, τ grid first, then the feedforward grid, then (when the gains
     /// were tuned) the integral-time and the gain grids.
     pub grid: Vec<GridPoint>,
-    /// Whether a chosen value is the largest of its grid (the grid may be too narrow).
+    /// Whether a chosen value is at the end of its grid (the largest τ or `k_ff`, either end of
+    /// a gain grid): the grid may be too narrow.
     pub at_grid_edge: bool,
 }
 
