@@ -155,19 +155,13 @@ pub fn run_season(
         weekly_tunings.push((*w, unit.weekly_tunings));
         runs.extend(unit.runs);
     }
-    let comparisons = compare(&runs, season);
-    let days_above_pi_ff = days_above(&runs, season);
-    let gate_accuracy = GateAccuracy::of(runs.iter().flat_map(|r| &r.nights));
-    Ok(SeasonReport {
-        options: season.clone(),
-        plant: plant.name.clone(),
+    Ok(SeasonReport::new(
+        season,
+        &plant.name,
         tunings,
         weekly_tunings,
         runs,
-        comparisons,
-        days_above_pi_ff,
-        gate_accuracy,
-    })
+    ))
 }
 
 fn run_classic(
@@ -440,6 +434,27 @@ fn days_above(runs: &[SeasonRun], season: &SeasonOptions) -> Vec<(u64, u64, usiz
 }
 
 impl SeasonReport {
+    /// The report of `runs`: their paired comparisons, the days above pi-ff, the gate's
+    /// accuracy; `tunings` and `weekly_tunings` per weather seed.
+    pub fn new(
+        season: &SeasonOptions,
+        plant: &str,
+        tunings: Vec<(u64, Tuning)>,
+        weekly_tunings: Vec<(u64, Vec<(chrono::NaiveDate, Tuning)>)>,
+        runs: Vec<SeasonRun>,
+    ) -> SeasonReport {
+        SeasonReport {
+            options: season.clone(),
+            plant: plant.to_owned(),
+            tunings,
+            weekly_tunings,
+            comparisons: compare(&runs, season),
+            days_above_pi_ff: days_above(&runs, season),
+            gate_accuracy: GateAccuracy::of(runs.iter().flat_map(|r| &r.nights)),
+            runs,
+        }
+    }
+
     /// The rows of [`ROWS`] that ran (a report written before `pi-tuned` existed has none of it).
     pub fn rows(&self) -> impl Iterator<Item = &'static str> + '_ {
         ROWS.into_iter()
@@ -620,6 +635,18 @@ impl SeasonReport {
 mod tests {
     use super::*;
 
+    /// Weather seed 1, training seed 0, one training day, the last two days scored.
+    fn one_seed_season() -> SeasonOptions {
+        SeasonOptions {
+            scenario: "spring-season".into(),
+            weather_seeds: vec![1],
+            train_seeds: vec![0],
+            training_days: 1,
+            scored_days: 2,
+            jobs: 1,
+        }
+    }
+
     fn run(controller: &str, w: u64, t: Option<u64>, daily_iae: &[f64]) -> SeasonRun {
         let date = chrono::NaiveDate::from_ymd_opt(2023, 4, 20).unwrap_or_default();
         SeasonRun {
@@ -724,14 +751,7 @@ mod tests {
 
     #[test]
     fn the_report_counts_refusals_by_kind_and_judges_the_gate_by_the_next_day() {
-        let season = SeasonOptions {
-            scenario: "spring-season".into(),
-            weather_seeds: vec![1],
-            train_seeds: vec![0],
-            training_days: 1,
-            scored_days: 2,
-            jobs: 1,
-        };
+        let season = one_seed_season();
         let night = |n, accepted, refusal: Option<&str>, candidate, current| NightRecord {
             train_seed: 0,
             weather_seed: 1,
@@ -762,16 +782,13 @@ mod tests {
         ];
         let tuning = Tuning::new(60.0, 0.002);
         let date = chrono::NaiveDate::from_ymd_opt(2023, 5, 3).unwrap_or_default();
-        let report = SeasonReport {
-            options: season.clone(),
-            plant: "nominal".into(),
-            tunings: vec![(1, tuning)],
-            weekly_tunings: vec![(1, vec![(date, tuning)])],
-            comparisons: compare(&runs, &season),
-            days_above_pi_ff: days_above(&runs, &season),
-            gate_accuracy: GateAccuracy::of(runs.iter().flat_map(|r| &r.nights)),
+        let report = SeasonReport::new(
+            &season,
+            "nominal",
+            vec![(1, tuning)],
+            vec![(1, vec![(date, tuning)])],
             runs,
-        };
+        );
         let md = report.markdown();
         // A row that did not run (pi-tuned here) has no line in the table.
         assert!(!md.contains("| pi-tuned |"), "{md}");
@@ -796,14 +813,7 @@ mod tests {
 
     #[test]
     fn a_pi_tuned_run_gets_its_row_its_comparisons_and_its_gains() {
-        let season = SeasonOptions {
-            scenario: "spring-season".into(),
-            weather_seeds: vec![1],
-            train_seeds: vec![0],
-            training_days: 1,
-            scored_days: 2,
-            jobs: 1,
-        };
+        let season = one_seed_season();
         let runs = vec![
             run("pid", 1, None, &[100.0, 100.0, 100.0]),
             run("pi-ff", 1, None, &[50.0, 50.0, 50.0]),
@@ -817,16 +827,13 @@ mod tests {
             }),
             ..Tuning::new(60.0, 0.004)
         };
-        let report = SeasonReport {
-            options: season.clone(),
-            plant: "nominal".into(),
-            tunings: vec![(1, tuning)],
-            weekly_tunings: vec![(1, Vec::new())],
-            comparisons: compare(&runs, &season),
-            days_above_pi_ff: days_above(&runs, &season),
-            gate_accuracy: GateAccuracy::of(runs.iter().flat_map(|r| &r.nights)),
+        let report = SeasonReport::new(
+            &season,
+            "nominal",
+            vec![(1, tuning)],
+            vec![(1, Vec::new())],
             runs,
-        };
+        );
         let md = report.markdown();
         assert!(md.contains("| pi-tuned | 40.0 |"), "{md}");
         assert!(md.contains("| pi-tuned | pi-ff |"), "{md}");
